@@ -1,0 +1,91 @@
+"""The single source of truth for every model fact both backends need.
+
+Normalisation, padding multiple, maximum disparity and the two variants (paper
+Table S1) are defined here once; the torch model, the exporter (which writes them
+into the ONNX graph's metadata) and the onnxruntime backend all read them from here.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+#: Input images are RGB, float32 in 0..255; the model maps them to [-1, 1] itself.
+INPUT_RANGE = (0.0, 255.0)
+INPUT_COLOR_ORDER = "RGB"
+NORM_MEAN = 127.5
+NORM_STD = 127.5
+#: H and W given to the network must be multiples of this (1/16 scale of the decoder, x2 margin).
+PAD_MULTIPLE = 32
+#: Smallest padded side the network accepts.
+MIN_SIDE = 32
+#: Disparity sign and unit of every output: positive pixels, x_right = x_left - d.
+DISPARITY_CONVENTION = "positive pixels at input resolution; x_right = x_left - disparity"
+
+VARIANTS = ("base", "ir")
+
+
+@dataclass(frozen=True)
+class LiteMatchConfig:
+    """Every hyper-parameter of LiteMatch (sections 3.1-3.3). Checkpoints carry it."""
+
+    variant: str = "base"
+    max_disp: int = 192              # at full resolution
+    downsample: int = 4              # cost volume resolution 1/4 -> 48 bins
+    # Cross-view correspondence encoder E1 (eqs. 1-4)
+    stem_dims: tuple[int, int] = (32, 64)
+    feat_dim: int = 96
+    e1_blocks: int = 3
+    e1_heads: int = 4
+    ffn_expansion: float = 2.66
+    # High-frequency encoder E2 (eqs. 5-6)
+    e2_stem_dims: tuple[int, int] = (24, 48)
+    # Cost-volume refinement (eq. 9)
+    cost_refine_steps: int = 2
+    cost_refine_layers: int = 5
+    cost_refine_hidden: int = 64
+    cost_guide_dim: int = 48
+    # Non-iterative refinement (eqs. 10-11)
+    refine_dims: tuple[int, int, int] = (64, 96, 128)
+    refine_blocks: tuple[int, int, int] = (1, 1, 2)
+    refine_heads: tuple[int, int, int] = (2, 4, 4)
+    decoder_blocks: tuple[int, int, int] = (1, 1, 1)   # at 1/16, 1/8, 1/4
+    # Iterative refinement head (eq. 12)
+    ir_hidden_dims: tuple[int, int, int] = (48, 96, 128)
+    ir_context_dims: tuple[int, int, int] = (64, 128, 208)
+    ir_context_blocks: int = 2
+    ir_motion_dim: int = 64
+    ir_corr_radius: int = 4
+    ir_corr_levels: int = 2
+    ir_iters: int = 4
+
+    @property
+    def disp_bins(self) -> int:
+        """Number of disparity hypotheses in the 1/4-resolution cost volume."""
+        return self.max_disp // self.downsample
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "LiteMatchConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown LiteMatch config keys {unknown}; this SDK knows {sorted(names)}")
+        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        return cls(**kw)
+
+
+def variant_config(variant: str, iters: int | None = None) -> LiteMatchConfig:
+    """The paper's configuration of a variant: ``base`` (3.36M) or ``ir`` (9.58M)."""
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; choose one of {', '.join(VARIANTS)}")
+    cfg = LiteMatchConfig(variant=variant)
+    if iters is not None:
+        if variant != "ir":
+            raise ValueError("iters applies only to the 'ir' variant; the base model is single-pass")
+        if iters < 1:
+            raise ValueError(f"iters must be >= 1, got {iters}")
+        cfg = dataclasses.replace(cfg, ir_iters=int(iters))
+    return cfg

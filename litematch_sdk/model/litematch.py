@@ -1,0 +1,115 @@
+"""LiteMatch: the whole network of section 3, base (single pass) or with the IR head."""
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from ..config import MIN_SIDE, NORM_MEAN, NORM_STD, PAD_MULTIPLE, LiteMatchConfig
+from .cost_volume import CostVolumeRefinement, correlation_volume, peak_probability, soft_argmax
+from .cross_view_encoder import CrossViewEncoder
+from .fusion import GatedFusion
+from .high_frequency_encoder import HighFrequencyEncoder
+from .highpass import highpass
+from .ir_head import IterativeRefinementHead
+from .refinement import NonIterativeRefinement
+from .upsample import convex_upsample
+
+#: Parameter-name prefixes trained in stage 1 (frozen in stage 2), supplement S3.
+STAGE1_MODULES = ("e1", "e2", "fusions", "cost_refine")
+
+
+def check_pair(left: torch.Tensor, right: torch.Tensor) -> None:
+    """Raise a clear ValueError unless left/right are matching (B,3,H,W) float tensors, H, W % 32 == 0."""
+    if left.dim() != 4 or left.shape[1] != 3:
+        raise ValueError(f"expected left/right of shape (B, 3, H, W), got {tuple(left.shape)}")
+    if left.shape != right.shape:
+        raise ValueError(f"left {tuple(left.shape)} and right {tuple(right.shape)} must have the same shape")
+    if not left.is_floating_point() or not right.is_floating_point():
+        raise ValueError(f"expected float tensors in 0..255, got {left.dtype}/{right.dtype}")
+    h, w = left.shape[-2:]
+    if h % PAD_MULTIPLE or w % PAD_MULTIPLE or min(h, w) < MIN_SIDE:
+        raise ValueError(
+            f"H and W must be multiples of {PAD_MULTIPLE} and at least {MIN_SIDE}, got {h}x{w}; "
+            "pad the images (StereoMatcher does this for you)")
+
+
+class LiteMatch(nn.Module):
+    """The network. ``forward(left, right)`` takes float32 RGB (B,3,H,W) in 0..255.
+
+    In eval mode it returns the full-resolution disparity (B,1,H,W) in positive pixels. In
+    training mode, or with ``intermediates=True``, it returns a dict with the quantities the
+    losses of section 3.4 need: ``C0``, ``C2`` (1/4-resolution cost volumes, bin logits),
+    ``D0``, ``D2`` (soft-argmax, in 1/4 pixels), and, unless ``stage == 1``, ``D2_refined``
+    (D'2), ``D_base`` (full resolution) and for IR ``D_iters`` = [D_1..D_n] (full resolution).
+    """
+
+    def __init__(self, cfg: LiteMatchConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.e1 = CrossViewEncoder(cfg)
+        self.e2 = HighFrequencyEncoder(cfg)
+        self.fusions = nn.ModuleList(GatedFusion(cfg.feat_dim) for _ in range(cfg.e1_blocks))
+        self.cost_refine = CostVolumeRefinement(cfg)
+        self.refine = NonIterativeRefinement(cfg)
+        self.ir = IterativeRefinementHead(cfg) if cfg.variant == "ir" else None
+
+    # -- section 3.1 -------------------------------------------------------------------------
+    def features(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """f_L4, f_R4: dual encoder with gated fusion after each E1 block. Both views share weights."""
+        b = left.shape[0]
+        pair = (torch.cat([left, right], dim=0) - NORM_MEAN) / NORM_STD
+        x = self.e1.stem(pair)
+        h = self.e2.stem(highpass(pair))
+        for block, stage, fusion in zip(self.e1.blocks, self.e2.stages, self.fusions):
+            x_l, x_r = block(x[:b], x[b:])
+            h = stage(h)
+            x = fusion(torch.cat([x_l, x_r], dim=0), h)
+        return x[:b], x[b:]
+
+    # -- section 3.2 -------------------------------------------------------------------------
+    def cost_volumes(self, f_l: torch.Tensor, f_r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        c0 = correlation_volume(f_l, f_r, self.cfg.disp_bins)
+        c2 = self.cost_refine(c0, f_l)[-1]
+        return c0, c2
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor, *, iters: int | None = None,
+                intermediates: bool | None = None, stage: int = 2):
+        check_pair(left, right)
+        want_all = self.training if intermediates is None else intermediates
+        f_l, f_r = self.features(left, right)
+        c0, c2 = self.cost_volumes(f_l, f_r)
+        d2 = soft_argmax(c2)
+        out = {"C0": c0, "C2": c2, "D0": soft_argmax(c0), "D2": d2}
+        if stage == 1:
+            return out
+        # -- section 3.3 ---------------------------------------------------------------------
+        d2r, mask = self.refine(f_l, c2, d2)
+        factor = self.cfg.downsample
+        out["D2_refined"] = d2r
+        out["D_base"] = convex_upsample(d2r, mask, factor)
+        final = out["D_base"]
+        if self.ir is not None:
+            n = self.cfg.ir_iters if iters is None else iters
+            steps = self.ir(f_l, c2, d2r, n)
+            if want_all:
+                out["D_iters"] = [convex_upsample(d, m, factor) for d, m in steps]
+                final = out["D_iters"][-1]
+            else:
+                final = convex_upsample(*steps[-1], factor)
+        if want_all:
+            out["disparity"] = final
+            return out
+        return final
+
+    def infer(self, left: torch.Tensor, right: torch.Tensor, iters: int | None = None
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Deployment form: (disparity (B,1,H,W) in pixels, confidence (B,1,H,W) in [0,1]).
+
+        Confidence is the peak probability of Softmax_d(C2), the distribution the CVC loss
+        sharpens, upsampled bilinearly to full resolution.
+        """
+        out = self.forward(left, right, iters=iters, intermediates=True)
+        conf = F.interpolate(peak_probability(out["C2"]), size=left.shape[-2:], mode="bilinear",
+                             align_corners=False)
+        return out["disparity"], conf

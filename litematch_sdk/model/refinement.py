@@ -1,0 +1,143 @@
+"""Non-iterative disparity refinement module (section 3.3, eqs. 10-11): the base model's head."""
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from ..config import LiteMatchConfig
+from .layers import TransformerBlock, conv3x3, lrelu
+
+
+class PyramidEncoder(nn.Module):
+    """Transformer blocks at 1/4, 1/8 and 1/16 with stride-2 convolutions in between."""
+
+    def __init__(self, cin: int, cfg: LiteMatchConfig):
+        super().__init__()
+        dims = cfg.refine_dims
+        self.inp = conv3x3(cin, dims[0])
+        self.downs = nn.ModuleList(conv3x3(a, b, 2) for a, b in zip(dims[:-1], dims[1:]))
+        self.levels = nn.ModuleList(
+            nn.Sequential(*(TransformerBlock(d, h, cfg.ffn_expansion) for _ in range(n)))
+            for d, h, n in zip(dims, cfg.refine_heads, cfg.refine_blocks)
+        )
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        x = self.levels[0](lrelu(self.inp(x)))
+        feats = [x]
+        for down, level in zip(self.downs, self.levels[1:]):
+            x = level(lrelu(down(x)))
+            feats.append(x)
+        return feats
+
+
+class DisparityContextEncoder(PyramidEncoder):
+    """E_geo: left features f_L4 concatenated with the coarse disparity D2."""
+
+    def __init__(self, cfg: LiteMatchConfig):
+        super().__init__(cfg.feat_dim + 1, cfg)
+
+    def forward(self, f_l: torch.Tensor, disp_n: torch.Tensor) -> list[torch.Tensor]:
+        return super().forward(torch.cat([f_l, disp_n], dim=1))
+
+
+class MotionFeatures(nn.Module):
+    """RAFT's motion encoder front: costs (1x1, 3x3) and disparity (7x7, 3x3), concatenated."""
+
+    out_dim = 96
+
+    def __init__(self, cost_planes: int):
+        super().__init__()
+        self.cost1 = nn.Conv2d(cost_planes, 64, 1)
+        self.cost2 = conv3x3(64, 64)
+        self.disp1 = nn.Conv2d(1, 32, 7, 1, 3)
+        self.disp2 = conv3x3(32, 32)
+
+    def forward(self, cost: torch.Tensor, disp_n: torch.Tensor) -> torch.Tensor:
+        c = lrelu(self.cost2(lrelu(self.cost1(cost))))
+        d = lrelu(self.disp2(lrelu(self.disp1(disp_n))))
+        return torch.cat([c, d], dim=1)
+
+
+class CorrespondenceEncoder(PyramidEncoder):
+    """E_corr: RAFT motion-encoder-style fusion of C2, D2 and f_L4, then the pyramid."""
+
+    def __init__(self, cfg: LiteMatchConfig):
+        super().__init__(MotionFeatures.out_dim + cfg.feat_dim, cfg)
+        self.motion = MotionFeatures(cfg.disp_bins)
+
+    def forward(self, cost: torch.Tensor, disp_n: torch.Tensor, f_l: torch.Tensor) -> list[torch.Tensor]:
+        return super().forward(torch.cat([self.motion(cost, disp_n), f_l], dim=1))
+
+
+class DisparityHead(nn.Module):
+    """Two convolutions from features to a 1-channel disparity residual."""
+
+    def __init__(self, dim: int, hidden: int):
+        super().__init__()
+        self.conv1 = conv3x3(dim, hidden)
+        self.conv2 = conv3x3(hidden, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.conv2(lrelu(self.conv1(x)))
+
+
+class UpsampleMaskHead(nn.Module):
+    """Predicts the (9 * factor^2)-channel convex-upsampling mask M, scaled by 0.25 as in RAFT."""
+
+    def __init__(self, dim: int, hidden: int, factor: int):
+        super().__init__()
+        self.conv1 = conv3x3(dim, hidden)
+        self.conv2 = nn.Conv2d(hidden, 9 * factor * factor, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return 0.25 * self.conv2(lrelu(self.conv1(x)))
+
+
+class HierarchicalDecoder(nn.Module):
+    """T_de: from 1/16 up to 1/4; each step upsamples, fuses the skip (1x1, 2C -> C) and attends."""
+
+    def __init__(self, cfg: LiteMatchConfig):
+        super().__init__()
+        dims = cfg.refine_dims
+        self.top = nn.Sequential(*(TransformerBlock(dims[2], cfg.refine_heads[2], cfg.ffn_expansion)
+                                   for _ in range(cfg.decoder_blocks[0])))
+        self.reduce = nn.ModuleList(nn.Conv2d(dims[i + 1], dims[i], 1) for i in (1, 0))
+        self.skip_fuse = nn.ModuleList(nn.Conv2d(dims[i] * 2, dims[i], 1) for i in (1, 0))
+        self.levels = nn.ModuleList(
+            nn.Sequential(*(TransformerBlock(dims[i], cfg.refine_heads[i], cfg.ffn_expansion) for _ in range(n)))
+            for i, n in zip((1, 0), cfg.decoder_blocks[1:])
+        )
+
+    def forward(self, fused: list[torch.Tensor]) -> torch.Tensor:
+        x = self.top(fused[2])
+        for reduce, fuse, level, skip in zip(self.reduce, self.skip_fuse, self.levels, (fused[1], fused[0])):
+            x = F.interpolate(reduce(x), size=skip.shape[-2:], mode="bilinear", align_corners=False)
+            x = level(fuse(torch.cat([x, skip], dim=1)))
+        return x
+
+
+class NonIterativeRefinement(nn.Module):
+    """M, D'2 = T_de(Psi({[E_geo,i, E_corr,i]})), i in {4, 8, 16} (eq. 10).
+
+    D'2 = D2 + a predicted residual, in 1/4-resolution pixels; M feeds U of eq. 11.
+    """
+
+    def __init__(self, cfg: LiteMatchConfig):
+        super().__init__()
+        self.bins = cfg.disp_bins
+        self.geo = DisparityContextEncoder(cfg)
+        self.corr = CorrespondenceEncoder(cfg)
+        self.psi = nn.ModuleList(nn.Conv2d(2 * d, d, 1) for d in cfg.refine_dims)
+        self.decoder = HierarchicalDecoder(cfg)
+        d0 = cfg.refine_dims[0]
+        self.disp_head = DisparityHead(d0, d0)
+        self.mask_head = UpsampleMaskHead(d0, 2 * d0, cfg.downsample)
+
+    def forward(self, f_l: torch.Tensor, cost: torch.Tensor, disp: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        disp_n = disp / self.bins
+        geo = self.geo(f_l, disp_n)
+        corr = self.corr(cost, disp_n, f_l)
+        fused = [psi(torch.cat([g, c], dim=1)) for psi, g, c in zip(self.psi, geo, corr)]
+        x = self.decoder(fused)
+        return disp + self.disp_head(x), self.mask_head(x)
