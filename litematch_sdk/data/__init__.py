@@ -1,0 +1,1 @@
+"""Stereo data: the procedural generator, dataset readers and augmentation."""

@@ -1,0 +1,70 @@
+"""Training objectives of section 3.2 and 3.4: the CVC loss and the two stage losses."""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+#: Stabilisation of P~ = clamp(P, eps, 1 - eps) in the CVC loss (the paper leaves eps open).
+CVC_EPS = 1e-6
+#: Decay of the IR sequence loss, gamma in L_stage2.
+IR_GAMMA = 0.9
+
+
+def cvc_loss(cost: torch.Tensor, disp_gt: torch.Tensor, valid: torch.Tensor, eps: float = CVC_EPS) -> torch.Tensor:
+    """Cost Volume Consistency loss (section 3.2): voxel-wise BCE on Softmax_d(cost).
+
+    cost: (B, D, H, W) logits; disp_gt: (B, H, W) ground truth in bin units at the cost-volume
+    resolution; valid: (B, H, W) bool. Y is the one-hot of round(disp_gt); the sum over valid
+    pixels and all D bins is divided by (number of valid pixels x D). Pixels whose rounded GT is
+    outside [0, D) are treated as invalid.
+    """
+    d = cost.shape[1]
+    target = torch.round(disp_gt).long()
+    mask = valid & (target >= 0) & (target < d)
+    p = cost.softmax(dim=1).clamp(eps, 1 - eps)
+    y = F.one_hot(target.clamp(0, d - 1), d).permute(0, 3, 1, 2).to(p.dtype)
+    bce = -(y * torch.log(p) + (1 - y) * torch.log1p(-p))          # (B, D, H, W)
+    m = mask.unsqueeze(1).to(p.dtype)
+    return (bce * m).sum() / (m.sum() * d).clamp_min(1.0)
+
+
+def masked_smooth_l1(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Mean Smooth-L1 over valid pixels; pred (B,1,H,W) or (B,H,W), gt/valid (B,H,W)."""
+    pred = pred.reshape(gt.shape)
+    if not valid.any():
+        return pred.sum() * 0
+    return F.smooth_l1_loss(pred[valid], gt[valid])
+
+
+def masked_l1(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    pred = pred.reshape(gt.shape)
+    if not valid.any():
+        return pred.sum() * 0
+    return (pred[valid] - gt[valid]).abs().mean()
+
+
+def downsample_gt(disp: torch.Tensor, valid: torch.Tensor, factor: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """GT at 1/factor resolution in 1/factor-pixel units: nearest sampling at block centres."""
+    off = factor // 2
+    return disp[:, off::factor, off::factor] / factor, valid[:, off::factor, off::factor]
+
+
+def stage1_loss(out: dict, disp_gt: torch.Tensor, valid: torch.Tensor, factor: int) -> tuple[torch.Tensor, dict]:
+    """L_stage1 = sum_{i=0,2} SmoothL1(D_i - D_gt4) + L_CVC(C_i, D_gt4) (section 3.4)."""
+    gt4, valid4 = downsample_gt(disp_gt, valid, factor)
+    terms = {}
+    for i in (0, 2):
+        terms[f"l1_D{i}"] = masked_smooth_l1(out[f"D{i}"], gt4, valid4)
+        terms[f"cvc_C{i}"] = cvc_loss(out[f"C{i}"], gt4, valid4)
+    return sum(terms.values()), terms
+
+
+def stage2_loss(out: dict, disp_gt: torch.Tensor, valid: torch.Tensor, gamma: float = IR_GAMMA
+                ) -> tuple[torch.Tensor, dict]:
+    """L_stage2 = SmoothL1(D_base - D_gt) + sum_j gamma^(n-j) |D_j - D_gt| (section 3.4)."""
+    terms = {"l1_D_base": masked_smooth_l1(out["D_base"], disp_gt, valid)}
+    seq = out.get("D_iters", [])
+    n = len(seq)
+    for j, d in enumerate(seq, start=1):
+        terms[f"l1_D_{j}"] = gamma ** (n - j) * masked_l1(d, disp_gt, valid)
+    return sum(terms.values()), terms

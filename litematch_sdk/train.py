@@ -1,0 +1,189 @@
+"""The two-stage trainer of section 3.4 and supplement S3.
+
+Stage 1 trains the dual encoder and the cost-volume refinement with L_stage1 (CVC + Smooth-L1 on
+D0, D2). Stage 2 freezes every stage-1 parameter and trains the refinement module (and the IR
+head for ``ir``) with L_stage2. AdamW with a OneCycle schedule, as in the paper.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+import torch
+
+from .config import variant_config
+from .data.sample import StereoSample
+from .data.synthetic import heldout_set, render_pair
+from .losses import stage1_loss, stage2_loss
+from .model import STAGE1_MODULES, LiteMatch, build_model
+
+
+@dataclass
+class TrainConfig:
+    stage: int = 1
+    variant: str = "base"
+    data: str = "synthetic"
+    steps: int = 1000
+    batch: int = 2
+    crop: tuple[int, int] = (128, 256)
+    lr: float = 2e-4
+    out: str = "runs/train"
+    init: str | None = None          # checkpoint to start from (stage 2 needs the stage-1 weights)
+    resume: str | None = None        # a trainer_state.pt to continue from
+    device: str = "cpu"
+    seed: int = 0
+    iters: int | None = None         # IR iterations during training
+    val_every: int = 250
+    ckpt_every: int = 250
+    val_pairs: int = 8
+    threads: int | None = None
+
+
+def is_stage1_param(name: str) -> bool:
+    return name.split(".", 1)[0] in STAGE1_MODULES
+
+
+def trainable_parameters(model: LiteMatch, stage: int) -> list[torch.nn.Parameter]:
+    """Stage 1: encoders + cost refinement. Stage 2: everything else; stage-1 params frozen."""
+    params = []
+    for name, p in model.named_parameters():
+        train = is_stage1_param(name) if stage == 1 else not is_stage1_param(name)
+        p.requires_grad_(train)
+        if train:
+            params.append(p)
+    return params
+
+
+def synthetic_batches(batch: int, crop: tuple[int, int], seed: int, start: int) -> Iterator[list[StereoSample]]:
+    """Endless batches of procedural pairs; pair k of the run uses seed `seed * 1_000_003 + k`."""
+    k = start * batch
+    while True:
+        yield [render_pair(seed * 1_000_003 + k + i, crop[0], crop[1]) for i in range(batch)]
+        k += batch
+
+
+def to_tensors(samples: list[StereoSample], device: str) -> tuple[torch.Tensor, ...]:
+    """Batch tensors; images channels-last (NHWC memory), which makes depth-wise convs ~10x faster on CPU."""
+    def stack(key: str) -> np.ndarray:
+        return np.stack([getattr(s, key) for s in samples])
+
+    left = torch.from_numpy(stack("left")).permute(0, 3, 1, 2).float().contiguous(memory_format=torch.channels_last)
+    right = torch.from_numpy(stack("right")).permute(0, 3, 1, 2).float().contiguous(memory_format=torch.channels_last)
+    disp = torch.from_numpy(stack("disp"))
+    valid = torch.from_numpy(stack("valid"))
+    return tuple(t.to(device) for t in (left, right, disp, valid))
+
+
+def dataset_batches(cfg: TrainConfig, start: int) -> Iterator[list[StereoSample]]:
+    if cfg.data == "synthetic":
+        return synthetic_batches(cfg.batch, cfg.crop, cfg.seed, start)
+    from .data.augment import Augmenter
+    from .data.datasets import open_dataset
+
+    name, _, root = cfg.data.partition(":")
+    ds = open_dataset(name, root)
+    aug = Augmenter(crop=cfg.crop, seed=cfg.seed + start)
+    rng = np.random.default_rng(cfg.seed + start)
+
+    def gen() -> Iterator[list[StereoSample]]:
+        while True:
+            yield [aug(ds[int(i)]) for i in rng.integers(0, len(ds), cfg.batch)]
+    return gen()
+
+
+@torch.no_grad()
+def validate(model: LiteMatch, pairs: list[StereoSample], stage: int, device: str) -> dict[str, float]:
+    """EPE and D1 (>3 px and >5 %) on the held-out pairs, full resolution."""
+    model.eval()
+    errs, d1s = [], []
+    for s in pairs:
+        left, right, disp, valid = to_tensors([s], device)
+        out = model(left, right, intermediates=True, stage=stage)
+        pred = out["D2"] * model.cfg.downsample if stage == 1 else out["disparity"]
+        if stage == 1:
+            pred = torch.nn.functional.interpolate(pred, size=disp.shape[-2:], mode="bilinear", align_corners=False)
+        e = (pred[:, 0] - disp).abs()[valid]
+        errs.append(e.mean().item())
+        d1s.append(((e > 3) & (e > 0.05 * disp[valid])).float().mean().item())
+    model.train()
+    return {"epe": float(np.mean(errs)), "d1": float(np.mean(d1s))}
+
+
+def save_trainer_state(path: Path, model, opt, sched, step: int, cfg: TrainConfig) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
+                "step": step, "train_config": json.dumps(asdict(cfg))}, tmp)
+    tmp.replace(path)
+
+
+def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
+    """Run one stage; writes `<out>/last.pt` (a LiteMatch checkpoint) and `<out>/trainer_state.pt`."""
+    from .weights import load_model, save_checkpoint
+
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if cfg.init:
+        model, _ = load_model(cfg.init)
+        if model.cfg.variant != cfg.variant:                      # base -> ir: keep what exists
+            new = build_model(cfg.variant)
+            missing = new.load_state_dict(model.state_dict(), strict=False).missing_keys
+            if any(not k.startswith("ir.") for k in missing):
+                raise ValueError(f"cannot initialise {cfg.variant} from this checkpoint: missing {missing[:5]}")
+            model = new
+    elif cfg.stage == 2:
+        raise ValueError("stage 2 needs the stage-1 weights: pass --init CKPT")
+    else:
+        model = build_model(cfg.variant)
+    model.to(cfg.device, memory_format=torch.channels_last).train()
+    params = trainable_parameters(model, cfg.stage)
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=1e-5)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=cfg.steps + 1, pct_start=0.05,
+                                                anneal_strategy="linear", cycle_momentum=False)
+    step = 0
+    if cfg.resume:
+        state = torch.load(cfg.resume, map_location=cfg.device, weights_only=True)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["opt"])
+        sched.load_state_dict(state["sched"])
+        step = int(state["step"])
+    frozen = {k: v.detach().clone() for k, v in model.state_dict().items() if is_stage1_param(k)} \
+        if cfg.stage == 2 else {}
+    val = heldout_set(cfg.val_pairs, *cfg.crop)
+    batches = dataset_batches(cfg, step)
+    t0, ema = time.time(), None
+    while step < cfg.steps:
+        left, right, disp, valid = to_tensors(next(batches), cfg.device)
+        outputs = model(left, right, iters=cfg.iters, intermediates=True, stage=cfg.stage)
+        if cfg.stage == 1:
+            loss, _ = stage1_loss(outputs, disp, valid, model.cfg.downsample)
+        else:
+            loss, _ = stage2_loss(outputs, disp, valid)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        sched.step()
+        step += 1
+        ema = loss.item() if ema is None else 0.95 * ema + 0.05 * loss.item()
+        if step % 20 == 0:
+            rate = step / max(time.time() - t0, 1e-6)
+            log(f"step {step}/{cfg.steps} loss {ema:.4f} lr {sched.get_last_lr()[0]:.2e} {rate:.2f} it/s")
+        if step % cfg.ckpt_every == 0 or step == cfg.steps:
+            meta = {"stage": cfg.stage, "steps": step, "train_config": asdict(cfg)}
+            if step % cfg.val_every == 0 or step == cfg.steps:
+                meta["val"] = validate(model, val, cfg.stage, cfg.device)
+                log(f"val step {step}: EPE {meta['val']['epe']:.3f} px, D1 {100 * meta['val']['d1']:.2f}%")
+            save_checkpoint(out / "last.pt", model, meta=meta)
+            save_trainer_state(out / "trainer_state.pt", model, opt, sched, step, cfg)
+    for k, v in frozen.items():
+        if not torch.equal(v, model.state_dict()[k]):
+            raise RuntimeError(f"stage-1 parameter {k} changed during stage 2")
+    return out / "last.pt"
