@@ -1,0 +1,120 @@
+"""`litematch weights`: list, verify, fetch and register checkpoints of the weights manifest."""
+from __future__ import annotations
+
+import contextlib
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import click
+import torch
+
+from ..config import VARIANTS, LiteMatchConfig
+from ..model import build_model
+from ..weights import WeightsError, add_entry, find_entry, list_entries, local_path, resolve, verify_file
+
+
+@contextlib.contextmanager
+def _user_errors() -> Iterator[None]:
+    try:
+        yield
+    except WeightsError as e:
+        raise click.ClickException(str(e)) from None
+
+
+def _params(config: dict[str, Any]) -> int:
+    """Parameter count of the model a config describes (built on the meta device, no memory)."""
+    with torch.device("meta"):
+        model = build_model(config["variant"], config=LiteMatchConfig.from_dict(config))
+    return sum(p.numel() for p in model.parameters())
+
+
+def _metrics_text(metrics: dict[str, dict[str, Any]]) -> str:
+    return "; ".join(f"{name}: " + " ".join(f"{k}={v:g}" for k, v in m.items() if k != "command")
+                     for name, m in metrics.items()) or "-"
+
+
+def _row(entry: dict[str, Any]) -> dict[str, Any]:
+    local = local_path(entry)
+    return {**entry, "params": _params(entry["config"]), "present": local is not None,
+            "local_path": None if local is None else str(local)}
+
+
+@click.group("weights")
+def command() -> None:
+    """List, verify, fetch and register LiteMatch checkpoints."""
+
+
+@command.command("list")
+@click.option("--json", "as_json", is_flag=True, help="Print the entries as JSON.")
+def list_cmd(as_json: bool) -> None:
+    """Show every checkpoint of the shipped and the user manifest."""
+    with _user_errors():
+        rows = [_row(e) for e in list_entries()]
+    if as_json:
+        click.echo(json.dumps(rows, indent=2))
+        return
+    if not rows:
+        click.echo("no checkpoints registered; add one with `litematch weights add FILE --name N --variant V`")
+        return
+    header = ("NAME", "ALIASES", "VARIANT", "PARAMS", "SIZE", "SHA256", "PRESENT", "METRICS")
+    table = [header] + [(r["name"], ",".join(r["aliases"]) or "-", r["variant"], f"{r['params'] / 1e6:.2f}M",
+                         f"{r['size_bytes'] / 1e6:.1f} MB", r["sha256"][:12], "yes" if r["present"] else "no",
+                         _metrics_text(r["metrics"])) for r in rows]
+    widths = [max(len(row[i]) for row in table) for i in range(len(header))]
+    for row in table:
+        click.echo("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip())
+
+
+@command.command("verify")
+@click.argument("name", required=False)
+def verify_cmd(name: str | None) -> None:
+    """Check size and sha256 of local checkpoint files (all, or NAME); exit 1 on any mismatch.
+
+    Checkpoints not on this machine are reported and skipped, unless NAME asks for one.
+    """
+    with _user_errors():
+        entries = [find_entry(name)] if name else list_entries()
+    bad = 0
+    for entry in entries:
+        local = local_path(entry)
+        if local is None:
+            bad += bool(name)
+            click.echo(f"{entry['name']}: not present (get it with `litematch weights fetch {entry['name']}`)")
+            continue
+        try:
+            verify_file(local, entry)
+            click.echo(f"{entry['name']}: ok ({local})")
+        except WeightsError as e:
+            bad += 1
+            click.echo(f"{entry['name']}: FAILED: {e}")
+    if bad:
+        raise click.ClickException(f"{bad} of {len(entries)} checkpoint(s) failed verification")
+
+
+@command.command("fetch")
+@click.argument("name")
+def fetch_cmd(name: str) -> None:
+    """Download NAME into the cache (if not already here) and print its verified path."""
+    with _user_errors():
+        click.echo(resolve(name))
+
+
+@command.command("add")
+@click.argument("file", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--name", required=True, help="Name of the new entry.")
+@click.option("--variant", required=True, type=click.Choice(VARIANTS), help="Variant the checkpoint must be.")
+@click.option("--alias", "aliases", multiple=True, help="Another name for it (repeatable).")
+@click.option("--url", "urls", multiple=True, help="Download URL (repeatable).")
+@click.option("--license", "license_", default="unspecified", show_default=True, help="License of the weights.")
+@click.option("--manifest-dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Write the entry here instead of the user manifest (e.g. weights_manifest/ for a release).")
+@click.option("--force", is_flag=True, help="Overwrite an existing entry of the same name.")
+def add_cmd(file: Path, name: str, variant: str, aliases: tuple[str, ...], urls: tuple[str, ...],
+            license_: str, manifest_dir: Path | None, force: bool) -> None:
+    """Register checkpoint FILE under --name, checking it is a --variant checkpoint."""
+    with _user_errors():
+        dest = add_entry(file, name=name, variant=variant, aliases=aliases, urls=urls, license=license_,
+                         manifest_dir=manifest_dir, replace=force)
+    click.echo(f"registered {name!r}: {dest}")

@@ -1,0 +1,176 @@
+"""The LiteMatch checkpoint file: atomic save, safe read, key remapping and hashing.
+
+A checkpoint is a ``torch.save`` of a plain dict that ``torch.load(..., weights_only=True)``
+reads without executing code::
+
+    {"format": "litematch-checkpoint/1",
+     "config": LiteMatchConfig.to_dict(),
+     "state_dict": {name: tensor},          # float tensors in fp16 when saved with half=True
+     "meta": {"sdk_version": ..., "created": ..., "stage": ..., "steps": ..., ...}}
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn as nn
+
+from .. import __version__
+from ..config import LiteMatchConfig
+from ..io import atomic_write
+from ..model import LiteMatch
+
+PathLike = str | os.PathLike
+
+FORMAT = "litematch-checkpoint/1"
+
+#: Foreign parameter-name prefix -> this SDK's prefix, applied by `remap_state_dict` after the
+#: ``module.`` / ``model.`` wrapper prefixes are stripped; the longest matching prefix wins.
+#: Empty for now: the authors' official checkpoint (https://mdraqibkhan.github.io/Litematch) is not
+#: released. When it is, its name table goes here, with a test that loads it strictly.
+FOREIGN_KEY_MAPS: dict[str, str] = {}
+
+_WRAPPER_PREFIXES = ("module.", "model.")
+_HASH_CHUNK = 1 << 20
+
+
+class WeightsError(ValueError):
+    """A checkpoint, manifest entry or download that cannot be used; the message says how to fix it."""
+
+
+class ChecksumError(WeightsError):
+    """A file whose size or sha256 differs from its manifest entry."""
+
+
+class UnsafeCheckpointError(WeightsError):
+    """A file that holds pickled code or objects beyond tensors and plain containers."""
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A checkpoint as read from disk; `state_dict` holds float32 tensors."""
+
+    config: LiteMatchConfig
+    state_dict: dict[str, torch.Tensor]
+    meta: dict[str, Any]
+    path: Path
+
+
+def sha256_file(path: PathLike) -> str:
+    """Hex sha256 of a file, read in 1 MiB chunks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(_HASH_CHUNK):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _unwrap(model: nn.Module) -> LiteMatch:
+    """The LiteMatch inside DataParallel/DistributedDataParallel (.module) or torch.compile (._orig_mod)."""
+    while not isinstance(model, LiteMatch):
+        inner = getattr(model, "module", None) or getattr(model, "_orig_mod", None)
+        if inner is None:
+            raise TypeError(f"save_checkpoint needs a LiteMatch model, got {type(model).__name__}")
+        model = inner
+    return model
+
+
+def _json_like(meta: dict[str, Any]) -> dict[str, Any]:
+    try:
+        return json.loads(json.dumps(meta))
+    except (TypeError, ValueError) as e:
+        raise WeightsError(f"checkpoint meta must be JSON-like (dicts, lists, strings, numbers, booleans, "
+                           f"None): {e}") from e
+
+
+def save_checkpoint(path: PathLike, model: nn.Module, *, meta: dict[str, Any] | None = None,
+                    half: bool = True) -> Path:
+    """Atomically write `model` (its config and weights) as a LiteMatch checkpoint.
+
+    Float tensors are stored in fp16 when `half` (about half the size; `read_checkpoint`
+    casts them back to float32). `meta` is merged over ``sdk_version`` and ``created``.
+    """
+    net = _unwrap(model)
+    state = {k: (v.detach().cpu().half() if half and v.is_floating_point() else v.detach().cpu())
+             for k, v in net.state_dict().items()}
+    info = {"sdk_version": __version__, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            **_json_like(meta or {})}
+    payload = {"format": FORMAT, "config": net.cfg.to_dict(), "state_dict": state, "meta": info}
+    return atomic_write(path, lambda tmp: torch.save(payload, tmp))
+
+
+def _torch_load(path: Path) -> Any:
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:                  # torch raises many types for a damaged file
+        found = re.search(r"GLOBAL (\S+)", str(e))     # the weights-only unpickler met a callable or class
+        if found:
+            raise UnsafeCheckpointError(
+                f"refusing to load {path}: it contains pickled Python objects or code (it references "
+                f"{found[1]}), but a LiteMatch checkpoint holds only tensors and plain containers; do not "
+                "load it unless you trust its source, and re-save the weights with save_checkpoint") from None
+        raise WeightsError(f"cannot read {path}: the file is truncated or corrupt, or not a LiteMatch "
+                           f"checkpoint ({type(e).__name__}: {str(e)[:200]}); delete it and fetch or "
+                           "save it again") from None
+
+
+def _parse(obj: Any, path: Path) -> Checkpoint:
+    if not isinstance(obj, dict) or "format" not in obj:
+        keys = f" with keys {sorted(map(str, obj))[:8]}" if isinstance(obj, dict) else ""
+        bare = isinstance(obj, dict) and obj and all(isinstance(v, torch.Tensor) for v in obj.values())
+        hint = ("it looks like a bare state_dict without a config: load it into a model built with "
+                "build_model(...) and re-save with save_checkpoint(path, model)" if bare else
+                "write checkpoints with litematch_sdk.weights.save_checkpoint")
+        raise WeightsError(f"{path} is not a LiteMatch checkpoint: no 'format' key in a "
+                           f"{type(obj).__name__}{keys}; {hint}")
+    if obj["format"] != FORMAT:
+        raise WeightsError(f"{path} has checkpoint format {obj['format']!r}; this SDK ({__version__}) reads "
+                           f"{FORMAT!r}: upgrade litematch-sdk or re-save the checkpoint with this version")
+    state, meta = obj.get("state_dict"), obj.get("meta", {})
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise WeightsError(f"{path}: 'state_dict' must be a dict of tensors; re-save with save_checkpoint")
+    if not isinstance(meta, dict):
+        raise WeightsError(f"{path}: 'meta' must be a dict, got {type(meta).__name__}; re-save with save_checkpoint")
+    if not isinstance(obj.get("config"), dict):
+        raise WeightsError(f"{path} has no model config dict; re-save it with save_checkpoint")
+    try:
+        config = LiteMatchConfig.from_dict(obj["config"])
+    except (TypeError, ValueError) as e:
+        raise WeightsError(f"{path}: invalid model config ({e}); re-save with save_checkpoint") from None
+    state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
+    return Checkpoint(config=config, state_dict=state, meta=meta, path=path)
+
+
+def read_checkpoint(path: PathLike) -> Checkpoint:
+    """Read a checkpoint with ``weights_only=True``; float tensors come back as float32.
+
+    Raises `UnsafeCheckpointError` for a file with pickled code and `WeightsError` for a
+    missing, truncated or foreign file.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise WeightsError(f"checkpoint file not found: {p}; check the path")
+    return _parse(_torch_load(p), p)
+
+
+def _strip_wrappers(sd: dict[str, Any]) -> dict[str, Any]:
+    while sd and (prefix := next((p for p in _WRAPPER_PREFIXES if all(k.startswith(p) for k in sd)), None)):
+        sd = {k[len(prefix):]: v for k, v in sd.items()}
+    return sd
+
+
+def _foreign_key(key: str) -> str:
+    match = max((p for p in FOREIGN_KEY_MAPS if key.startswith(p)), key=len, default=None)
+    return key if match is None else FOREIGN_KEY_MAPS[match] + key[len(match):]
+
+
+def remap_state_dict(sd: dict[str, Any]) -> dict[str, Any]:
+    """Strip ``module.`` / ``model.`` prefixes shared by every key, then apply `FOREIGN_KEY_MAPS`."""
+    return {_foreign_key(k): v for k, v in _strip_wrappers(dict(sd)).items()}

@@ -1,0 +1,490 @@
+"""litematch_sdk.weights: checkpoint format, manifest, cache, downloads and safe loading."""
+from __future__ import annotations
+
+import http.server
+import json
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+import torch
+import torch.nn as nn
+
+from litematch_sdk.config import LiteMatchConfig
+from litematch_sdk.model import build_model
+from litematch_sdk.weights import (
+    FOREIGN_KEY_MAPS, FORMAT, ChecksumError, UnsafeCheckpointError, WeightsError, add_entry, cache_path,
+    entry_errors, find_entry, list_entries, load_model, read_checkpoint, remap_state_dict, resolve,
+    save_checkpoint, schema_errors, sha256_file, shipped_dir,
+)
+from litematch_sdk.weights import fetch
+from litematch_sdk.weights.manifest import load_schema
+
+REPO = Path(__file__).resolve().parents[1]
+
+#: A ~0.16M-parameter LiteMatch (16 disparity bins) so every test builds and runs it in milliseconds.
+TINY = dict(max_disp=64, stem_dims=(8, 16), feat_dim=16, e1_blocks=1, e1_heads=2, e2_stem_dims=(8, 16),
+            cost_refine_steps=1, cost_refine_layers=2, cost_refine_hidden=16, cost_guide_dim=8,
+            refine_dims=(16, 16, 16), refine_blocks=(1, 1, 1), refine_heads=(1, 1, 1),
+            ir_hidden_dims=(16, 16, 16), ir_context_dims=(16, 16, 16), ir_context_blocks=1,
+            ir_motion_dim=16, ir_iters=2)
+
+
+def tiny_model(variant: str = "base", seed: int = 0) -> nn.Module:
+    torch.manual_seed(seed)
+    return build_model(variant, config=LiteMatchConfig(variant=variant, **TINY)).eval()
+
+
+def tiny_pair() -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(1)
+    return torch.rand(1, 3, 32, 64, generator=g) * 255, torch.rand(1, 3, 32, 64, generator=g) * 255
+
+
+def outputs(model: nn.Module) -> torch.Tensor:
+    with torch.no_grad():
+        return model(*tiny_pair())
+
+
+@pytest.fixture(autouse=True)
+def env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> SimpleNamespace:
+    """Point the shipped manifest and the home (cache + user manifest) at empty tmp dirs."""
+    torch.set_num_threads(1)
+    ns = SimpleNamespace(shipped=tmp_path / "shipped", home=tmp_path / "home", tmp=tmp_path)
+    ns.shipped.mkdir()
+    monkeypatch.setenv("LITEMATCH_MANIFEST_DIR", str(ns.shipped))
+    monkeypatch.setenv("LITEMATCH_HOME", str(ns.home))
+    monkeypatch.delenv("LITEMATCH_OFFLINE", raising=False)
+    return ns
+
+
+@pytest.fixture
+def base_ckpt(env: SimpleNamespace) -> Path:
+    return save_checkpoint(env.tmp / "tiny-base.pt", tiny_model("base"), meta={"stage": 2, "steps": 10})
+
+
+def released(src: Path, name: str, urls: tuple[str, ...] = (), aliases: tuple[str, ...] = ()) -> dict:
+    """Register `src` in the shipped manifest as a release that is not downloaded yet."""
+    add_entry(src, name=name, variant="base", urls=urls, aliases=aliases, manifest_dir=shipped_dir())
+    entry = find_entry(name)
+    cache_path(entry).unlink()
+    return entry
+
+
+# --------------------------------------------------------------------------- checkpoint format
+
+def test_round_trip_full_precision_gives_identical_outputs(env: SimpleNamespace) -> None:
+    model = tiny_model("base")
+    path = save_checkpoint(env.tmp / "full.pt", model, half=False)
+    loaded, info = load_model(path)
+    assert torch.equal(outputs(loaded), outputs(model))
+    assert not loaded.training
+    assert (info.name, info.variant, info.iters, info.path, info.random_init, info.entry) == \
+        (str(path), "base", None, path, False, None)
+    assert info.sha256 == sha256_file(path)
+    assert json.loads(json.dumps(info.to_dict()))["path"] == str(path)
+
+
+def test_fp16_storage_is_cast_back_to_float32(env: SimpleNamespace) -> None:
+    model = tiny_model("base")
+    half = save_checkpoint(env.tmp / "half.pt", model)
+    full = save_checkpoint(env.tmp / "full.pt", model, half=False)
+    raw = torch.load(half, map_location="cpu", weights_only=True)
+    assert {v.dtype for v in raw["state_dict"].values()} == {torch.float16}
+    assert half.stat().st_size < 0.6 * full.stat().st_size
+    ckpt = read_checkpoint(half)
+    for k, v in model.state_dict().items():
+        assert ckpt.state_dict[k].dtype == torch.float32
+        assert torch.equal(ckpt.state_dict[k], v.half().float()), k
+
+
+def test_checkpoint_layout_is_plain_data(env: SimpleNamespace) -> None:
+    model = tiny_model("ir")
+    path = save_checkpoint(env.tmp / "sub" / "ir.pt", model, meta={"stage": 2, "notes": ("a", 1)})
+    raw = torch.load(path, map_location="cpu", weights_only=True)
+    assert sorted(raw) == ["config", "format", "meta", "state_dict"] and raw["format"] == FORMAT
+    assert LiteMatchConfig.from_dict(raw["config"]) == model.cfg
+    assert raw["meta"]["stage"] == 2 and raw["meta"]["notes"] == ["a", 1]
+    assert {"sdk_version", "created"} <= set(raw["meta"])
+    assert sorted(p.name for p in path.parent.iterdir()) == ["ir.pt"]          # no temp file left
+
+
+def test_save_unwraps_dataparallel_and_refuses_other_modules(env: SimpleNamespace) -> None:
+    model = tiny_model("base")
+    path = save_checkpoint(env.tmp / "dp.pt", nn.DataParallel(model), half=False)
+    assert read_checkpoint(path).state_dict.keys() == model.state_dict().keys()
+    with pytest.raises(TypeError, match="needs a LiteMatch model, got Linear"):
+        save_checkpoint(env.tmp / "lin.pt", nn.Linear(2, 2))
+    with pytest.raises(WeightsError, match="meta must be JSON-like"):
+        save_checkpoint(env.tmp / "bad.pt", model, meta={"when": object()})
+    assert not (env.tmp / "bad.pt").exists() and not (env.tmp / "lin.pt").exists()
+
+
+@pytest.mark.parametrize("damage", ["truncate", "junk", "empty"])
+def test_damaged_file_names_the_file(base_ckpt: Path, damage: str) -> None:
+    data = base_ckpt.read_bytes()
+    base_ckpt.write_bytes({"truncate": data[: len(data) // 2], "junk": b"not a checkpoint", "empty": b""}[damage])
+    with pytest.raises(WeightsError, match="truncated or corrupt, or not a LiteMatch checkpoint") as e:
+        read_checkpoint(base_ckpt)
+    assert str(base_ckpt) in str(e.value)
+
+
+def test_missing_or_wrong_format_is_explained(env: SimpleNamespace) -> None:
+    sd = tiny_model("base").state_dict()
+    cases = {"bare": (sd, "bare state_dict without a config"),
+             "nokey": ({"state_dict": sd}, "no 'format' key in a dict with keys \\['state_dict'\\]"),
+             "future": ({"format": "litematch-checkpoint/9", "state_dict": sd}, "upgrade litematch-sdk"),
+             "noconfig": ({"format": FORMAT, "state_dict": sd}, "has no model config dict")}
+    for name, (obj, message) in cases.items():
+        torch.save(obj, env.tmp / f"{name}.pt")
+        with pytest.raises(WeightsError, match=message):
+            read_checkpoint(env.tmp / f"{name}.pt")
+    with pytest.raises(WeightsError, match="checkpoint file not found"):
+        read_checkpoint(env.tmp / "absent.pt")
+
+
+class _Payload:
+    """Pickles as a call to Path.touch(marker): runs on any unpickler that executes code."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return Path.touch, (self.marker,)
+
+
+def test_malicious_pickle_is_refused_without_running(base_ckpt: Path, env: SimpleNamespace) -> None:
+    marker = env.tmp / "pwned"
+    raw = torch.load(base_ckpt, weights_only=True)
+    raw["meta"]["x"] = _Payload(marker)
+    evil = env.tmp / "evil.pt"
+    torch.save(raw, evil)
+    for load in (read_checkpoint, load_model):
+        with pytest.raises(UnsafeCheckpointError, match="refusing to load .*evil.pt.*pickled Python objects"):
+            load(evil)
+    assert not marker.exists()
+    torch.load(evil, weights_only=False)                     # the payload is real: unsafe loading runs it
+    assert marker.exists()
+
+
+# --------------------------------------------------------------------------- loading
+
+def _resave(src: Path, dest: Path, edit) -> Path:
+    raw = torch.load(src, weights_only=True)
+    edit(raw["state_dict"])
+    torch.save(raw, dest)
+    return dest
+
+
+def test_strict_key_check_lists_missing_unexpected_and_misshaped(base_ckpt: Path, env: SimpleNamespace) -> None:
+    def edit(sd: dict) -> None:
+        del sd["e1.stem.down1.weight"]
+        sd["extra.weight"] = torch.zeros(1)
+        sd["e1.stem.out.bias"] = torch.zeros(3)
+
+    bad = _resave(base_ckpt, env.tmp / "bad.pt", edit)
+    with pytest.raises(WeightsError) as e:
+        load_model(bad)
+    msg = str(e.value)
+    assert "1 missing keys: e1.stem.down1.weight" in msg and "1 unexpected keys: extra.weight" in msg
+    assert "e1.stem.out.bias (3,) vs (16,)" in msg and str(bad) in msg
+
+
+def test_module_prefix_is_stripped_before_loading(base_ckpt: Path, env: SimpleNamespace) -> None:
+    def edit(sd: dict) -> None:
+        for k in list(sd):
+            sd[f"module.model.{k}"] = sd.pop(k)
+
+    wrapped = _resave(base_ckpt, env.tmp / "wrapped.pt", edit)
+    model, _ = load_model(wrapped)
+    reference, _ = load_model(base_ckpt)
+    assert torch.equal(outputs(model), outputs(reference))
+    assert remap_state_dict({"module.a": 1, "b": 2}) == {"module.a": 1, "b": 2}    # not shared: kept
+
+
+def test_foreign_key_maps_rename_longest_prefix(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(FOREIGN_KEY_MAPS, "backbone.", "e1.")
+    monkeypatch.setitem(FOREIGN_KEY_MAPS, "backbone.hf.", "e2.")
+    assert remap_state_dict({"module.backbone.stem.w": 1, "module.backbone.hf.x": 2, "module.ir.y": 3}) == \
+        {"e1.stem.w": 1, "e2.x": 2, "ir.y": 3}
+
+
+def test_variant_and_iters_checks(base_ckpt: Path, env: SimpleNamespace) -> None:
+    with pytest.raises(WeightsError, match="is a 'base' model but variant='ir' was requested"):
+        load_model(base_ckpt, variant="ir")
+    with pytest.raises(WeightsError, match="applies only to the 'ir' variant"):
+        load_model(base_ckpt, iters=3)
+    ir = save_checkpoint(env.tmp / "ir.pt", tiny_model("ir"))
+    model, info = load_model(ir, variant="ir", iters=5)
+    assert model.cfg.ir_iters == 5 and info.iters == 5
+    with pytest.raises(WeightsError, match="iters must be >= 1"):
+        load_model(ir, iters=0)
+
+
+def test_random_init_is_explicit_and_recorded(base_ckpt: Path) -> None:
+    model, info = load_model("base", random_init=True)
+    assert model.cfg == LiteMatchConfig(variant="base")
+    assert (info.random_init, info.path, info.sha256, info.variant) == (True, None, None, "base")
+    entry = released(base_ckpt, "tiny")                   # its file is not on this machine
+    model, info = load_model("tiny", random_init=True)
+    assert model.cfg == LiteMatchConfig(variant="base", **TINY) and info.entry == entry and info.random_init
+    with pytest.raises(WeightsError, match="not on this machine"):
+        load_model("tiny")                                # never random weights silently
+
+
+def test_missing_checkpoint_and_unknown_name_are_errors(base_ckpt: Path) -> None:
+    with pytest.raises(WeightsError, match="unknown checkpoint 'tiny': no checkpoints are registered"):
+        load_model("tiny")
+    with pytest.raises(WeightsError, match="checkpoint file not found: .*nope.pt"):
+        load_model("nope.pt")
+    released(base_ckpt, "tiny-a", aliases=("base", "small"))
+    add_entry(base_ckpt, name="tiny-b", variant="base")
+    with pytest.raises(WeightsError, match=r"unknown checkpoint 'tiny'; valid names: "
+                                           r"tiny-a \(aliases: base, small\), tiny-b; or pass the path"):
+        find_entry("tiny")
+    assert find_entry("small")["name"] == "tiny-a"
+
+
+# --------------------------------------------------------------------------- manifest, cache, checksums
+
+def test_add_entry_registers_a_user_checkpoint(base_ckpt: Path, env: SimpleNamespace) -> None:
+    dest = add_entry(base_ckpt, name="mine", variant="base", aliases=("m",))
+    assert dest == env.home / "manifest" / "mine.json"
+    entry = json.loads(dest.read_text())
+    assert entry_errors(entry, "mine") == []
+    assert (entry["size_bytes"], entry["sha256"]) == (base_ckpt.stat().st_size, sha256_file(base_ckpt))
+    assert entry["provenance"] == {"data": None, "steps": 10, "hardware": None, "command": None}
+    assert entry["default_iters"] is None and LiteMatchConfig.from_dict(entry["config"]).feat_dim == 16
+    assert list_entries() == [entry]
+    assert resolve("m") == env.home / "weights" / "tiny-base.pt"
+    assert resolve("m").read_bytes() == base_ckpt.read_bytes()
+    model, info = load_model("mine")
+    assert (info.name, info.sha256, info.entry) == ("mine", entry["sha256"], entry)
+    with pytest.raises(WeightsError, match="already exists; pass replace=True"):
+        add_entry(base_ckpt, name="mine", variant="base")
+    add_entry(base_ckpt, name="mine", variant="base", aliases=("m",), replace=True)
+    with pytest.raises(WeightsError, match=r"name\(s\) \['m'\] already used by"):
+        add_entry(base_ckpt, name="other", variant="base", aliases=("m",))
+    with pytest.raises(WeightsError, match="holds a 'base' checkpoint, not 'ir'"):
+        add_entry(base_ckpt, name="ir", variant="ir")
+
+
+def test_add_entry_refuses_a_different_file_of_the_same_name(base_ckpt: Path, env: SimpleNamespace) -> None:
+    add_entry(base_ckpt, name="one", variant="base")
+    other = save_checkpoint(env.tmp / "b" / "tiny-base.pt", tiny_model("base", seed=1))
+    with pytest.raises(WeightsError, match="a different file named 'tiny-base.pt' is already at"):
+        add_entry(other, name="two", variant="base")
+    assert [e["name"] for e in list_entries()] == ["one"]
+
+
+def test_entry_config_must_match_the_checkpoint(base_ckpt: Path) -> None:
+    dest = add_entry(base_ckpt, name="mine", variant="base")
+    entry = json.loads(dest.read_text())
+    entry["config"]["max_disp"] = 128
+    dest.write_text(json.dumps(entry))
+    with pytest.raises(WeightsError, match="carries a config different from its manifest entry 'mine'"):
+        load_model("mine")
+
+
+def test_ir_entry_default_iters_applies(env: SimpleNamespace) -> None:
+    add_entry(save_checkpoint(env.tmp / "ir.pt", tiny_model("ir")), name="tiny-ir", variant="ir")
+    assert find_entry("tiny-ir")["default_iters"] == 2
+    _, info = load_model("tiny-ir")
+    assert info.iters == 2 and info.variant == "ir"
+
+
+@pytest.mark.parametrize("damage", ["flip", "truncate"])
+def test_tampered_cache_file_is_rejected_with_the_fix(base_ckpt: Path, damage: str) -> None:
+    add_entry(base_ckpt, name="mine", variant="base")
+    entry = find_entry("mine")
+    cached = cache_path(entry)
+    data = bytearray(cached.read_bytes())
+    if damage == "flip":
+        data[len(data) // 2] ^= 1
+    else:
+        del data[-100:]
+    cached.write_bytes(bytes(data))
+    with pytest.raises(ChecksumError) as e:
+        load_model("mine")
+    msg = str(e.value)
+    assert str(cached) in msg and entry["sha256"] in msg and "litematch weights fetch mine" in msg
+    if damage == "flip":
+        assert f"got {sha256_file(cached)}" in msg
+    else:
+        assert f"has {len(data)} bytes" in msg and "truncated" in msg
+
+
+def test_shipped_file_is_found_first_and_verified(base_ckpt: Path, env: SimpleNamespace) -> None:
+    entry = released(base_ckpt, "tiny")
+    shipped = env.shipped / "files" / entry["file"]
+    shipped.parent.mkdir()
+    shipped.write_bytes(base_ckpt.read_bytes()[:-1] + b"x")
+    with pytest.raises(ChecksumError, match="reinstall litematch-sdk"):
+        resolve("tiny")
+    shipped.write_bytes(base_ckpt.read_bytes())
+    assert resolve("tiny") == shipped
+
+
+SCHEMA_CASES = {
+    "missing key": (lambda e: e.pop("sha256"), "$: missing key 'sha256'"),
+    "extra key": (lambda e: e.update(colour="red"), "$: unexpected key 'colour'"),
+    "type": (lambda e: e.update(size_bytes="12"), "$.size_bytes: expected integer, got string"),
+    "bool is no integer": (lambda e: e.update(size_bytes=True), "$.size_bytes: expected integer, got boolean"),
+    "pattern": (lambda e: e.update(sha256="ABC"), "$.sha256: 'ABC' does not match"),
+    "enum": (lambda e: e.update(variant="huge"), "$.variant: 'huge' is not one of ['base', 'ir']"),
+    "minimum": (lambda e: e.update(size_bytes=0), "$.size_bytes: 0 is below the minimum 1"),
+    "const": (lambda e: e.update(format="x"), "$.format: must be 'litematch-checkpoint/1'"),
+    "url": (lambda e: e.update(urls=["ftp://x"]), "$.urls[0]: 'ftp://x' does not match"),
+    "metric command": (lambda e: e.update(metrics={"kitti": {"epe": 1.0}}), "$.metrics.kitti: missing key 'command'"),
+    "metric value": (lambda e: e.update(metrics={"kitti": {"epe": "low", "command": "c"}}),
+                     "$.metrics.kitti.epe: expected number, got string"),
+    "provenance": (lambda e: e["provenance"].pop("hardware"), "$.provenance: missing key 'hardware'"),
+    "iters of base": (lambda e: e.update(default_iters=4), "$.default_iters must be null for the base variant"),
+    "config variant": (lambda e: e.update(variant="ir", default_iters=4),
+                       "$.config is for variant 'base' but $.variant is 'ir'"),
+    "config key": (lambda e: e["config"].update(width=3), "$.config: unknown LiteMatch config keys ['width']"),
+    "name vs file": (lambda e: e.update(name="other"), "$.name 'other' must equal the JSON file's name 'mine'"),
+}
+
+
+@pytest.mark.parametrize("case", SCHEMA_CASES)
+def test_entry_validation_reports_each_problem(base_ckpt: Path, case: str) -> None:
+    entry = json.loads(add_entry(base_ckpt, name="mine", variant="base").read_text())
+    entry["metrics"] = {"sceneflow": {"epe": 0.9, "d1": 3.5, "command": "litematch eval --data sceneflow"}}
+    assert entry_errors(entry, "mine") == []
+    mutate, message = SCHEMA_CASES[case]
+    mutate(entry)
+    assert any(e.startswith(message) for e in entry_errors(entry, "mine")), entry_errors(entry, "mine")
+
+
+def test_validator_refuses_unsupported_schema_keywords() -> None:
+    with pytest.raises(ValueError, match=r"unsupported keywords \['oneOf'\]"):
+        schema_errors(1, {"oneOf": []})
+
+
+def test_invalid_and_duplicate_manifest_files_are_named(base_ckpt: Path, env: SimpleNamespace) -> None:
+    entry_file = add_entry(base_ckpt, name="mine", variant="base", manifest_dir=env.shipped)
+    user = env.home / "manifest"
+    user.mkdir(parents=True)
+    (user / "mine.json").write_text(entry_file.read_text())
+    with pytest.raises(WeightsError, match="'mine' is defined by both .*shipped/mine.json and .*manifest/mine.json"):
+        list_entries()
+    (user / "mine.json").write_text("{not json")
+    with pytest.raises(WeightsError, match="manifest file .*manifest/mine.json is not readable JSON"):
+        list_entries()
+
+
+def test_every_shipped_manifest_file_is_valid(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("LITEMATCH_MANIFEST_DIR")
+    shipped = shipped_dir()
+    assert shipped.resolve() == (REPO / "weights_manifest").resolve()
+    assert (shipped / "schema.json").is_file() and (shipped / "README.md").is_file()
+    for path in sorted(shipped.glob("*.json")):
+        if path.name == "schema.json":
+            continue
+        entry = json.loads(path.read_text())
+        assert entry_errors(entry, path.stem) == [], path
+        local = shipped / "files" / entry["file"]
+        if local.is_file():
+            fetch.verify_file(local, entry)
+    assert schema_errors(load_schema(), {"type": "object"}) == []
+
+
+def test_pyproject_ships_every_subpackage_and_the_manifest() -> None:
+    tomllib = pytest.importorskip("tomllib")
+    setup = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    on_disk = {".".join(p.parent.relative_to(REPO).parts) for p in (REPO / "litematch_sdk").rglob("__init__.py")}
+    assert set(setup["packages"]) == on_disk | {"litematch_sdk.weights_manifest"}, \
+        "list every subpackage in [tool.setuptools] packages of pyproject.toml, or wheels will lack it"
+    assert setup["package-dir"]["litematch_sdk.weights_manifest"] == "weights_manifest"
+    assert "*.json" in setup["package-data"]["litematch_sdk.weights_manifest"]
+
+
+# --------------------------------------------------------------------------- downloads
+
+class _Handler(http.server.BaseHTTPRequestHandler):
+    routes: dict[str, tuple[bytes, int]]        # path -> (body announced in Content-Length, bytes sent)
+    hits: list[str]
+
+    def do_GET(self) -> None:                   # noqa: N802 (http.server's name)
+        self.hits.append(self.path)
+        if self.path not in self.routes:
+            self.send_error(404)
+            return
+        body, sent = self.routes[self.path]
+        self.send_response(200)
+        self.send_header("Content-Length", str(len(body)))
+        self.end_headers()
+        self.wfile.write(body[:sent])
+        self.close_connection = True
+
+    def log_message(self, *args) -> None:
+        pass
+
+
+@pytest.fixture
+def server(monkeypatch: pytest.MonkeyPatch) -> Iterator[SimpleNamespace]:
+    """An HTTP server on 127.0.0.1 (free port) whose routes the test sets."""
+    monkeypatch.setattr(fetch, "TIMEOUT_S", 5.0)
+    handler = type("Handler", (_Handler,), {"routes": {}, "hits": []})
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    thread = threading.Thread(target=httpd.serve_forever, args=(0.01,), daemon=True)
+    thread.start()
+    base = f"http://127.0.0.1:{httpd.server_address[1]}"
+    yield SimpleNamespace(routes=handler.routes, hits=handler.hits, url=lambda p: base + p)
+    httpd.shutdown()
+    httpd.server_close()
+
+
+def test_download_into_cache_then_reuse(base_ckpt: Path, server: SimpleNamespace) -> None:
+    data = base_ckpt.read_bytes()
+    server.routes["/tiny.pt"] = (data, len(data))
+    entry = released(base_ckpt, "tiny", urls=(server.url("/tiny.pt"),))
+    path = resolve("tiny")
+    assert path == cache_path(entry) and path.read_bytes() == data
+    assert not path.with_name(path.name + ".part").exists()
+    model, info = load_model("tiny")
+    assert info.path == path and server.hits == ["/tiny.pt"]          # second use: no new request
+    assert torch.equal(outputs(model), outputs(load_model(base_ckpt)[0]))
+
+
+@pytest.mark.parametrize("fault", ["closed early", "wrong bytes", "not found"])
+def test_failed_download_leaves_no_cache_file(base_ckpt: Path, server: SimpleNamespace, fault: str) -> None:
+    data = base_ckpt.read_bytes()
+    route = {"closed early": (data, len(data) // 3), "wrong bytes": (data[::-1], len(data))}.get(fault)
+    if route:
+        server.routes["/bad.pt"] = route
+    entry = released(base_ckpt, "tiny", urls=(server.url("/bad.pt"),))
+    with pytest.raises(WeightsError, match="could not download checkpoint 'tiny': http://127.0.0.1") as e:
+        resolve("tiny")
+    assert str(cache_path(entry)) in str(e.value) and entry["sha256"] in str(e.value)
+    assert not cache_path(entry).parent.exists() or list(cache_path(entry).parent.iterdir()) == []
+
+
+def test_download_falls_back_to_the_next_url(base_ckpt: Path, server: SimpleNamespace) -> None:
+    data = base_ckpt.read_bytes()
+    server.routes["/short.pt"] = (data, 1000)
+    server.routes["/good.pt"] = (data, len(data))
+    released(base_ckpt, "tiny", urls=(server.url("/short.pt"), server.url("/good.pt")))
+    assert resolve("tiny").read_bytes() == data
+    assert server.hits == ["/short.pt", "/good.pt"]
+
+
+def test_offline_mode_says_where_to_put_the_file(base_ckpt: Path, server: SimpleNamespace,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    url = server.url("/tiny.pt")
+    entry = released(base_ckpt, "tiny", urls=(url,))
+    monkeypatch.setenv("LITEMATCH_OFFLINE", "1")
+    with pytest.raises(WeightsError) as e:
+        resolve("tiny")
+    msg = str(e.value)
+    assert "LITEMATCH_OFFLINE forbids downloading" in msg and f"put the file at {cache_path(entry)}" in msg
+    assert f"sha256 {entry['sha256']}, {entry['size_bytes']} bytes" in msg and url in msg
+    assert server.hits == []
+
+
+def test_entry_without_urls_says_where_to_put_the_file(base_ckpt: Path) -> None:
+    entry = released(base_ckpt, "tiny")
+    with pytest.raises(WeightsError, match=f"lists no download URL; put the file at {cache_path(entry)}"):
+        resolve("tiny")

@@ -1,0 +1,84 @@
+"""`litematch weights list/verify/fetch/add` through click's CliRunner."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+from click.testing import CliRunner, Result
+from test_weights import base_ckpt, env, released, tiny_model  # noqa: F401 (fixtures)
+
+from litematch_sdk.cli import main
+from litematch_sdk.weights import add_entry, cache_path, find_entry, save_checkpoint, sha256_file
+
+
+def run(*args: str) -> Result:
+    return CliRunner().invoke(main, ["weights", *args])
+
+
+def failed(result: Result, message: str) -> bool:
+    """A user error: exit code 1, the message, and no traceback."""
+    return result.exit_code == 1 and isinstance(result.exception, SystemExit) and message in result.output
+
+
+def test_list_shows_entries_as_table_and_json(base_ckpt: Path) -> None:
+    assert "no checkpoints registered" in run("list").output
+    entry = released(base_ckpt, "tiny", aliases=("base",))
+    mine = base_ckpt.with_name("mine.pt")
+    mine.write_bytes(base_ckpt.read_bytes())
+    add_entry(mine, name="mine", variant="base", manifest_dir=base_ckpt.parent / "shipped",
+              metrics={"sceneflow": {"epe": 1.25, "command": "litematch eval sceneflow"}})
+    result = run("list")
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    assert lines[0].split() == ["NAME", "ALIASES", "VARIANT", "PARAMS", "SIZE", "SHA256", "PRESENT", "METRICS"]
+    size = f"{entry['size_bytes'] / 1e6:.1f}"
+    assert lines[1].split() == ["mine", "-", "base", "0.16M", size, "MB", entry["sha256"][:12], "yes",
+                                "sceneflow:", "epe=1.25"]
+    assert lines[2].split() == ["tiny", "base", "base", "0.16M", size, "MB", entry["sha256"][:12], "no", "-"]
+    rows = json.loads(run("list", "--json").output)
+    params = sum(p.numel() for p in tiny_model().parameters())
+    assert [(r["name"], r["params"], r["present"]) for r in rows] == [("mine", params, True), ("tiny", params, False)]
+
+
+def test_verify_reports_ok_missing_and_tampered(base_ckpt: Path) -> None:
+    released(base_ckpt, "tiny")
+    add_entry(base_ckpt.rename(base_ckpt.with_name("mine.pt")), name="mine", variant="base")
+    result = run("verify")
+    assert result.exit_code == 0 and "mine: ok" in result.output and "tiny: not present" in result.output
+    assert failed(run("verify", "tiny"), "1 of 1 checkpoint(s) failed verification")
+    cached = cache_path(find_entry("mine"))
+    data = bytearray(cached.read_bytes())
+    data[-7] ^= 0xFF
+    cached.write_bytes(bytes(data))
+    result = run("verify")
+    assert failed(result, "1 of 2 checkpoint(s) failed verification")
+    assert f"mine: FAILED: checksum mismatch for {cached}" in result.output and sha256_file(cached) in result.output
+    assert failed(run("verify", "nope"), "unknown checkpoint 'nope'; valid names: tiny, mine")
+
+
+def test_add_registers_and_refuses_a_variant_mismatch(base_ckpt: Path, env: SimpleNamespace) -> None:
+    result = run("add", str(base_ckpt), "--name", "mine", "--variant", "base", "--alias", "m",
+                 "--url", "https://example.org/tiny-base.pt", "--license", "Apache-2.0")
+    dest = env.home / "manifest" / "mine.json"
+    assert result.exit_code == 0 and f"registered 'mine': {dest}" in result.output
+    entry = json.loads(dest.read_text())
+    assert (entry["aliases"], entry["urls"], entry["license"]) == (["m"], ["https://example.org/tiny-base.pt"],
+                                                                   "Apache-2.0")
+    assert failed(run("add", str(base_ckpt), "--name", "mine", "--variant", "base"), "pass replace=True")
+    assert run("add", str(base_ckpt), "--name", "mine", "--variant", "base", "--force").exit_code == 0
+    assert failed(run("add", str(base_ckpt), "--name", "x", "--variant", "ir"), "holds a 'base' checkpoint, not 'ir'")
+    assert run("add", str(env.tmp / "absent.pt"), "--name", "x", "--variant", "base").exit_code == 2
+
+
+def test_fetch_prints_the_verified_path_or_explains(base_ckpt: Path, env: SimpleNamespace,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    entry = released(base_ckpt, "tiny", urls=("https://example.org/tiny-base.pt",))
+    monkeypatch.setenv("LITEMATCH_OFFLINE", "1")
+    assert failed(run("fetch", "tiny"), f"put the file at {cache_path(entry)} (sha256 {entry['sha256']}")
+    save_checkpoint(cache_path(entry), tiny_model("base", seed=1))       # the wrong file in the cache
+    assert failed(run("fetch", "tiny"), "checksum mismatch")
+    cache_path(entry).write_bytes(base_ckpt.read_bytes())
+    result = run("fetch", "tiny")
+    assert result.exit_code == 0 and result.output.strip() == str(cache_path(entry))
