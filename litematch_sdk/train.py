@@ -42,6 +42,14 @@ class TrainConfig:
     ckpt_every: int = 250
     val_pairs: int = 8
     threads: int | None = None
+    minutes: float | None = None     # wall-clock budget; the schedule then runs on elapsed time
+
+
+def one_cycle(progress: float, pct_start: float = 0.05, floor: float = 0.02) -> float:
+    """OneCycle-shaped multiplier of the peak LR: linear warm-up, then linear decay to `floor`."""
+    if progress < pct_start:
+        return floor + (1 - floor) * progress / pct_start
+    return max(floor, 1 - (1 - floor) * (progress - pct_start) / (1 - pct_start))
 
 
 def is_stage1_param(name: str) -> bool:
@@ -114,10 +122,10 @@ def validate(model: LiteMatch, pairs: list[StereoSample], stage: int, device: st
     return {"epe": float(np.mean(errs)), "d1": float(np.mean(d1s))}
 
 
-def save_trainer_state(path: Path, model, opt, sched, step: int, cfg: TrainConfig) -> None:
+def save_trainer_state(path: Path, model, opt, step: int, elapsed: float, cfg: TrainConfig) -> None:
     tmp = path.with_suffix(".tmp")
-    torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
-                "step": step, "train_config": json.dumps(asdict(cfg))}, tmp)
+    torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "elapsed": elapsed,
+                "train_config": json.dumps(asdict(cfg))}, tmp)
     tmp.replace(path)
 
 
@@ -145,21 +153,26 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
     model.to(cfg.device, memory_format=torch.channels_last).train()
     params = trainable_parameters(model, cfg.stage)
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=1e-5)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=cfg.steps + 1, pct_start=0.05,
-                                                anneal_strategy="linear", cycle_momentum=False)
-    step = 0
+    step, elapsed_before = 0, 0.0
     if cfg.resume:
         state = torch.load(cfg.resume, map_location=cfg.device, weights_only=True)
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["opt"])
-        sched.load_state_dict(state["sched"])
-        step = int(state["step"])
+        step, elapsed_before = int(state["step"]), float(state["elapsed"])
     frozen = {k: v.detach().clone() for k, v in model.state_dict().items() if is_stage1_param(k)} \
         if cfg.stage == 2 else {}
     val = heldout_set(cfg.val_pairs, *cfg.crop)
     batches = dataset_batches(cfg, step)
     t0, ema = time.time(), None
-    while step < cfg.steps:
+
+    def progress() -> float:
+        if cfg.minutes:
+            return (elapsed_before + time.time() - t0) / (60 * cfg.minutes)
+        return step / cfg.steps
+
+    while step < cfg.steps and progress() < 1:
+        for group in opt.param_groups:
+            group["lr"] = cfg.lr * one_cycle(progress())
         left, right, disp, valid = to_tensors(next(batches), cfg.device)
         outputs = model(left, right, iters=cfg.iters, intermediates=True, stage=cfg.stage)
         if cfg.stage == 1:
@@ -170,19 +183,19 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
-        sched.step()
         step += 1
         ema = loss.item() if ema is None else 0.95 * ema + 0.05 * loss.item()
         if step % 20 == 0:
-            rate = step / max(time.time() - t0, 1e-6)
-            log(f"step {step}/{cfg.steps} loss {ema:.4f} lr {sched.get_last_lr()[0]:.2e} {rate:.2f} it/s")
-        if step % cfg.ckpt_every == 0 or step == cfg.steps:
+            log(f"step {step} loss {ema:.4f} lr {opt.param_groups[0]['lr']:.2e} "
+                f"progress {100 * progress():.1f}% {time.strftime('%H:%M:%S')}")
+        last = step == cfg.steps or progress() >= 1
+        if step % cfg.ckpt_every == 0 or last:
             meta = {"stage": cfg.stage, "steps": step, "train_config": asdict(cfg)}
-            if step % cfg.val_every == 0 or step == cfg.steps:
+            if step % cfg.val_every == 0 or last:
                 meta["val"] = validate(model, val, cfg.stage, cfg.device)
                 log(f"val step {step}: EPE {meta['val']['epe']:.3f} px, D1 {100 * meta['val']['d1']:.2f}%")
             save_checkpoint(out / "last.pt", model, meta=meta)
-            save_trainer_state(out / "trainer_state.pt", model, opt, sched, step, cfg)
+            save_trainer_state(out / "trainer_state.pt", model, opt, step, elapsed_before + time.time() - t0, cfg)
     for k, v in frozen.items():
         if not torch.equal(v, model.state_dict()[k]):
             raise RuntimeError(f"stage-1 parameter {k} changed during stage 2")

@@ -1,0 +1,61 @@
+"""`litematch train`: the two-stage trainer (section 3.4)."""
+from __future__ import annotations
+
+import click
+
+from .. import config
+
+
+def _crop(value: str) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in value.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"expected HxW such as 128x256, got {value!r}") from None
+    if h % config.PAD_MULTIPLE or w % config.PAD_MULTIPLE:
+        raise click.BadParameter(f"crop sides must be multiples of {config.PAD_MULTIPLE}, got {value}")
+    return h, w
+
+
+@click.command("train")
+@click.option("--stage", type=click.IntRange(1, 2), required=True, help="1: encoders + cost volume; 2: refinement (stage 1 frozen).")
+@click.option("--variant", type=click.Choice(config.VARIANTS), default="base", show_default=True)
+@click.option("--data", default="synthetic", show_default=True,
+              help="'synthetic' (procedural pairs) or NAME:PATH, e.g. sceneflow:/data/SceneFlow.")
+@click.option("--steps", type=click.IntRange(1), default=1000, show_default=True)
+@click.option("--batch", type=click.IntRange(1), default=2, show_default=True)
+@click.option("--crop", default="128x256", show_default=True, help="Training crop HxW (multiples of 32).")
+@click.option("--lr", type=float, default=2e-4, show_default=True, help="OneCycle peak learning rate (paper: 2e-4).")
+@click.option("--out", "out_dir", default="runs/train", show_default=True, help="Output folder for checkpoints.")
+@click.option("--init", "init", default=None, help="Checkpoint to start from (required for stage 2).")
+@click.option("--resume", default=None, help="A trainer_state.pt to continue an interrupted run.")
+@click.option("--iters", type=click.IntRange(1), default=None, help="IR iterations during training.")
+@click.option("--device", default="cpu", show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--val-every", type=click.IntRange(1), default=250, show_default=True)
+@click.option("--threads", type=click.IntRange(1), default=None)
+@click.option("--minutes", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Wall-clock budget: the LR schedule runs on elapsed time and training stops when it is spent.")
+def command(stage, variant, data, steps, batch, crop, lr, out_dir, init, resume, iters, device, seed, val_every,
+            threads, minutes):
+    """Train LiteMatch on procedural data or a dataset you point at.
+
+    \b
+    litematch train --stage 1 --variant base --steps 5000 --out runs/stage1
+    litematch train --stage 2 --variant base --init runs/stage1/last.pt --out runs/base
+    litematch train --stage 2 --variant ir --iters 4 --init runs/base/last.pt --out runs/ir
+    """
+    from ..train import TrainConfig, train
+
+    if device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise click.ClickException("--device cuda asked for, but torch sees no CUDA device; use --device cpu")
+    cfg = TrainConfig(stage=stage, variant=variant, data=data, steps=steps, batch=batch, crop=_crop(crop), lr=lr,
+                      out=out_dir, init=init, resume=resume, device=device, seed=seed, iters=iters,
+                      val_every=val_every, ckpt_every=val_every, threads=threads, minutes=minutes)
+    try:
+        path = train(cfg, log=lambda s: click.echo(s, err=True))
+    except (ValueError, FileNotFoundError) as e:
+        raise click.ClickException(str(e)) from None
+    click.echo(f"wrote {path}")
