@@ -1,0 +1,114 @@
+"""`litematch bench`: latency, memory and compute efficiency of the network per backend."""
+from __future__ import annotations
+
+import importlib.util
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import click
+
+from ..bench import BACKENDS, WEIGHTS_NOTE, BenchConfig, BenchError, format_size, parse_size, plot_latency, run_bench
+
+DEFAULT_SIZE = (384, 1248)
+
+
+class SizeParam(click.ParamType):
+    """``HxW`` (or, with ``many``, a comma-separated list of them) -> (H, W) tuple(s)."""
+
+    name = "HxW"
+
+    def __init__(self, many: bool = False) -> None:
+        self.many = many
+        if many:
+            self.name = "HxW,HxW,..."
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        if isinstance(value, tuple):
+            return value
+        try:
+            return tuple(parse_size(v) for v in value.split(",")) if self.many else parse_size(value)
+        except ValueError as e:
+            self.fail(str(e), param, ctx)
+
+
+def format_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    """A left-aligned first column and right-aligned numbers; floats with 2 decimals, None as '-'."""
+    def cell(v: Any) -> str:
+        return "-" if v is None else f"{v:.2f}" if isinstance(v, float) else str(v)
+    text = [[str(h) for h in header]] + [[cell(v) for v in row] for row in rows]
+    widths = [max(len(r[i]) for r in text) for i in range(len(header))]
+    lines = ["  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+             for r in text]
+    lines.insert(1, "-" * len(lines[0]))
+    return "\n".join(lines)
+
+
+def write_json(path: str, data: Any) -> None:
+    """Atomically write `data` as indented JSON (non-JSON values such as paths as strings)."""
+    from ..io import atomic_write
+
+    text = json.dumps(data, indent=2, default=str) + "\n"
+    atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
+def _require_matplotlib() -> None:
+    if importlib.util.find_spec("matplotlib") is None:
+        raise click.ClickException("--plot needs matplotlib, which litematch-sdk does not depend on: "
+                                   "pip install matplotlib (or drop --plot and plot the --json rows yourself)")
+
+
+def _report(rows: list[dict[str, Any]]) -> str:
+    header = ("backend", "size", "median ms", "p90 ms", "FPS", "peak MB", "GMAC", "GMAC/s", "floor ms", "x floor")
+    table = format_table(header, [(r["backend"], r["size"], r["median_ms"], r["p90_ms"], r["fps"], r["peak_mem_mb"],
+                                   r["gmacs"], r["gmac_per_s"], r["floor_ms"], r["ratio_to_floor"]) for r in rows])
+    r0 = rows[0]
+    lines = [table, "",
+             f"{r0['machine']['cpu']}, {r0['threads']} threads, {r0['device']}; load average "
+             f"{r0['machine']['loadavg_1min']:.2f} at start (other processes slow every number down)",
+             f"floor = MACs / measured matmul throughput {r0['matmul_gmac_per_s']:.1f} GMAC/s; "
+             f"peak MB = {r0['peak_mem_method']}; model weights: {WEIGHTS_NOTE}"]
+    lines += [f"onnxruntime/torch speed ratio at {r['size']}: {r['speed_vs_torch']:.2f}x"
+              for r in rows if "speed_vs_torch" in r]
+    exponents = {r["backend"]: r["latency_exponent"] for r in rows if "latency_exponent" in r}
+    lines += [f"{b}: latency ~ pixels^{k:.2f} (least squares in log-log)" for b, k in exponents.items()]
+    return "\n".join(lines)
+
+
+@click.command("bench")
+@click.option("--variant", type=click.Choice(["base", "ir"]), default="base", show_default=True)
+@click.option("--iters", type=int, default=None, help="IR iterations (ir variant only).")
+@click.option("--backend", type=click.Choice([*BACKENDS, "all"]), default="all", show_default=True)
+@click.option("--size", type=SizeParam(), default=None, help=f"Image size [default: {format_size(DEFAULT_SIZE)}].")
+@click.option("--sizes", type=SizeParam(many=True), default=None,
+              help="Several sizes, e.g. 256x512,384x1248: also fits latency ~ pixels^k.")
+@click.option("--warmup", type=int, default=3, show_default=True, help="Untimed runs before timing.")
+@click.option("--runs", type=int, default=20, show_default=True, help="Timed runs.")
+@click.option("--threads", type=int, default=None, help="CPU threads [default: torch's default].")
+@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
+@click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None, help="Write the rows as JSON.")
+@click.option("--baseline", type=click.Choice(["sgbm"]), default=None, help="Also time OpenCV StereoSGBM.")
+@click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Latency vs pixels plot (PNG).")
+def command(variant: str, iters: int | None, backend: str, size: tuple[int, int] | None,
+            sizes: tuple[tuple[int, int], ...] | None, warmup: int, runs: int, threads: int | None, device: str,
+            json_out: str | None, baseline: str | None, plot: str | None) -> None:
+    """Time the network (random weights) per backend: median/p90 latency, FPS, peak memory, GMAC/s
+    and the ratio to this machine's matmul compute floor."""
+    if size is not None and sizes is not None:
+        raise click.ClickException("pass either --size or --sizes, not both")
+    if plot is not None:
+        _require_matplotlib()
+    cfg = BenchConfig(variant=variant, iters=iters, backends=BACKENDS if backend == "all" else (backend,),
+                      sizes=sizes or (size or DEFAULT_SIZE,), warmup=warmup, runs=runs, threads=threads,
+                      device=device, baseline_sgbm=baseline == "sgbm")
+    try:
+        rows = run_bench(cfg, log=lambda msg: click.echo(msg, err=True))
+    except BenchError as e:
+        raise click.ClickException(str(e)) from None
+    click.echo(_report(rows))
+    if json_out is not None:
+        write_json(json_out, rows)
+        click.echo(f"wrote {json_out}")
+    if plot is not None:
+        click.echo(f"wrote {plot_latency(rows, Path(plot))}")
