@@ -1,0 +1,159 @@
+"""The onnxruntime backend: an exported LiteMatch graph and the facts in its metadata.
+
+Imports neither torch nor (until a backend is built) onnxruntime, so a deployment that
+only runs ``.onnx`` graphs needs neither installed at import time.
+"""
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import BackendError
+
+CPU = "CPUExecutionProvider"
+#: Short provider names accepted wherever providers are given; full names pass through.
+PROVIDER_ALIASES = {
+    "cpu": CPU,
+    "cuda": "CUDAExecutionProvider",
+    "tensorrt": "TensorrtExecutionProvider",
+    "trt": "TensorrtExecutionProvider",
+    "rocm": "ROCMExecutionProvider",
+    "directml": "DmlExecutionProvider",
+    "dml": "DmlExecutionProvider",
+    "coreml": "CoreMLExecutionProvider",
+    "openvino": "OpenVINOExecutionProvider",
+}
+_INSTALL = {
+    "CUDAExecutionProvider": "pip uninstall onnxruntime && pip install onnxruntime-gpu (needs CUDA and cuDNN)",
+    "TensorrtExecutionProvider": "pip uninstall onnxruntime && pip install onnxruntime-gpu (needs TensorRT, "
+                                 "CUDA and cuDNN)",
+    "ROCMExecutionProvider": "install onnxruntime built with ROCm",
+    "DmlExecutionProvider": "pip install onnxruntime-directml (Windows)",
+    "CoreMLExecutionProvider": "use the standard onnxruntime wheel on macOS",
+    "OpenVINOExecutionProvider": "pip install onnxruntime-openvino",
+}
+_GPU_PROVIDERS = ("CUDAExecutionProvider", "TensorrtExecutionProvider", "ROCMExecutionProvider")
+
+
+class ProviderFallbackWarning(UserWarning):
+    """An asked-for onnxruntime execution provider is missing, so CPU is used instead."""
+
+
+def import_onnxruntime() -> Any:
+    """The onnxruntime module, or a clear error saying how to install it."""
+    try:
+        import onnxruntime
+    except ImportError:
+        raise BackendError("the onnxruntime backend needs onnxruntime, which is not installed: pip install "
+                           "onnxruntime (or onnxruntime-gpu for CUDA), or use backend='torch'") from None
+    return onnxruntime
+
+
+def provider_names(providers: str | Sequence[str] | None) -> list[str]:
+    """Full onnxruntime provider names for aliases such as 'cuda'; None means CPU only."""
+    if providers is None:
+        return [CPU]
+    items = [providers] if isinstance(providers, str) else list(providers)
+    out = []
+    for p in items:
+        name = PROVIDER_ALIASES.get(p.lower(), p)
+        if not name.endswith("ExecutionProvider"):
+            raise BackendError(f"unknown onnxruntime provider {p!r}; use one of {', '.join(PROVIDER_ALIASES)} "
+                               "or a full name such as 'CUDAExecutionProvider'")
+        if name not in out:
+            out.append(name)
+    return out
+
+
+def _fallback(missing: list[str], available: Sequence[str], strict: bool) -> None:
+    """Announce (warn, or raise when `strict`) that `missing` providers are not usable."""
+    hints = "; ".join(f"for {m}: {_INSTALL.get(m, 'install an onnxruntime build that has it')}" for m in missing)
+    msg = (f"onnxruntime provider(s) {', '.join(missing)} not available in this onnxruntime build "
+           f"(available: {', '.join(available)}); ")
+    if strict:
+        raise BackendError(msg + f"refusing to fall back to {CPU} because strict_providers=True; {hints}")
+    # stacklevel 5: _fallback <- OrtBackend <- _open_* <- StereoMatcher <- the caller of StereoMatcher
+    warnings.warn(msg + f"falling back to {CPU}. To use them, {hints}", ProviderFallbackWarning, stacklevel=5)
+
+
+class OrtBackend:
+    """Runs the LiteMatch graph at `path` with onnxruntime; `session.run` is thread-safe.
+
+    Pre-processing facts (pad multiple, minimum side) come from the graph metadata. A
+    static graph runs only at its exported size: an input that fits is padded up to it
+    (edge replication, cropped back afterwards), a larger one is refused.
+    """
+
+    def __init__(self, path: str | Path, providers: str | Sequence[str] | None = None,
+                 threads: int | None = None, strict: bool = False):
+        ort = import_onnxruntime()
+        from ..onnx_meta import read_metadata
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise BackendError(f"ONNX graph not found: {self.path}; check the path or export one with "
+                               "`litematch export`")
+        wanted = provider_names(providers)
+        available = ort.get_available_providers()
+        missing = [p for p in wanted if p not in available]
+        if missing:
+            _fallback(missing, available, strict)
+        chosen = [p for p in wanted if p in available] + ([CPU] if CPU not in wanted else [])
+        self.session = _session(ort, self.path, _options(ort, threads), chosen)
+        dropped = [p for p in chosen if p not in self.session.get_providers()]
+        if dropped:                  # present in the build but failed to load (e.g. CUDA libraries absent)
+            _fallback(dropped, self.session.get_providers(), strict)
+        self.meta = read_metadata(self.session)
+        _check_metadata(self.meta, self.path)
+        self._inputs, self._outputs = self.meta["input_names"], self.meta["output_names"]
+        self.pad_multiple = int(self.meta["pad_multiple"])
+        self.min_side = int(self.meta["min_side"])
+        self.fixed_size = None if self.meta["dynamic"] else (int(self.meta["height"]), int(self.meta["width"]))
+
+    def run(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        disp, conf = self.session.run(self._outputs, {self._inputs[0]: left, self._inputs[1]: right})
+        return disp, conf
+
+    def describe(self) -> dict[str, Any]:
+        providers = self.session.get_providers()
+        return {"backend": "onnxruntime", "device": "cuda" if providers[0] in _GPU_PROVIDERS else "cpu",
+                "providers": providers, "graph": str(self.path), "dynamic": self.fixed_size is None,
+                **{k: self.meta.get(k) for k in ("variant", "iters", "weights_sha256", "random_init")}}
+
+
+def _session(ort: Any, path: Path, options: Any, providers: list[str]) -> Any:
+    try:
+        return ort.InferenceSession(str(path), options, providers=providers)
+    except Exception as e:          # onnxruntime's errors (InvalidProtobuf, Fail, ...) derive from Exception
+        raise BackendError(f"onnxruntime cannot load {path} ({e}); the file is corrupt or not an ONNX graph: "
+                           "export it again with `litematch export`") from None
+
+
+def _options(ort: Any, threads: int | None) -> Any:
+    opts = ort.SessionOptions()
+    if threads is not None:
+        if threads < 1:
+            raise BackendError(f"threads must be >= 1, got {threads}")
+        opts.intra_op_num_threads = threads
+    return opts
+
+
+def _check_metadata(meta: dict[str, Any], path: Path) -> None:
+    """Refuse a graph without LiteMatch metadata, or one expecting other inputs than this SDK feeds."""
+    from .. import config
+    from ..onnx_meta import missing_keys
+
+    missing = missing_keys(meta)
+    if missing:
+        raise BackendError(f"{path} is not a LiteMatch graph written by `litematch export`: its metadata lacks "
+                           f"{', '.join(missing)}; re-export the checkpoint with `litematch export`")
+    feeds = {"input_range": list(config.INPUT_RANGE), "color_order": config.INPUT_COLOR_ORDER}
+    wrong = [f"{k}={meta[k]!r} (this SDK feeds {v!r})" for k, v in feeds.items() if meta[k] != v]
+    if len(meta["input_names"]) != 2 or len(meta["output_names"]) != 2:
+        wrong.append(f"inputs {meta['input_names']} and outputs {meta['output_names']} (expected two of each)")
+    if wrong:
+        raise BackendError(f"{path} expects {'; '.join(wrong)}; re-export it with this SDK's `litematch export`")

@@ -1,0 +1,60 @@
+"""The PyTorch backend: an eval-mode LiteMatch run under ``torch.inference_mode``."""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from .. import config
+from ..model import LiteMatch
+from . import BackendError
+
+
+def torch_device(device: str | torch.device) -> torch.device:
+    """`device` as a torch.device; 'cuda' without a usable GPU is a clear error."""
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as e:
+        raise BackendError(f"invalid device {device!r} ({e}); use 'cpu' or 'cuda' (or 'cuda:N')") from None
+    if dev.type not in ("cpu", "cuda"):
+        raise BackendError(f"device {device!r} is not supported; use 'cpu' or 'cuda' (or 'cuda:N')")
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        build = f"built for CUDA {torch.version.cuda}" if torch.version.cuda else "a CPU-only build"
+        raise BackendError(f"device {device!r} was requested but torch sees no CUDA GPU (torch "
+                           f"{torch.__version__}, {build}); use device='cpu', or install a CUDA build of torch "
+                           "on a machine with an NVIDIA GPU")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise BackendError(f"device {device!r} does not exist: torch sees {torch.cuda.device_count()} GPU(s)")
+    return dev
+
+
+class TorchBackend:
+    """Runs `model` on `device`. Stateless per call, so one instance serves many threads.
+
+    `threads` sets torch's intra-op thread count, which is process-wide in PyTorch.
+    """
+
+    pad_multiple = config.PAD_MULTIPLE
+    min_side = config.MIN_SIDE
+    fixed_size = None
+
+    def __init__(self, model: LiteMatch, device: str | torch.device = "cpu", threads: int | None = None):
+        if threads is not None:
+            if threads < 1:
+                raise BackendError(f"threads must be >= 1, got {threads}")
+            torch.set_num_threads(threads)
+        self.device = torch_device(device)
+        self.model = model.to(self.device).eval()
+
+    def run(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        with torch.inference_mode():
+            disp, conf = self.model.infer(torch.from_numpy(left).to(self.device),
+                                          torch.from_numpy(right).to(self.device))
+        return disp.float().cpu().numpy(), conf.float().cpu().numpy()
+
+    def describe(self) -> dict[str, Any]:
+        cfg = self.model.cfg
+        return {"backend": "torch", "device": str(self.device), "providers": None,
+                "threads": torch.get_num_threads(), "variant": cfg.variant,
+                "iters": cfg.ir_iters if cfg.variant == "ir" else None}

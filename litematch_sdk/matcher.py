@@ -1,0 +1,315 @@
+"""`StereoMatcher`: one ``predict()`` over the PyTorch and onnxruntime backends.
+
+    from litematch_sdk import StereoMatcher
+    matcher = StereoMatcher("base")                       # manifest name, .pt checkpoint or .onnx graph
+    result = matcher.predict("left.png", "right.png")
+    result.save("disparity.png")                          # coloured; .pfm / .npy write the raw values
+
+Backend "auto" runs onnxruntime when a graph is available: the model was given as ``.onnx``,
+or its trained weights were exported once into ``<home>/onnx/<key>.onnx`` (``<home>`` as in
+`litematch_sdk.weights.home_dir`: ``$LITEMATCH_HOME``, else ``~/.cache/litematch``). Otherwise,
+and always for random-init weights (never cached), it runs torch.
+
+Input rules: left and right must have the same size, and each side must be at least the
+model's minimum side (`litematch_sdk.config.MIN_SIDE`, 32 px) both before and after the
+optional ``scale`` / ``max_side`` resize. The pair is padded on the right and bottom (edge
+replication) to the model's pad multiple and the outputs are cropped back exactly.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import logging
+import os
+import sys
+import tempfile
+import threading
+import time
+import warnings
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .backends import Backend, BackendError
+from .io import load_image, save_image, write_disparity
+from .preprocess import Plan, from_network, make_plan, to_network
+from .viz import colorize
+
+PathLike = str | os.PathLike
+ImageSource = Any            # a path, a numpy array or a PIL image: see litematch_sdk.io.load_image
+BACKENDS = ("auto", "torch", "onnxruntime")
+SAVE_KINDS = ("color", "raw", "confidence")
+RAW_SUFFIXES = (".pfm", ".npy")
+_LOG = logging.getLogger(__name__)
+UNTRAINED_WARNING = ("LiteMatch is running with UNTRAINED random weights: its disparity maps are meaningless. "
+                     "Load a trained checkpoint (see `litematch weights list`) for real results.")
+
+
+# --------------------------------------------------------------------------- result
+
+@dataclass(frozen=True, eq=False)            # arrays: compare fields with numpy, not ==
+class StereoResult:
+    """One prediction at the input resolution.
+
+    `disparity` is float32 HxW in positive input pixels (x_right = x_left - d), `confidence`
+    float32 HxW in [0, 1], `valid` where the disparity is finite and > 0, and `metadata`
+    records the backend, model, sizes and the latency split.
+    """
+
+    disparity: np.ndarray
+    confidence: np.ndarray
+    valid: np.ndarray
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def colorize(self, cmap: str = "turbo", vmin: float | None = None, vmax: float | None = None) -> np.ndarray:
+        """The disparity as uint8 HxWx3 RGB; invalid pixels are black (see `litematch_sdk.viz.colorize`)."""
+        return colorize(self.disparity, cmap=cmap, vmin=vmin, vmax=vmax, valid=self.valid)
+
+    def to_depth(self, fx: float, baseline: float) -> np.ndarray:
+        """Depth = fx * baseline / disparity as float32 (metres for a baseline in metres).
+
+        `fx` is the focal length in input pixels. Pixels whose disparity is not > 0 are NaN.
+        """
+        for name, v in (("fx", fx), ("baseline", baseline)):
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number, got {v}; fx is the focal length in pixels "
+                                 "and baseline the camera distance in metres")
+        with np.errstate(divide="ignore", invalid="ignore"):
+            depth = np.float32(fx * baseline) / self.disparity
+        return np.where(self.valid, depth, np.float32(np.nan)).astype(np.float32)
+
+    def confidence_image(self) -> np.ndarray:
+        """The confidence as a uint8 HxW grey image (0 -> 0, 1 -> 255)."""
+        return np.rint(np.clip(self.confidence, 0.0, 1.0) * 255).astype(np.uint8)
+
+    def save(self, path: PathLike, *, kind: str | None = None, cmap: str = "turbo") -> Path:
+        """Atomically write the result; returns the path.
+
+        `kind` is "color" (the coloured disparity, any image extension), "raw" (the disparity
+        values: .pfm, .npy, or .png as KITTI 16-bit) or "confidence" (8-bit grey image). When
+        None it follows the extension: .pfm / .npy -> raw, anything else -> color.
+        """
+        if kind is None:
+            kind = "raw" if Path(path).suffix.lower() in RAW_SUFFIXES else "color"
+        if kind == "color":
+            return save_image(path, self.colorize(cmap))
+        if kind == "raw":
+            return write_disparity(path, self.disparity, self.valid)
+        if kind == "confidence":
+            return save_image(path, self.confidence_image())
+        raise ValueError(f"unknown save kind {kind!r}; use one of {', '.join(SAVE_KINDS)}")
+
+
+# --------------------------------------------------------------------------- backend selection
+
+def _is_onnx(model: Any) -> bool:
+    return isinstance(model, (str, os.PathLike)) and Path(model).suffix.lower() == ".onnx"
+
+
+def onnx_cache_dir() -> Path:
+    """Where exported graphs of trained weights are cached: ``<home>/onnx``."""
+    from .weights import home_dir
+
+    return home_dir() / "onnx"
+
+
+def onnx_cache_key(weights_sha256: str, variant: str, iters: int | None) -> str:
+    """sha256 of weights sha256 + variant + iters + SDK version."""
+    return hashlib.sha256(f"{weights_sha256}|{variant}|{iters}|{__version__}".encode()).hexdigest()
+
+
+def _default_providers(providers: str | Sequence[str] | None, device: str) -> str | Sequence[str]:
+    if providers is not None:
+        return providers
+    kind = str(device).split(":")[0]
+    if kind not in ("cpu", "cuda"):
+        raise BackendError(f"device {device!r} is not supported; use 'cpu' or 'cuda'")
+    return kind
+
+
+def _export(net: Any, path: Path, info: Any) -> None:
+    from .export import export_onnx
+
+    _LOG.info("exporting %s to ONNX at %s (once; this can take a few minutes)", info.name, path)
+    export_onnx(net, path, dynamic=True, weights_sha256=info.sha256, iters=info.iters,
+                random_init=info.random_init)
+
+
+def _graph_for(net: Any, info: Any, workdir: Path) -> Path:
+    """The exported graph of `net`: cached for trained weights, a file in `workdir` for random ones."""
+    if info.random_init:
+        path = workdir / "random_init.onnx"
+    else:
+        path = onnx_cache_dir() / f"{onnx_cache_key(info.sha256, info.variant, info.iters)}.onnx"
+        if path.is_file():
+            return path
+        path.parent.mkdir(parents=True, exist_ok=True)
+    _export(net, path, info)        # export_onnx writes atomically
+    return path
+
+
+def _has_onnxruntime() -> bool:
+    return importlib.util.find_spec("onnxruntime") is not None
+
+
+def _weights_facts(info: Any) -> dict[str, Any]:
+    return {"model": info.name, "weights_path": None if info.path is None else str(info.path),
+            "weights_sha256": info.sha256, "random_init": info.random_init}
+
+
+def _open_onnx(model: PathLike, *, backend: str, variant: str | None, iters: int | None, random_init: bool,
+               ort_args: tuple[Any, ...]) -> tuple[Backend, dict[str, Any]]:
+    from .backends.ort_backend import OrtBackend
+
+    if backend == "torch":
+        raise BackendError(f"{model} is an exported ONNX graph, which only onnxruntime runs; use "
+                           "backend='auto' or 'onnxruntime', or pass the checkpoint (.pt) to use torch")
+    if random_init:
+        raise BackendError(f"random_init does not apply to {model}: an ONNX graph carries its own weights")
+    ort = OrtBackend(model, *ort_args)
+    for key, want in (("variant", variant), ("iters", iters)):
+        if want is not None and ort.meta.get(key) != want:
+            raise BackendError(f"{model} was exported with {key}={ort.meta.get(key)!r}, not {want!r}; "
+                               f"re-export the checkpoint with that {key}, or drop {key}")
+    return ort, {"model": str(model), "weights_path": None}
+
+
+def _open_checkpoint(model: PathLike, *, backend: str, device: str, variant: str | None, iters: int | None,
+                     random_init: bool, threads: int | None,
+                     ort_args: tuple[Any, ...]) -> tuple[Backend, dict[str, Any]]:
+    from .backends.ort_backend import OrtBackend, import_onnxruntime
+    from .backends.torch_backend import TorchBackend, torch_device
+    from .weights import load_model
+
+    if backend == "onnxruntime":
+        import_onnxruntime()
+    elif backend == "torch":
+        torch_device(device)
+    net, info = load_model(model, variant=variant, iters=iters, random_init=random_init)
+    facts = _weights_facts(info)
+    if backend == "torch" or (backend == "auto" and (info.random_init or not _has_onnxruntime())):
+        return TorchBackend(net, device, threads), facts
+    with tempfile.TemporaryDirectory(prefix="litematch-") as workdir:
+        try:
+            graph = _graph_for(net, info, Path(workdir))
+        except Exception as e:       # exporting can fail in many torch/onnx ways; auto falls back to torch
+            if backend == "onnxruntime":
+                raise BackendError(f"exporting {info.name} to ONNX failed ({type(e).__name__}: {e}); "
+                                   "use backend='torch'") from e
+            warnings.warn(f"could not export {info.name} to ONNX ({type(e).__name__}: {e}); "
+                          "using the torch backend", stacklevel=3)
+            return TorchBackend(net, device, threads), facts
+        return OrtBackend(graph, *ort_args), facts      # the session holds the graph; workdir may go
+
+
+# --------------------------------------------------------------------------- the matcher
+
+class StereoMatcher:
+    """Stereo disparity from a rectified image pair, on torch or onnxruntime.
+
+    `model` is a manifest name or alias ("base", "ir", ...), a checkpoint path (.pt) or an
+    exported graph (.onnx). `backend` is "auto", "torch" or "onnxruntime". `device` is "cpu"
+    or "cuda"; for onnxruntime it picks the default `providers` ("cuda" -> CUDA, falling
+    back to CPU with a warning unless `strict_providers`). `variant`, when given, must match
+    the model; `iters` sets the IR iteration count. `threads` sets the intra-op thread count.
+    ``random_init=True`` runs an untrained model of `model`'s architecture (a loud warning
+    is emitted on the first prediction). One matcher may be shared by many threads.
+    """
+
+    def __init__(self, model: PathLike = "base", *, backend: str = "auto", device: str = "cpu",
+                 variant: str | None = None, iters: int | None = None,
+                 providers: str | Sequence[str] | None = None, threads: int | None = None,
+                 strict_providers: bool = False, random_init: bool = False):
+        if backend not in BACKENDS:
+            raise BackendError(f"unknown backend {backend!r}; use one of {', '.join(BACKENDS)}")
+        ort_args = (_default_providers(providers, device) if backend != "torch" else None,
+                    threads, strict_providers)
+        common = {"backend": backend, "variant": variant, "iters": iters, "random_init": random_init,
+                  "ort_args": ort_args}
+        if _is_onnx(model):
+            impl, facts = _open_onnx(model, **common)
+        else:
+            impl, facts = _open_checkpoint(model, device=device, threads=threads, **common)
+        self._setup(impl, facts)
+
+    @classmethod
+    def from_backend(cls, backend: Backend, **facts: Any) -> "StereoMatcher":
+        """A matcher over any `Backend`; `facts` (model, weights_sha256, random_init, ...) go into metadata."""
+        self = cls.__new__(cls)
+        self._setup(backend, facts)
+        return self
+
+    def _setup(self, backend: Backend, facts: dict[str, Any]) -> None:
+        self.backend = backend
+        self.info: dict[str, Any] = {"model": None, "variant": None, "iters": None, "weights_sha256": None,
+                                     "random_init": False, **backend.describe(), **facts}
+        self._warned = not self.info["random_init"]
+        self._lock = threading.Lock()
+
+    def __repr__(self) -> str:
+        i = self.info
+        return f"StereoMatcher(model={i['model']!r}, backend={i['backend']!r}, device={i['device']!r})"
+
+    def _warn_untrained(self) -> None:
+        with self._lock:
+            if self._warned:
+                return
+            self._warned = True
+        warnings.warn(UNTRAINED_WARNING, UserWarning, stacklevel=3)
+
+    def plan(self, size: tuple[int, int], *, scale: float | None = None, max_side: int | None = None) -> Plan:
+        """The sizes a prediction on an image of `size` (height, width) goes through."""
+        b = self.backend
+        return make_plan(size, multiple=b.pad_multiple, min_side=b.min_side, fixed=b.fixed_size,
+                         scale=scale, max_side=max_side)
+
+    def predict(self, left: ImageSource, right: ImageSource, *, scale: float | None = None,
+                max_side: int | None = None, bgr: bool = False) -> StereoResult:
+        """Disparity of a rectified pair (paths, numpy arrays or PIL images; see `io.load_image`).
+
+        `scale` (e.g. 0.5) or `max_side` (longest side limit) resizes the pair before the
+        network; the outputs come back at the input size, disparity in input pixels. `bgr`
+        declares array inputs to be in OpenCV's BGR order.
+        """
+        self._warn_untrained()
+        t0 = time.perf_counter()
+        lt, rt, plan = self._inputs(left, right, scale, max_side, bgr)
+        t1 = time.perf_counter()
+        disp, conf = self.backend.run(lt, rt)
+        t2 = time.perf_counter()
+        d = from_network(disp, plan, disparity=True)
+        c = np.clip(from_network(conf, plan, disparity=False), 0.0, 1.0)
+        valid = np.isfinite(d) & (d > 0)
+        t3 = time.perf_counter()
+        latency = {"preprocess": t1 - t0, "model": t2 - t1, "postprocess": t3 - t2, "total": t3 - t0}
+        meta = {**self.info, "input_size": plan.input_size, "network_size": plan.net_size,
+                "padded_size": plan.padded_size, "scale": plan.scale,
+                "latency_ms": {k: v * 1e3 for k, v in latency.items()}}
+        return StereoResult(disparity=d, confidence=c, valid=valid, metadata=meta)
+
+    def _inputs(self, left: ImageSource, right: ImageSource, scale: float | None, max_side: int | None,
+                bgr: bool) -> tuple[np.ndarray, np.ndarray, Plan]:
+        l_img, r_img = load_image(left, bgr=bgr), load_image(right, bgr=bgr)
+        if l_img.shape != r_img.shape:
+            raise ValueError(f"left image is {l_img.shape[1]}x{l_img.shape[0]} (WxH) but right image is "
+                             f"{r_img.shape[1]}x{r_img.shape[0]}; a rectified stereo pair has one size: "
+                             "resize or crop them to match")
+        plan = self.plan(l_img.shape[:2], scale=scale, max_side=max_side)
+        return to_network(l_img, plan), to_network(r_img, plan), plan
+
+    def predict_batch(self, pairs: Iterable[tuple[ImageSource, ImageSource]], *, progress: bool = False,
+                      **kw: Any) -> Iterator[StereoResult]:
+        """Predict each (left, right) pair in turn, lazily; `kw` goes to `predict`.
+
+        With `progress`, a progress bar is drawn on stderr.
+        """
+        import click
+
+        items = list(pairs)
+        with click.progressbar(items, label="stereo", file=sys.stderr, hidden=not progress) as bar:
+            for left, right in bar:
+                yield self.predict(left, right, **kw)
