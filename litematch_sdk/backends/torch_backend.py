@@ -32,7 +32,9 @@ def torch_device(device: str | torch.device) -> torch.device:
 class TorchBackend:
     """Runs `model` on `device`. Stateless per call, so one instance serves many threads.
 
-    `threads` sets torch's intra-op thread count, which is process-wide in PyTorch.
+    `threads` sets torch's intra-op thread count, which is process-wide in PyTorch. Model and
+    inputs use the channels-last memory format: oneDNN's depth-wise convolutions (every
+    transformer block has two) run ~10x faster in it on CPU.
     """
 
     pad_multiple = config.PAD_MULTIPLE
@@ -45,13 +47,15 @@ class TorchBackend:
                 raise BackendError(f"threads must be >= 1, got {threads}")
             torch.set_num_threads(threads)
         self.device = torch_device(device)
-        self.model = model.to(self.device).eval()
+        self.model = model.to(self.device, memory_format=torch.channels_last).eval()
 
     def run(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         with torch.inference_mode():
-            disp, conf = self.model.infer(torch.from_numpy(left).to(self.device),
-                                          torch.from_numpy(right).to(self.device))
+            disp, conf = self.model.infer(self._tensor(left), self._tensor(right))
         return disp.float().cpu().numpy(), conf.float().cpu().numpy()
+
+    def _tensor(self, image: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(image).to(self.device).contiguous(memory_format=torch.channels_last)
 
     def describe(self) -> dict[str, Any]:
         cfg = self.model.cfg

@@ -1,0 +1,126 @@
+"""`litematch export`: the model as a verified ONNX graph (see export/README.md for its contract).
+
+    litematch export --variant base                      # export/litematch-base.onnx, dynamic H, W
+    litematch export --variant ir --iters 8 --fp16       # export/litematch-ir-it8-fp16.onnx
+    litematch export --variant base --static --height 384 --width 1248 --batch 2
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from ..config import VARIANTS
+from ..onnx_meta import DEFAULT_OPSET
+
+RANDOM_WARNING = ("WARNING: exporting a RANDOMLY INITIALISED model (--random-weights). Its disparities are "
+                  "meaningless; the graph's metadata says random_init=true. Use it for testing only.")
+
+
+def default_output(variant: str, iters: int | None, fp16: bool, static_size: tuple[int, int] | None) -> Path:
+    """export/litematch-{variant}[-it{N}][-fp16][-{H}x{W}].onnx, relative to the working directory."""
+    parts = [f"litematch-{variant}"]
+    if iters is not None:
+        parts.append(f"it{iters}")
+    if fp16:
+        parts.append("fp16")
+    if static_size is not None:
+        parts.append(f"{static_size[0]}x{static_size[1]}")
+    return Path("export") / f"{'-'.join(parts)}.onnx"
+
+
+def _check_options(variant: str | None, iters: int | None, weights: str | None, random_weights: bool,
+                   static: bool, height: int | None, width: int | None, batch: int | None,
+                   dynamic_batch: bool) -> None:
+    """Refuse contradictory or incomplete option sets before any work is done."""
+    if variant is None and weights is None:
+        raise click.UsageError("give --variant base|ir (or --weights NAME|PATH)")
+    if random_weights and weights is not None:
+        raise click.UsageError("--random-weights and --weights exclude each other: a random model has no weights")
+    if random_weights and variant is None:
+        raise click.UsageError("--random-weights needs --variant base|ir")
+    if iters is not None and variant == "base":
+        raise click.UsageError("--iters applies only to --variant ir; the base model is single-pass")
+    if static and (height is None or width is None):
+        raise click.UsageError("--static needs --height H and --width W (multiples of 32)")
+    if batch is not None and dynamic_batch:
+        raise click.UsageError("--batch fixes the batch size; it cannot be combined with --dynamic-batch")
+    if height is not None or width is not None:
+        from ..export import DEFAULT_EXAMPLE_SIZE, check_size
+
+        try:
+            check_size(height or DEFAULT_EXAMPLE_SIZE[0], width or DEFAULT_EXAMPLE_SIZE[1], dynamic=not static)
+        except ValueError as e:
+            raise click.UsageError(f"--height/--width: {e}") from None
+
+
+def _load(variant: str | None, iters: int | None, weights: str | None, random_weights: bool) -> tuple[Any, Any]:
+    from ..weights import load_model
+
+    try:
+        return load_model(weights or variant, variant=variant, iters=iters, random_init=random_weights)
+    except (ValueError, OSError) as e:
+        raise click.ClickException(str(e)) from None
+
+
+def _summary(report: Any) -> list[str]:
+    meta = report.metadata
+    shape = "dynamic H, W (multiples of 32)" if meta["dynamic"] else f"static {meta['height']}x{meta['width']}"
+    batch = "dynamic batch" if meta["batch"] is None else f"batch {meta['batch']}"
+    lines = [f"wrote {report.path}",
+             f"  size         {report.size_bytes / 1e6:.1f} MB",
+             f"  export time  {report.seconds:.1f} s"
+             + ("" if report.verify_seconds is None else f" (+ {report.verify_seconds:.1f} s verification)"),
+             f"  graph        {report.node_count} nodes, opset {meta['opset']}, {meta['precision']}, {shape}, {batch}"
+             + ("" if meta["iters"] is None else f", {meta['iters']} IR iterations"),
+             f"  top ops      {', '.join(f'{op} {n}' for op, n in list(report.op_histogram.items())[:8])}"]
+    lines += [f"  parity       {p}" for p in report.parity] or ["  parity       not verified (--no-verify)"]
+    lines += ["run it:", f"  litematch infer left.png right.png --model {report.path} -o disp.png"]
+    return lines
+
+
+@click.command("export")
+@click.option("--variant", type=click.Choice(VARIANTS), default=None,
+              help="Model variant. [default: the one of --weights]")
+@click.option("--iters", type=click.IntRange(min=1), default=None,
+              help="IR iterations, fixed in the graph (ir only). [default: the checkpoint's]")
+@click.option("--weights", default=None, help="Manifest name/alias or checkpoint path. [default: --variant]")
+@click.option("--random-weights", is_flag=True, help="Export an UNTRAINED random model (testing only).")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Output .onnx file. [default: export/litematch-{variant}[-it{N}][-fp16][-{H}x{W}].onnx]")
+@click.option("--opset", type=click.IntRange(min=DEFAULT_OPSET), default=DEFAULT_OPSET, show_default=True)
+@click.option("--dynamic/--static", default=True, show_default=True,
+              help="Dynamic H, W (multiples of 32), or a fixed --height x --width.")
+@click.option("--height", type=int, default=None,
+              help="Static height; with --dynamic, only the height traced and verified at.")
+@click.option("--width", type=int, default=None,
+              help="Static width; with --dynamic, only the width traced and verified at.")
+@click.option("--batch", type=click.IntRange(min=1), default=None, help="Static batch size. [default: 1]")
+@click.option("--dynamic-batch", is_flag=True, help="Leave the batch dimension dynamic.")
+@click.option("--fp16", is_flag=True, help="Half precision inside, float32 inputs and outputs.")
+@click.option("--verify/--no-verify", default=True, show_default=True,
+              help="Check the graph and compare onnxruntime with torch before writing it.")
+def command(variant: str | None, iters: int | None, weights: str | None, random_weights: bool, output: Path | None,
+            opset: int, dynamic: bool, height: int | None, width: int | None, batch: int | None,
+            dynamic_batch: bool, fp16: bool, verify: bool) -> None:
+    """Export LiteMatch to a single-file ONNX graph (no DFT op, metadata included), verified by default."""
+    _check_options(variant, iters, weights, random_weights, not dynamic, height, width, batch, dynamic_batch)
+    if random_weights:
+        click.secho(RANDOM_WARNING, fg="red", bold=True, err=True)
+    model, info = _load(variant, iters, weights, random_weights)
+    path = output or default_output(info.variant, info.iters, fp16, None if dynamic else (height, width))
+    source = "random weights" if info.random_init else f"weights {info.name}"
+    click.echo(f"exporting {info.variant} ({source}) to {path}; tracing takes a minute or two ...")
+    from ..export import ExportError, export_onnx
+
+    try:
+        report = export_onnx(model, path, opset=opset, dynamic=dynamic, height=height, width=width,
+                             batch=batch or 1, dynamic_batch=dynamic_batch, fp16=fp16, verify=verify,
+                             weights_sha256=info.sha256, iters=info.iters, random_init=info.random_init)
+    except (ValueError, OSError, ExportError) as e:
+        raise click.ClickException(str(e)) from None
+    for line in _summary(report):
+        click.echo(line)
+    if random_weights:
+        click.secho(RANDOM_WARNING, fg="red", bold=True, err=True)

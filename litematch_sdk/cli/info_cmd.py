@@ -1,0 +1,102 @@
+"""`litematch info`: size and cost of a model variant, or the contents of an exported graph.
+
+    litematch info --variant base [--size 384x1248] [--json]   # params, GMACs (torch)
+    litematch info export/litematch-base.onnx [--json]         # metadata, I/O, ops (no torch)
+"""
+from __future__ import annotations
+
+import json
+import textwrap
+from pathlib import Path
+from typing import Any
+
+import click
+
+from ..config import MIN_SIDE, PAD_MULTIPLE, VARIANTS
+
+#: The paper's evaluation size (KITTI, padded), at which GMACs are reported by default.
+DEFAULT_SIZE = "384x1248"
+
+
+def parse_size(value: str) -> tuple[int, int]:
+    """'HxW' -> (H, W), each a multiple of PAD_MULTIPLE and at least MIN_SIDE."""
+    try:
+        h, w = (int(v) for v in value.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"{value!r} is not HxW, e.g. {DEFAULT_SIZE}", param_hint="'--size'") from None
+    if min(h, w) < MIN_SIDE or h % PAD_MULTIPLE or w % PAD_MULTIPLE:
+        raise click.BadParameter(f"{value}: H and W must be multiples of {PAD_MULTIPLE} and at least {MIN_SIDE}",
+                                 param_hint="'--size'")
+    return h, w
+
+
+def model_info(variant: str, iters: int | None, size: tuple[int, int]) -> dict[str, Any]:
+    """Parameter count of a random-init model and its GMACs at 1x3xHxW (FlopCounterMode, MACs = FLOPs/2)."""
+    import torch
+
+    from ..bench import count_macs
+    from ..model import build_model
+
+    with torch.device("meta"):
+        model = build_model(variant, iters)
+    h, w = size
+    return {"variant": variant, "iters": model.cfg.ir_iters if variant == "ir" else None,
+            "params": sum(p.numel() for p in model.parameters()),
+            f"gmacs_{h}x{w}": round(count_macs(variant, iters, size) / 1e9, 3)}
+
+
+def graph_info(path: Path) -> dict[str, Any]:
+    """Metadata, inputs/outputs, node count and op histogram of an ONNX file (imports onnx, not torch)."""
+    import onnx
+    from google.protobuf.message import DecodeError
+
+    from ..onnx_meta import graph_summary, missing_keys, read_metadata
+
+    try:
+        proto = onnx.load(str(path), load_external_data=False)
+    except (DecodeError, OSError) as e:
+        raise click.ClickException(f"cannot read {path} as an ONNX graph: {e}") from None
+    if proto.ir_version == 0:                 # protobuf parses some garbage as an empty message
+        raise click.ClickException(f"cannot read {path} as an ONNX graph: it has no IR version")
+    meta = read_metadata(proto)
+    return {"path": str(path), "size_bytes": path.stat().st_size, "metadata": meta,
+            "missing_metadata": missing_keys(meta), **graph_summary(proto)}
+
+
+def _graph_text(info: dict[str, Any]) -> list[str]:
+    lines = [f"{info['path']}  ({info['size_bytes'] / 1e6:.1f} MB)", "metadata:"]
+    lines += [f"  {k:<21} {json.dumps(v)}" for k, v in info["metadata"].items() if k != "config"]
+    if "config" in info["metadata"]:
+        lines += textwrap.wrap(json.dumps(info["metadata"]["config"]), 100, initial_indent="  config                ",
+                               subsequent_indent=" " * 24)
+    if info["missing_metadata"]:
+        lines.append(f"  (not a litematch export: no {', '.join(info['missing_metadata'])})")
+    for kind in ("inputs", "outputs"):
+        lines.append(f"{kind}:")
+        lines += [f"  {v['name']:<12} {v['dtype']:<8} {v['shape']}" for v in info[kind]]
+    ops = ", ".join(f"{op} {n}" for op, n in info["op_histogram"].items())
+    lines.append(f"nodes: {info['node_count']}")
+    lines += textwrap.wrap(ops, 100, initial_indent="ops:   ", subsequent_indent="       ")
+    return lines
+
+
+@click.command("info")
+@click.argument("graph", required=False, type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--variant", type=click.Choice(VARIANTS), default=None, help="Describe this model variant.")
+@click.option("--iters", type=click.IntRange(min=1), default=None, help="IR iterations (ir only).")
+@click.option("--size", default=None, help=f"Input size HxW of the GMACs count. [default: {DEFAULT_SIZE}]")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+def command(graph: Path | None, variant: str | None, iters: int | None, size: str | None, as_json: bool) -> None:
+    """Params and GMACs of --variant, or the metadata, I/O and ops of an exported GRAPH (.onnx)."""
+    if (graph is None) == (variant is None):
+        raise click.UsageError("give either GRAPH (an .onnx file) or --variant base|ir")
+    if graph is not None:
+        if iters is not None or size is not None:
+            raise click.UsageError("--iters and --size describe a --variant; an exported GRAPH has them fixed")
+        info = graph_info(graph)
+        click.echo(json.dumps(info, indent=2) if as_json else "\n".join(_graph_text(info)))
+        return
+    if iters is not None and variant != "ir":
+        raise click.UsageError("--iters applies only to --variant ir; the base model is single-pass")
+    info = model_info(variant, iters, parse_size(size or DEFAULT_SIZE))
+    click.echo(json.dumps(info, indent=2) if as_json else "\n".join(f"{k:<16} {v}" for k, v in info.items()))
