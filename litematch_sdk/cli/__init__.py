@@ -1,28 +1,45 @@
-"""The `litematch` command line: one click group, one module per subcommand."""
+"""The `litematch` command line: one click group, one module per subcommand.
+
+Subcommands are imported only when used, so `litematch --version` and `litematch info
+FILE.onnx` start without importing torch.
+"""
 from __future__ import annotations
+
+from importlib import import_module
 
 import click
 
 from .. import __version__
 
+#: command name -> module (each exposes a module-level `command`)
+SUBCOMMANDS = {
+    "infer": "infer_cmd",
+    "export": "export_cmd",
+    "info": "info_cmd",
+    "weights": "weights_cmd",
+    "train": "train_cmd",
+    "eval": "eval_cmd",
+    "bench": "bench_cmd",
+}
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+
+class LazyGroup(click.Group):
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return list(SUBCOMMANDS)
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        if name not in SUBCOMMANDS:
+            return None
+        return import_module(f"{__name__}.{SUBCOMMANDS[name]}").command
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="litematch")
 def main() -> None:
-    """LiteMatch stereo matching: infer, export, train, evaluate and benchmark."""
+    """LiteMatch stereo matching: infer, export, train, evaluate and benchmark.
 
-
-def _register() -> None:
-    from importlib import import_module
-
-    for name in ("info", "infer", "export", "weights", "train", "eval", "bench"):
-        try:
-            mod = import_module(f"{__name__}.{name}_cmd")
-        except ModuleNotFoundError as e:          # a subcommand module not written yet
-            if e.name != f"{__name__}.{name}_cmd":
-                raise
-            continue
-        main.add_command(mod.command)
-
-
-_register()
+    \b
+    litematch infer left.png right.png -o disp.png
+    litematch export --variant ir --iters 4
+    litematch weights list
+    """
