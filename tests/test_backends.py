@@ -30,7 +30,8 @@ from litematch_sdk.model import build_model
 from litematch_sdk.onnx_meta import build_metadata, write_metadata
 from litematch_sdk.weights import save_checkpoint, sha256_file
 
-pytestmark = pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED")
+pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),
+              pytest.mark.usefixtures("isolated_home")]
 
 #: A ~0.16M-parameter LiteMatch, so exporting it and running it stays cheap.
 TINY = dict(max_disp=64, stem_dims=(8, 16), feat_dim=16, e1_blocks=1, e1_heads=2, e2_stem_dims=(8, 16),
@@ -40,19 +41,6 @@ TINY = dict(max_disp=64, stem_dims=(8, 16), feat_dim=16, e1_blocks=1, e1_heads=2
             ir_motion_dim=16, ir_iters=2)
 SHA = "ab" * 32
 HAS_CUDA_EP = "CUDAExecutionProvider" in ort.get_available_providers()
-
-
-@pytest.fixture(autouse=True)
-def isolated_home(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
-    """Empty manifest and cache per test; one torch thread (2-core CI)."""
-    root = tmp_path_factory.mktemp("home")
-    (root / "manifest").mkdir()
-    monkeypatch.setenv("LITEMATCH_MANIFEST_DIR", str(root / "manifest"))
-    monkeypatch.setenv("LITEMATCH_HOME", str(root / "home"))
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield root / "home"
-    torch.set_num_threads(threads)
 
 
 def echo_graph(path: Path, *, size: tuple[int, int] | None = None, **meta: Any) -> Path:

@@ -19,20 +19,8 @@ from litematch_sdk.io import ImageError, read_disparity, save_image
 from litematch_sdk.matcher import UNTRAINED_WARNING
 from litematch_sdk.weights import WeightsError, save_checkpoint, sha256_file
 
-pytestmark = pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED")
-
-
-@pytest.fixture(autouse=True)
-def isolated_home(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
-    """No user manifest, cache or exported graph leaks into a test; one torch thread (2-core CI)."""
-    root = tmp_path_factory.mktemp("home")
-    (root / "manifest").mkdir()
-    monkeypatch.setenv("LITEMATCH_MANIFEST_DIR", str(root / "manifest"))
-    monkeypatch.setenv("LITEMATCH_HOME", str(root / "home"))
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),
+              pytest.mark.usefixtures("isolated_home")]
 
 
 @pytest.fixture(scope="module")

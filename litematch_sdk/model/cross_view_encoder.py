@@ -5,7 +5,7 @@ import torch
 import torch.nn as nn
 
 from ..config import LiteMatchConfig
-from .layers import ChannelAttention, GatedFFN, QKVProjection, ResidualBlock, conv3x3, lrelu
+from .layers import ResidualBlock, TransformerBlock, conv3x3, lrelu
 
 
 class ConvStem(nn.Module):
@@ -25,20 +25,14 @@ class ConvStem(nn.Module):
         return self.out(x)
 
 
-class CrossViewAttentionBlock(nn.Module):
+class CrossViewAttentionBlock(TransformerBlock):
     """One bidirectional cross-attention transformer block (eqs. 1-4).
 
     Q = phi3(psi1(LN(X_L))), K = phi3(psi1(LN(X_R))), V_{L/R} likewise (shared weights for both
     views); A = Softmax(Q K^T / sqrt(alpha)); X_L_out = psi1(A V_L) + X_L and
     X_R_out = psi1(A^T V_R) + X_R; then a Restormer FFN with its own residual on each view.
+    Same layers as the self-attention `TransformerBlock`; only the pairing of Q, K, V differs.
     """
-
-    def __init__(self, dim: int, heads: int, expansion: float):
-        super().__init__()
-        self.qkv = QKVProjection(dim)
-        self.attn = ChannelAttention(dim, heads)
-        self.proj = nn.Conv2d(dim, dim, 1)
-        self.ffn = GatedFFN(dim, expansion)
 
     def forward(self, x_l: torch.Tensor, x_r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         q_l, _, v_l = self.qkv(x_l)
