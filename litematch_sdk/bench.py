@@ -170,23 +170,16 @@ class Measurement:
 
 
 def _torch_runner(m: Measurement, left: np.ndarray, right: np.ndarray) -> Callable[[], Any]:
+    """The serving path's torch backend (channels-last, inference mode), as StereoMatcher runs it."""
     import torch
 
+    from .backends.torch_backend import TorchBackend
     from .model import build_model
 
-    torch.set_num_threads(m.threads)
     model = build_model(m.variant, m.iters)
     model.load_state_dict(torch.load(m.artifact, weights_only=True))
-    model = model.eval().to(m.device)
-    l, r = (torch.from_numpy(a).to(m.device) for a in (left, right))
-
-    def run() -> Any:
-        with torch.inference_mode():
-            out = model.infer(l, r)
-        if m.device == "cuda":
-            torch.cuda.synchronize()
-        return out
-    return run
+    backend = TorchBackend(model, m.device, m.threads)
+    return lambda: backend.run(left, right)     # returns numpy, so CUDA work has finished
 
 
 def _ort_runner(m: Measurement, left: np.ndarray, right: np.ndarray) -> Callable[[], Any]:
