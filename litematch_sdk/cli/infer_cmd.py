@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import glob
+import logging
 import sys
 import warnings
 from collections.abc import Iterator
@@ -99,12 +100,23 @@ def _glob_pairs(left_glob: str, right_glob: str) -> list[tuple[Path, Path]]:
 
 
 @contextlib.contextmanager
-def _warnings_to_stderr() -> Iterator[None]:
-    """Show every warning (random weights, provider fallback) as a plain ``warning:`` line on stderr."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("always")
-        warnings.showwarning = lambda message, *_, **__: click.echo(f"warning: {message}", err=True)
-        yield
+def _messages_to_stderr() -> Iterator[None]:
+    """Warnings (random weights, provider fallback) as ``warning:`` lines and the SDK's progress
+    log (the one-time ONNX export of a checkpoint) as ``note:`` lines, on stderr."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("note: %(message)s"))
+    log = logging.getLogger("litematch_sdk")
+    level = log.level
+    log.addHandler(handler)
+    log.setLevel(logging.INFO)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("always")
+            warnings.showwarning = lambda message, *_, **__: click.echo(f"warning: {message}", err=True)
+            yield
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(level)
 
 
 def _pair_targets(output: Path, raw: str | None, confidence: str | None) -> Targets:
@@ -196,7 +208,7 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
         pairs, orphans = (_dir_pairs(left_dir, right_dir) if mode == "dirs"
                           else (_glob_pairs(left_glob, right_glob), []))
     predict_kw = {"scale": scale, "max_side": max_side}
-    with _warnings_to_stderr():
+    with _messages_to_stderr():
         try:
             matcher = StereoMatcher(model or variant or "base", backend=backend, device=device, variant=variant,
                                     iters=iters, random_init=random_weights)
