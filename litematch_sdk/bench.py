@@ -183,15 +183,11 @@ def _torch_runner(m: Measurement, left: np.ndarray, right: np.ndarray) -> Callab
 
 
 def _ort_runner(m: Measurement, left: np.ndarray, right: np.ndarray) -> Callable[[], Any]:
-    import onnxruntime as ort
+    """The serving path's onnxruntime backend, as StereoMatcher runs it."""
+    from .backends.ort_backend import OrtBackend
 
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = m.threads
-    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    providers = ["CUDAExecutionProvider"] if m.device == "cuda" else ["CPUExecutionProvider"]
-    session = ort.InferenceSession(m.artifact, opts, providers=providers)
-    feed = {i.name: a for i, a in zip(session.get_inputs(), (left, right))}
-    return lambda: session.run(None, feed)
+    backend = OrtBackend(Path(m.artifact), "cuda" if m.device == "cuda" else "cpu", m.threads, True)
+    return lambda: backend.run(left, right)
 
 
 def _sgbm_runner(m: Measurement, left: np.ndarray, right: np.ndarray) -> Callable[[], Any]:

@@ -134,7 +134,10 @@ def _session(ort: Any, path: Path, options: Any, providers: list[str]) -> Any:
 
 
 def _options(ort: Any, threads: int | None) -> Any:
+    """Session options. The CPU memory arena is off: at 384x1248 it raised peak RSS from 795 MB
+    to 1,467 MB for the base graph at the same latency (the arena keeps every block it grew)."""
     opts = ort.SessionOptions()
+    opts.enable_cpu_mem_arena = False
     if threads is not None:
         if threads < 1:
             raise BackendError(f"threads must be >= 1, got {threads}")
