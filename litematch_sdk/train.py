@@ -19,6 +19,7 @@ import torch
 from .config import variant_config
 from .data.sample import StereoSample
 from .data.synthetic import heldout_set, render_pair
+from .data.textures import TexturePool
 from .losses import stage1_loss, stage2_loss
 from .model import STAGE1_MODULES, LiteMatch, build_model
 
@@ -28,6 +29,7 @@ class TrainConfig:
     stage: int = 1
     variant: str = "base"
     data: str = "synthetic"
+    textures: str | None = None      # folder of photographs for natural-image textures (synthetic data)
     steps: int = 1000
     batch: int = 2
     crop: tuple[int, int] = (128, 256)
@@ -67,11 +69,12 @@ def trainable_parameters(model: LiteMatch, stage: int) -> list[torch.nn.Paramete
     return params
 
 
-def synthetic_batches(batch: int, crop: tuple[int, int], seed: int, start: int) -> Iterator[list[StereoSample]]:
+def synthetic_batches(batch: int, crop: tuple[int, int], seed: int, start: int,
+                      textures: TexturePool | None = None) -> Iterator[list[StereoSample]]:
     """Endless batches of procedural pairs; pair k of the run uses seed `seed * 1_000_003 + k`."""
     k = start * batch
     while True:
-        yield [render_pair(seed * 1_000_003 + k + i, crop[0], crop[1]) for i in range(batch)]
+        yield [render_pair(seed * 1_000_003 + k + i, crop[0], crop[1], textures=textures) for i in range(batch)]
         k += batch
 
 
@@ -89,7 +92,10 @@ def to_tensors(samples: list[StereoSample], device: str) -> tuple[torch.Tensor, 
 
 def dataset_batches(cfg: TrainConfig, start: int) -> Iterator[list[StereoSample]]:
     if cfg.data == "synthetic":
-        return synthetic_batches(cfg.batch, cfg.crop, cfg.seed, start)
+        pool = TexturePool.from_dir(cfg.textures) if cfg.textures else None
+        return synthetic_batches(cfg.batch, cfg.crop, cfg.seed, start, pool)
+    if cfg.textures:
+        raise ValueError("--textures applies to --data synthetic only; drop it for a real dataset")
     from .data.augment import Augmenter
     from .data.datasets import open_dataset
 

@@ -21,6 +21,8 @@ def _crop(value: str) -> tuple[int, int]:
 @click.option("--variant", type=click.Choice(config.VARIANTS), default="base", show_default=True)
 @click.option("--data", default="synthetic", show_default=True,
               help="'synthetic' (procedural pairs) or NAME:PATH, e.g. sceneflow:/data/SceneFlow.")
+@click.option("--textures", type=click.Path(exists=True, file_okay=False), default=None,
+              help="Folder of photographs: some synthetic surfaces get patches of them (never use images you evaluate on).")
 @click.option("--steps", type=click.IntRange(1), default=1000, show_default=True)
 @click.option("--batch", type=click.IntRange(1), default=2, show_default=True)
 @click.option("--crop", default="128x256", show_default=True, help="Training crop HxW (multiples of 32).")
@@ -35,7 +37,7 @@ def _crop(value: str) -> tuple[int, int]:
 @click.option("--threads", type=click.IntRange(1), default=None)
 @click.option("--minutes", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Wall-clock budget: the LR schedule runs on elapsed time and training stops when it is spent.")
-def command(stage, variant, data, steps, batch, crop, lr, out_dir, init, resume, iters, device, seed, val_every,
+def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, init, resume, iters, device, seed, val_every,
             threads, minutes):
     """Train LiteMatch on procedural data or a dataset you point at.
 
@@ -51,7 +53,7 @@ def command(stage, variant, data, steps, batch, crop, lr, out_dir, init, resume,
 
         if not torch.cuda.is_available():
             raise click.ClickException("--device cuda asked for, but torch sees no CUDA device; use --device cpu")
-    cfg = TrainConfig(stage=stage, variant=variant, data=data, steps=steps, batch=batch, crop=_crop(crop), lr=lr,
+    cfg = TrainConfig(stage=stage, variant=variant, data=data, textures=textures, steps=steps, batch=batch, crop=_crop(crop), lr=lr,
                       out=out_dir, init=init, resume=resume, device=device, seed=seed, iters=iters,
                       val_every=val_every, ckpt_every=val_every, threads=threads, minutes=minutes)
     try:

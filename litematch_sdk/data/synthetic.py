@@ -2,7 +2,8 @@
 
 A scene is a stack of planar layers in left-camera coordinates: a slanted background plane and
 foreground shapes (ellipses, polygons, rectangles, thin bars), each with its own disparity plane
-d(x, y) = a + b x + c y and texture (multi-scale 1/f noise, stripes, checkers, flat colour).
+d(x, y) = a + b x + c y and texture (multi-scale 1/f noise, stripes, checkers, flat colour, and
+patches of photographs when a `TexturePool` is given).
 Both views are rendered by exact inverse warping of each plane (a right pixel x_r sees the left
 coordinate x_l = (x_r + a + c y) / (1 - b)) with a per-pixel z-buffer on disparity, so the
 left disparity is exact. Photometric asymmetry (gain, bias, gamma), noise and blur are added to
@@ -16,7 +17,10 @@ import cv2
 import numpy as np
 
 from .sample import StereoSample
+from .textures import TexturePool
 
+#: Share of layers textured with a photograph patch when a TexturePool is given.
+NATURAL_SHARE = 0.4
 #: Seeds >= this are reserved for the held-out set; training draws below it.
 HELDOUT_SEED_BASE = 10_000_000
 
@@ -56,7 +60,9 @@ def _pattern(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
     return cv2.GaussianBlur(p, (0, 0), rng.uniform(0.3, 1.2))
 
 
-def _texture(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+def _texture(rng: np.random.Generator, h: int, w: int, pool: TexturePool | None) -> np.ndarray:
+    if pool is not None and rng.random() < NATURAL_SHARE:     # no extra draw without a pool
+        return np.clip(pool.patch(rng, h, w) * rng.uniform(0.6, 1.1, 3).astype(np.float32), 0, 1)
     kind = rng.choice(4, p=[0.55, 0.2, 0.1, 0.15])
     c0, c1 = rng.random(3), rng.random(3)
     if kind == 0:
@@ -98,7 +104,8 @@ def _shape_mask(rng: np.random.Generator, h: int, w: int, wext: int) -> np.ndarr
     return mask.astype(bool)
 
 
-def _make_layers(rng: np.random.Generator, h: int, w: int, max_disp: float) -> tuple[list[_Layer], int]:
+def _make_layers(rng: np.random.Generator, h: int, w: int, max_disp: float,
+                 pool: TexturePool | None) -> tuple[list[_Layer], int]:
     scale = max_disp * rng.uniform(0.15, 1.0) ** 1.5            # favour smaller disparity ranges
     margin = int(np.ceil(scale * 1.6)) + 8
     wext = w + margin
@@ -106,7 +113,7 @@ def _make_layers(rng: np.random.Generator, h: int, w: int, max_disp: float) -> t
     bg_far = rng.uniform(0.0, 0.15) * scale
     b_bg = rng.uniform(-0.1, 0.1) * scale / w
     c_bg = rng.uniform(0.0, 0.35) * scale / h                  # ground-plane-like vertical slant
-    bg = _Layer(bg_far - min(0.0, b_bg * wext), b_bg, c_bg, np.ones((h, wext), bool), _texture(rng, h, wext))
+    bg = _Layer(bg_far - min(0.0, b_bg * wext), b_bg, c_bg, np.ones((h, wext), bool), _texture(rng, h, wext, pool))
     layers.append(bg)
     for _ in range(int(rng.integers(5, 16))):
         mask = _shape_mask(rng, h, w, wext)
@@ -121,7 +128,7 @@ def _make_layers(rng: np.random.Generator, h: int, w: int, max_disp: float) -> t
         gap = (a + b * xs + c * ys - (bg.a + bg.b * xs + bg.c * ys)).min()
         if gap < 0.5:                                           # keep every shape in front of the background
             a += 0.5 - gap
-        layers.append(_Layer(float(a), float(b), float(c), mask, _texture(rng, h, wext)))
+        layers.append(_Layer(float(a), float(b), float(c), mask, _texture(rng, h, wext, pool)))
     return layers, wext
 
 
@@ -159,13 +166,15 @@ def _photometric(rng: np.random.Generator, img: np.ndarray, enabled: bool) -> np
     return (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
 
 
-def render_pair(seed: int, height: int, width: int, max_disp: float = 192.0, photometric: bool = True) -> StereoSample:
+def render_pair(seed: int, height: int, width: int, max_disp: float = 192.0, photometric: bool = True,
+                textures: TexturePool | None = None) -> StereoSample:
     """One rectified stereo pair with exact left disparity (positive pixels), deterministic in seed.
 
-    `photometric=False` skips the per-view gain/gamma/noise/blur (for exactness checks).
+    `photometric=False` skips the per-view gain/gamma/noise/blur (for exactness checks);
+    `textures` lets some layers wear photograph patches (deterministic for a given pool).
     """
     rng = np.random.default_rng(seed)
-    layers, wext = _make_layers(rng, height, width, max_disp)
+    layers, wext = _make_layers(rng, height, width, max_disp, textures)
     left, disp, left_ids = _render(layers, height, width, wext, right=False)
     right, _, right_ids = _render(layers, height, width, wext, right=True)
     shade = np.linspace(rng.uniform(0.8, 1.0), rng.uniform(0.8, 1.0), height, dtype=np.float32)[:, None, None]

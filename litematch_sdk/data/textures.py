@@ -1,0 +1,61 @@
+"""Natural-image textures for the procedural generator: random patches of photographs you supply.
+
+    pool = TexturePool.from_dir("textures/")          # any folder of .png/.jpg photographs
+    render_pair(seed, 128, 256, textures=pool)        # some layers now wear photo patches
+
+Photographs give the surfaces natural image statistics (edges, shading, clutter) that noise and
+stripes lack. Never put an image of a pair you evaluate on into the pool.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..io import load_image
+from .datasets import IMAGE_EXTENSIONS
+
+#: Longest side a photograph is stored at (bounds memory; patches are cut from this).
+MAX_SIDE = 1024
+
+
+class TexturePool:
+    """Photographs held as float32 RGB 0..1; `patch` cuts a randomly scaled, flipped window."""
+
+    def __init__(self, images: list[np.ndarray], names: list[str]) -> None:
+        if not images:
+            raise ValueError("a TexturePool needs at least one image")
+        self.images, self.names = images, names
+
+    @classmethod
+    def from_dir(cls, folder: str | os.PathLike) -> TexturePool:
+        """Every image file directly in `folder` (sorted by name, so the pool is reproducible)."""
+        root = Path(folder)
+        if not root.is_dir():
+            raise ValueError(f"texture folder {root} does not exist; pass a folder of photographs")
+        paths = sorted(p for p in root.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS)
+        if not paths:
+            raise ValueError(f"no images ({', '.join(IMAGE_EXTENSIONS)}) in texture folder {root}")
+        images = []
+        for p in paths:
+            img = load_image(p).astype(np.float32) / 255.0
+            s = MAX_SIDE / max(img.shape[:2])
+            if s < 1:
+                img = cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+            images.append(img)
+        return cls(images, [p.name for p in paths])
+
+    def patch(self, rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+        """An (h, w, 3) float32 window of a random photograph at a random scale, maybe mirrored."""
+        img = self.images[int(rng.integers(len(self.images)))]
+        ih, iw = img.shape[:2]
+        scale = max(rng.uniform(0.4, 1.2), h / ih, w / iw)        # the window must fit inside
+        sh, sw = max(h, int(np.ceil(ih * scale))), max(w, int(np.ceil(iw * scale)))
+        img = cv2.resize(img, (sw, sh), interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+        y, x = int(rng.integers(sh - h + 1)), int(rng.integers(sw - w + 1))
+        out = img[y:y + h, x:x + w]
+        if rng.random() < 0.5:
+            out = out[:, ::-1]
+        return np.ascontiguousarray(out, dtype=np.float32)

@@ -1,0 +1,102 @@
+"""The two-stage trainer: schedule, what each stage may change, resume, textures, CLI errors."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from litematch_sdk import StereoMatcher
+from litematch_sdk.cli import main
+from litematch_sdk.data.synthetic import render_pair
+from litematch_sdk.data.textures import TexturePool
+from litematch_sdk.io import save_image
+from litematch_sdk.model import build_model
+from litematch_sdk.train import TrainConfig, is_stage1_param, one_cycle, train
+from litematch_sdk.weights import load_model, read_checkpoint, save_checkpoint
+
+TINY = dict(batch=1, crop=(64, 96), val_pairs=1, val_every=2, ckpt_every=2, threads=1)
+
+
+def changed(before: dict, after: dict) -> set[str]:
+    return {k for k, v in before.items() if v.is_floating_point() and not torch.equal(v, after[k])}
+
+
+@pytest.fixture
+def init_ckpt(tmp_path: Path) -> Path:
+    torch.manual_seed(0)
+    return save_checkpoint(tmp_path / "init.pt", build_model("base"))
+
+
+def test_one_cycle_warms_up_peaks_and_decays_to_the_floor():
+    assert one_cycle(0.0) == pytest.approx(0.02) and one_cycle(0.05) == pytest.approx(1.0)
+    assert one_cycle(0.025) == pytest.approx(0.51)
+    assert one_cycle(0.5) > one_cycle(0.9) > one_cycle(1.0) == pytest.approx(0.02)
+    assert one_cycle(1.5) == pytest.approx(0.02)
+
+
+def test_stage1_trains_only_stage1_and_stage2_never_touches_it(tmp_path: Path, init_ckpt: Path):
+    start = load_model(init_ckpt)[0].state_dict()
+    s1 = train(TrainConfig(stage=1, steps=2, init=str(init_ckpt), out=str(tmp_path / "s1"), **TINY), log=lambda s: None)
+    after1 = load_model(s1)[0].state_dict()
+    moved = changed(start, after1)
+    assert moved and all(is_stage1_param(k) for k in moved)
+
+    s2 = train(TrainConfig(stage=2, steps=2, init=str(s1), out=str(tmp_path / "s2"), **TINY), log=lambda s: None)
+    after2 = load_model(s2)[0].state_dict()
+    moved = changed(after1, after2)
+    assert moved and not any(is_stage1_param(k) for k in moved)
+    meta = read_checkpoint(s2).meta
+    assert meta["steps"] == 2 and np.isfinite(meta["val"]["epe"]) and meta["train_config"]["stage"] == 2
+
+
+def test_trainer_checkpoint_loads_into_the_matcher(tmp_path: Path, init_ckpt: Path):
+    ckpt = train(TrainConfig(stage=1, steps=1, init=str(init_ckpt), out=str(tmp_path / "s1"), **TINY), log=lambda s: None)
+    result = StereoMatcher(str(ckpt), backend="torch").predict(render_pair(1, 64, 96).left, render_pair(1, 64, 96).right)
+    assert result.disparity.shape == (64, 96) and np.isfinite(result.disparity).all()
+
+
+def test_ir_stage2_from_a_base_checkpoint_trains_the_ir_head(tmp_path: Path, init_ckpt: Path):
+    ckpt = train(TrainConfig(stage=2, variant="ir", iters=2, steps=1, init=str(init_ckpt), out=str(tmp_path / "ir"),
+                             **TINY), log=lambda s: None)
+    model, _ = load_model(ckpt)
+    assert model.cfg.variant == "ir"
+    assert changed(build_model("ir").state_dict(), model.state_dict()) & {k for k in model.state_dict() if k.startswith("ir.")}
+
+
+def test_resume_continues_from_the_saved_step(tmp_path: Path, init_ckpt: Path):
+    out = tmp_path / "s1"
+    train(TrainConfig(stage=1, steps=2, init=str(init_ckpt), out=str(out), **TINY), log=lambda s: None)
+    logs: list[str] = []
+    train(TrainConfig(stage=1, steps=3, init=str(init_ckpt), out=str(out), resume=str(out / "trainer_state.pt"),
+                      **{**TINY, "ckpt_every": 1}), log=logs.append)
+    assert read_checkpoint(out / "last.pt").meta["steps"] == 3
+    assert sum(s.startswith("val step") for s in logs) == 1          # exactly one new (the final) step
+
+
+def test_textures_folder_feeds_the_generator_and_is_refused_for_real_data(tmp_path: Path, init_ckpt: Path):
+    tex = tmp_path / "textures"
+    tex.mkdir()
+    rng = np.random.default_rng(0)
+    save_image(tex / "photo.png", (rng.random((80, 120, 3)) * 255).astype(np.uint8))
+    pool = TexturePool.from_dir(tex)
+    plain, textured = render_pair(4, 64, 96), render_pair(4, 64, 96, textures=pool)
+    assert np.array_equal(textured.left, render_pair(4, 64, 96, textures=pool).left)
+    assert not np.array_equal(plain.left, textured.left)
+    patch = pool.patch(rng, 200, 300)                                 # bigger than the photo: upscaled
+    assert patch.shape == (200, 300, 3) and patch.dtype == np.float32 and 0 <= patch.min() <= patch.max() <= 1
+
+    train(TrainConfig(stage=1, steps=1, init=str(init_ckpt), textures=str(tex), out=str(tmp_path / "s1"), **TINY),
+          log=lambda s: None)
+    with pytest.raises(ValueError, match="--textures applies to --data synthetic only"):
+        train(TrainConfig(stage=1, steps=1, data=f"kitti2015:{tmp_path}", textures=str(tex), out=str(tmp_path / "k"),
+                          **TINY), log=lambda s: None)
+    with pytest.raises(ValueError, match="no images"):
+        TexturePool.from_dir(tmp_path / "s1")
+
+
+def test_cli_stage2_without_init_is_a_clear_error(tmp_path: Path):
+    r = CliRunner().invoke(main, ["train", "--stage", "2", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 1 and "stage 2 needs the stage-1 weights: pass --init CKPT" in r.output
+    r = CliRunner().invoke(main, ["train", "--stage", "1", "--crop", "100x200"])
+    assert r.exit_code == 2 and "multiples of 32" in r.output
