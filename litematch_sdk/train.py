@@ -16,6 +16,7 @@ from typing import Callable, Iterator
 import numpy as np
 import torch
 
+from . import provenance
 from .config import variant_config
 from .data.sample import StereoSample
 from .data.synthetic import heldout_set, render_pair
@@ -137,15 +138,17 @@ def save_trainer_state(path: Path, model, opt, step: int, elapsed: float, cfg: T
 
 def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
     """Run one stage; writes `<out>/last.pt` (a LiteMatch checkpoint) and `<out>/trainer_state.pt`."""
-    from .weights import load_model, save_checkpoint
+    from .weights import load_model, read_checkpoint, save_checkpoint
 
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
+    init_meta = None
     if cfg.init:
-        model, _ = load_model(cfg.init)
+        model, init_info = load_model(cfg.init)
+        init_meta = read_checkpoint(init_info.path).meta if init_info.path else None
         if model.cfg.variant != cfg.variant:                      # base -> ir: keep what exists
             new = build_model(cfg.variant)
             missing = new.load_state_dict(model.state_dict(), strict=False).missing_keys
@@ -170,6 +173,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
     val = heldout_set(cfg.val_pairs, *cfg.crop)
     batches = dataset_batches(cfg, step)
     t0, ema = time.time(), None
+    hw = provenance.hardware(cfg.device, torch.get_num_threads())
 
     def progress() -> float:
         if cfg.minutes:
@@ -196,7 +200,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
                 f"progress {100 * progress():.1f}% {time.strftime('%H:%M:%S')}")
         last = step == cfg.steps or progress() >= 1
         if step % cfg.ckpt_every == 0 or last:
-            meta = {"stage": cfg.stage, "steps": step, "train_config": asdict(cfg)}
+            meta = {"stage": cfg.stage, "steps": step, "train_config": asdict(cfg),
+                    "provenance": provenance.record(asdict(cfg), step, hw, init_meta)}
             if step % cfg.val_every == 0 or last:
                 meta["val"] = validate(model, val, cfg.stage, cfg.device)
                 log(f"val step {step}: EPE {meta['val']['epe']:.3f} px, D1 {100 * meta['val']['d1']:.2f}%")

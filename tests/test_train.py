@@ -100,3 +100,23 @@ def test_cli_stage2_without_init_is_a_clear_error(tmp_path: Path):
     assert r.exit_code == 1 and "stage 2 needs the stage-1 weights: pass --init CKPT" in r.output
     r = CliRunner().invoke(main, ["train", "--stage", "1", "--crop", "100x200"])
     assert r.exit_code == 2 and "multiples of 32" in r.output
+
+
+def test_recorded_train_command_parses_back_to_the_same_config(tmp_path: Path):
+    import shlex
+    from dataclasses import asdict
+
+    from litematch_sdk.cli.train_cmd import command
+    from litematch_sdk.provenance import train_command
+
+    tex = tmp_path / "tex"
+    tex.mkdir()
+    cfg = TrainConfig(stage=2, variant="ir", iters=4, textures=str(tex), init="runs/s1/last.pt", steps=100000,
+                      minutes=45.0, batch=2, crop=(128, 256), lr=5e-4, seed=3, val_every=250, threads=1, out="runs/ir")
+    argv = shlex.split(train_command(asdict(cfg)))
+    assert argv[:2] == ["litematch", "train"]
+    params = command.make_context("train", argv[2:]).params
+    for key in ("stage", "variant", "iters", "textures", "init", "steps", "minutes", "batch", "lr", "seed",
+                "val_every", "threads"):
+        assert params[key] == getattr(cfg, key), key
+    assert params["crop"] == "128x256" and params["out_dir"] == "runs/ir"

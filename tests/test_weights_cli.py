@@ -82,3 +82,39 @@ def test_fetch_prints_the_verified_path_or_explains(base_ckpt: Path, env: Simple
     cache_path(entry).write_bytes(base_ckpt.read_bytes())
     result = run("fetch", "tiny")
     assert result.exit_code == 0 and result.output.strip() == str(cache_path(entry))
+
+
+def test_add_records_trainer_provenance_and_eval_metrics(base_ckpt: Path) -> None:
+    from litematch_sdk.train import TrainConfig, train
+
+    tmp = base_ckpt.parent
+    ckpt = train(TrainConfig(stage=1, steps=1, batch=1, crop=(64, 96), val_pairs=1, init=str(base_ckpt),
+                             out=str(tmp / "run"), seed=3), log=lambda s: None)
+    report = tmp / "eval.json"
+    r = CliRunner().invoke(main, ["eval", "--dataset", "synthetic", "--pairs", "1", "--size", "64x96", "--model",
+                                  str(ckpt), "--backend", "torch", "--baseline", "sgbm", "--json", str(report)])
+    assert r.exit_code == 0, r.output
+    result = run("add", str(ckpt), "--name", "trained", "--variant", "base", "--metrics", str(report),
+                 "--manifest-dir", str(tmp / "release"))
+    assert result.exit_code == 0, result.output
+    entry = json.loads((tmp / "release" / "trained.json").read_text())
+    prov = entry["provenance"]
+    assert prov["steps"] == 1 and prov["hardware"].startswith("cpu: ") and prov["data"].startswith("procedural")
+    assert prov["command"].startswith("litematch train --stage 1 --variant base --data synthetic --init ") and "--seed 3" in prov["command"]
+    assert prov["init"]["steps"] == 10                               # the --init checkpoint's own record
+    evaluated = json.loads(report.read_text())
+    metrics = entry["metrics"]["synthetic-1x64x96"]
+    assert metrics["command"] == evaluated["command"]
+    model_all = evaluated["results"]["model"]["aggregate"]["image"]["all"]
+    assert metrics["epe"] == model_all["epe"] and metrics["bad3"] == model_all["bad3"]
+    assert metrics["noc_d1"] == evaluated["results"]["model"]["aggregate"]["image"]["noc"]["d1"]
+    assert metrics["sgbm_epe"] == evaluated["results"]["sgbm"]["aggregate"]["image"]["all"]["epe"]
+
+    assert failed(run("add", str(base_ckpt), "--name", "other", "--variant", "base", "--metrics", str(report)),
+                  "evaluated weights")
+    report.write_text(json.dumps({**evaluated, "random_weights": True}))
+    assert failed(run("add", str(ckpt), "--name", "other", "--variant", "base", "--metrics", str(report), "--force"),
+                  "ran random weights")
+    report.write_text("{}")
+    assert failed(run("add", str(ckpt), "--name", "other", "--variant", "base", "--metrics", str(report)),
+                  "not a `litematch eval --json` report")

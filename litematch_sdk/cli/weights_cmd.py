@@ -12,7 +12,8 @@ import torch
 
 from ..config import VARIANTS, LiteMatchConfig
 from ..model import build_model
-from ..weights import WeightsError, add_entry, find_entry, list_entries, local_path, resolve, verify_file
+from ..weights import (WeightsError, add_entry, find_entry, list_entries, local_path, metrics_from_eval, resolve,
+                       sha256_file, verify_file)
 
 
 @contextlib.contextmanager
@@ -30,9 +31,21 @@ def _params(config: dict[str, Any]) -> int:
     return sum(p.numel() for p in model.parameters())
 
 
+#: Metrics `weights list` shows per set (the JSON has them all).
+LISTED_METRICS = ("epe", "d1")
+
+
 def _metrics_text(metrics: dict[str, dict[str, Any]]) -> str:
-    return "; ".join(f"{name}: " + " ".join(f"{k}={v:g}" for k, v in m.items() if k != "command")
+    return "; ".join(f"{name}: " + " ".join(f"{k}={m[k]:g}" for k in LISTED_METRICS if k in m)
                      for name, m in metrics.items()) or "-"
+
+
+def _read_report(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise WeightsError(f"cannot read evaluation report {path}: {e}; write one with "
+                           "`litematch eval ... --json OUT.json`") from None
 
 
 def _row(entry: dict[str, Any]) -> dict[str, Any]:
@@ -110,11 +123,24 @@ def fetch_cmd(name: str) -> None:
 @click.option("--license", "license_", default="unspecified", show_default=True, help="License of the weights.")
 @click.option("--manifest-dir", type=click.Path(file_okay=False, path_type=Path),
               help="Write the entry here instead of the user manifest (e.g. weights_manifest/ for a release).")
+@click.option("--metrics", "metrics_files", multiple=True, type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="A `litematch eval --json` report of this checkpoint to record (repeatable).")
 @click.option("--force", is_flag=True, help="Overwrite an existing entry of the same name.")
 def add_cmd(file: Path, name: str, variant: str, aliases: tuple[str, ...], urls: tuple[str, ...],
-            license_: str, manifest_dir: Path | None, force: bool) -> None:
-    """Register checkpoint FILE under --name, checking it is a --variant checkpoint."""
+            license_: str, manifest_dir: Path | None, metrics_files: tuple[Path, ...], force: bool) -> None:
+    """Register checkpoint FILE under --name, checking it is a --variant checkpoint.
+
+    Provenance comes from the checkpoint (the trainer records data, steps, hardware and the
+    command); metrics only from evaluation reports you pass with --metrics.
+    """
     with _user_errors():
+        metrics = {}
+        for path in metrics_files:
+            report = _read_report(path)
+            if report.get("weights_sha256") not in (None, sha256_file(file)):
+                raise WeightsError(f"{path} evaluated weights {report['weights_sha256'][:12]}..., not {file}; "
+                                   "evaluate this checkpoint and pass that report")
+            metrics.update(metrics_from_eval(report))
         dest = add_entry(file, name=name, variant=variant, aliases=aliases, urls=urls, license=license_,
-                         manifest_dir=manifest_dir, replace=force)
+                         metrics=metrics, manifest_dir=manifest_dir, replace=force)
     click.echo(f"registered {name!r}: {dest}")

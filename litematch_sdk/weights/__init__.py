@@ -15,12 +15,13 @@ from .checkpoint import (FOREIGN_KEY_MAPS, FORMAT, Checkpoint, ChecksumError, Un
 from .fetch import ENV_OFFLINE, download, offline, resolve, resolve_entry, verify_file
 from .load import WeightsInfo, load_model
 from .manifest import (ENV_HOME, ENV_MANIFEST_DIR, add_entry, cache_path, entry_errors, find_entry, home_dir,
-                       list_entries, local_path, schema_errors, shipped_dir, user_manifest_dir)
+                       list_entries, local_path, metrics_from_eval, schema_errors, shipped_dir,
+                       user_manifest_dir)
 
 __all__ = [
     "ENV_HOME", "ENV_MANIFEST_DIR", "ENV_OFFLINE", "FOREIGN_KEY_MAPS", "FORMAT", "Checkpoint", "ChecksumError",
     "UnsafeCheckpointError", "WeightsError", "WeightsInfo", "add_entry", "cache_path", "download",
-    "entry_errors", "find_entry", "home_dir", "list_entries", "load_model", "local_path", "offline",
+    "entry_errors", "find_entry", "home_dir", "list_entries", "load_model", "local_path", "metrics_from_eval", "offline",
     "read_checkpoint", "remap_state_dict", "resolve", "resolve_entry", "save_checkpoint", "schema_errors",
     "sha256_file", "shipped_dir", "user_manifest_dir", "verify_file",
 ]

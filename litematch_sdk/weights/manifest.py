@@ -19,13 +19,14 @@ from typing import Any
 
 from ..config import LiteMatchConfig
 from ..io import atomic_write
+from ..provenance import KEYS as PROVENANCE_KEYS
+from ..provenance import of_meta
 from .checkpoint import FORMAT, PathLike, WeightsError, read_checkpoint, sha256_file
 
 PACKAGE = "litematch_sdk.weights_manifest"
 SCHEMA_FILE = "schema.json"
 ENV_MANIFEST_DIR = "LITEMATCH_MANIFEST_DIR"
 ENV_HOME = "LITEMATCH_HOME"
-PROVENANCE_KEYS = ("data", "steps", "hardware", "command")
 
 _SCHEMA_KEYWORDS = {"$schema", "title", "description", "type", "enum", "const", "pattern", "minLength",
                     "minimum", "required", "properties", "additionalProperties", "items"}
@@ -215,9 +216,38 @@ def _new_entry(src: Path, *, name: str, variant: str, aliases: Iterable[str], ur
         "config": json.loads(json.dumps(cfg.to_dict())), "file": src.name,
         "size_bytes": src.stat().st_size, "sha256": sha256_file(src), "urls": list(urls),
         "format": FORMAT, "license": license,
-        "provenance": provenance if provenance is not None else {k: ckpt.meta.get(k) for k in PROVENANCE_KEYS},
+        "provenance": provenance if provenance is not None else _provenance(ckpt.meta),
         "metrics": metrics or {},
     }
+
+
+def _provenance(meta: dict[str, Any]) -> dict[str, Any]:
+    """The trainer's record (see `litematch_sdk.provenance`), with every required key present."""
+    return of_meta(meta) or dict.fromkeys(PROVENANCE_KEYS)
+
+
+def metrics_from_eval(report: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """A manifest ``metrics`` set from a `litematch eval --json` report.
+
+    The set is named ``<dataset>-<pairs>[x<size>]`` and holds the report's command, the model's
+    image-wise metrics over all valid pixels (``epe``, ``d1``, ``bad1`` ...), ``noc_``-prefixed
+    ones where the data has an occlusion mask, and ``<baseline>_``-prefixed ones for each baseline
+    that ran in the same evaluation.
+    """
+    try:
+        name = f"{report['dataset']}-{report['pairs']}" + (f"x{report['size']}" if report.get("size") else "")
+        values: dict[str, Any] = {"command": report["command"]}
+        for method, result in report["results"].items():
+            prefix = "" if method == "model" else f"{method}_"
+            for region, m in result["aggregate"]["image"].items():
+                region_prefix = "" if region == "all" else f"{region}_"
+                values.update({f"{prefix}{region_prefix}{k}": v for k, v in m.items() if v is not None})
+    except (KeyError, TypeError, AttributeError) as e:
+        raise WeightsError(f"not a `litematch eval --json` report (missing {e}); write one with "
+                           "`litematch eval ... --json OUT.json`") from None
+    if report.get("random_weights"):
+        raise WeightsError("this evaluation ran random weights (--random-weights); its metrics describe no checkpoint")
+    return {name: values}
 
 
 def _check_free(entry: dict[str, Any], dest: Path, replace: bool) -> None:
