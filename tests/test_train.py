@@ -120,3 +120,14 @@ def test_recorded_train_command_parses_back_to_the_same_config(tmp_path: Path):
                 "val_every", "threads"):
         assert params[key] == getattr(cfg, key), key
     assert params["crop"] == "128x256" and params["out_dir"] == "runs/ir"
+
+
+def test_copy_skimage_textures_names_the_missing_dependency(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    import sys
+
+    from litematch_sdk.data.textures import copy_skimage_textures
+
+    monkeypatch.setitem(sys.modules, "skimage", None)
+    monkeypatch.setitem(sys.modules, "skimage.data", None)
+    with pytest.raises(ImportError, match="pip install scikit-image"):
+        copy_skimage_textures(tmp_path / "tex")

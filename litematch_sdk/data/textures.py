@@ -5,10 +5,12 @@
 
 Photographs give the surfaces natural image statistics (edges, shading, clutter) that noise and
 stripes lack. Never put an image of a pair you evaluate on into the pool.
+`copy_skimage_textures(folder)` fills a folder with the pool the shipped starters trained on.
 """
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import cv2
@@ -17,6 +19,12 @@ import numpy as np
 from ..io import load_image
 from .datasets import IMAGE_EXTENSIONS
 
+#: Public-domain / CC0 photographs and textures inside scikit-image's wheel (terms: the
+#: `skimage.data` docstrings) that the shipped starters trained on. Motorcycle, the real pair
+#: we evaluate on, is deliberately absent.
+SKIMAGE_TEXTURES = ("astronaut.png", "brick.png", "camera.png", "cell.png", "chelsea.png", "clock_motion.png",
+                    "coffee.png", "coins.png", "color.png", "grass.png", "gravel.png", "hubble_deep_field.jpg",
+                    "ihc.png", "moon.png", "page.png", "retina.jpg", "rocket.jpg", "text.png")
 #: Longest side a photograph is stored at (bounds memory; patches are cut from this).
 MAX_SIDE = 1024
 
@@ -59,3 +67,20 @@ class TexturePool:
         if rng.random() < 0.5:
             out = out[:, ::-1]
         return np.ascontiguousarray(out, dtype=np.float32)
+
+
+def copy_skimage_textures(folder: str | os.PathLike) -> list[Path]:
+    """Copy `SKIMAGE_TEXTURES` from the installed scikit-image into `folder` (no download)."""
+    try:
+        import skimage.data
+    except ImportError:
+        raise ImportError("copy_skimage_textures needs scikit-image (its wheel holds the photographs): "
+                          "pip install scikit-image") from None
+    src = Path(skimage.data.__file__).parent
+    dest = Path(folder)
+    dest.mkdir(parents=True, exist_ok=True)
+    missing = [n for n in SKIMAGE_TEXTURES if not (src / n).is_file()]
+    if missing:
+        raise FileNotFoundError(f"scikit-image at {src} lacks {', '.join(missing)}; install scikit-image 0.26 "
+                                "or pass your own photographs to --textures")
+    return [Path(shutil.copyfile(src / n, dest / n)) for n in SKIMAGE_TEXTURES]
