@@ -283,6 +283,10 @@ def test_prepost_benchmark_runs_at_a_small_size(capsys: pytest.CaptureFixture) -
     spec = importlib.util.spec_from_file_location("prepost_overhead", path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
-    assert bench.main(["--height", "64", "--width", "96", "--repeats", "1", "--threads", "1"]) == 0
+    # The verdict depends on timing, so the test pins it with targets no timing can miss.
+    small = ["--height", "64", "--width", "96", "--repeats", "1", "--threads", "1"]
+    assert bench.main([*small, "--target", "1e9"]) == 0
     out = capsys.readouterr().out
     assert "base at 64x96 (HxW)" in out and "(pre + post) / model = " in out and ": ok" in out
+    assert bench.main([*small, "--target", "0"]) == 1
+    assert "ABOVE TARGET" in capsys.readouterr().out
