@@ -54,7 +54,9 @@ def data_description(data: str, textures: str | None) -> str:
         return data
     desc = "procedural pairs from litematch_sdk.data.synthetic (layered slanted planes, exact ground truth)"
     if textures:
-        names = sorted(p.name for p in Path(textures).iterdir()) if Path(textures).is_dir() else []
+        from .data.textures import image_files
+
+        names = [p.name for p in image_files(textures)] if Path(textures).is_dir() else []
         desc += f", photograph textures from {textures}: {', '.join(names) or '(folder missing)'}"
     return desc
 

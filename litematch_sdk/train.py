@@ -173,7 +173,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
     val = heldout_set(cfg.val_pairs, *cfg.crop)
     batches = dataset_batches(cfg, step)
     t0, ema = time.time(), None
-    hw = provenance.hardware(cfg.device, torch.get_num_threads())
+    prov = provenance.record(asdict(cfg), step, provenance.hardware(cfg.device, torch.get_num_threads()), init_meta)
 
     def progress() -> float:
         if cfg.minutes:
@@ -201,7 +201,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
         last = step == cfg.steps or progress() >= 1
         if step % cfg.ckpt_every == 0 or last:
             meta = {"stage": cfg.stage, "steps": step, "train_config": asdict(cfg),
-                    "provenance": provenance.record(asdict(cfg), step, hw, init_meta)}
+                    "provenance": {**prov, "steps": step}}
             if step % cfg.val_every == 0 or last:
                 meta["val"] = validate(model, val, cfg.stage, cfg.device)
                 log(f"val step {step}: EPE {meta['val']['epe']:.3f} px, D1 {100 * meta['val']['d1']:.2f}%")

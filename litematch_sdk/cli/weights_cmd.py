@@ -44,7 +44,7 @@ def _read_report(path: Path) -> dict[str, Any]:
     try:
         return json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise WeightsError(f"cannot read evaluation report {path}: {e}; write one with "
+        raise WeightsError(f"cannot read it as an evaluation report ({e}); write one with "
                            "`litematch eval ... --json OUT.json`") from None
 
 
@@ -135,12 +135,12 @@ def add_cmd(file: Path, name: str, variant: str, aliases: tuple[str, ...], urls:
     """
     with _user_errors():
         metrics = {}
+        sha = sha256_file(file) if metrics_files else None
         for path in metrics_files:
-            report = _read_report(path)
-            if report.get("weights_sha256") not in (None, sha256_file(file)):
-                raise WeightsError(f"{path} evaluated weights {report['weights_sha256'][:12]}..., not {file}; "
-                                   "evaluate this checkpoint and pass that report")
-            metrics.update(metrics_from_eval(report))
+            try:
+                metrics.update(metrics_from_eval(_read_report(path), sha))
+            except WeightsError as e:
+                raise WeightsError(f"{path}: {e}") from None
         dest = add_entry(file, name=name, variant=variant, aliases=aliases, urls=urls, license=license_,
                          metrics=metrics, manifest_dir=manifest_dir, replace=force)
     click.echo(f"registered {name!r}: {dest}")

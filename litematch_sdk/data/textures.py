@@ -29,6 +29,11 @@ SKIMAGE_TEXTURES = ("astronaut.png", "brick.png", "camera.png", "cell.png", "che
 MAX_SIDE = 1024
 
 
+def image_files(folder: str | os.PathLike) -> list[Path]:
+    """The image files directly in `folder`, sorted by name (the pool's order); [] if none."""
+    return sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS)
+
+
 class TexturePool:
     """Photographs held as float32 RGB 0..1; `patch` cuts a randomly scaled, flipped window."""
 
@@ -43,7 +48,7 @@ class TexturePool:
         root = Path(folder)
         if not root.is_dir():
             raise ValueError(f"texture folder {root} does not exist; pass a folder of photographs")
-        paths = sorted(p for p in root.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS)
+        paths = image_files(root)
         if not paths:
             raise ValueError(f"no images ({', '.join(IMAGE_EXTENSIONS)}) in texture folder {root}")
         images = []

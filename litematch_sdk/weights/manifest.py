@@ -226,8 +226,10 @@ def _provenance(meta: dict[str, Any]) -> dict[str, Any]:
     return of_meta(meta) or dict.fromkeys(PROVENANCE_KEYS)
 
 
-def metrics_from_eval(report: dict[str, Any]) -> dict[str, dict[str, Any]]:
+def metrics_from_eval(report: dict[str, Any], weights_sha256: str | None = None) -> dict[str, dict[str, Any]]:
     """A manifest ``metrics`` set from a `litematch eval --json` report.
+
+    With `weights_sha256`, a report that records other weights is refused.
 
     The set is named ``<dataset>-<pairs>[x<size>]`` and holds the report's command, the model's
     image-wise metrics over all valid pixels (``epe``, ``d1``, ``bad1`` ...), ``noc_``-prefixed
@@ -245,6 +247,10 @@ def metrics_from_eval(report: dict[str, Any]) -> dict[str, dict[str, Any]]:
     except (KeyError, TypeError, AttributeError) as e:
         raise WeightsError(f"not a `litematch eval --json` report (missing {e}); write one with "
                            "`litematch eval ... --json OUT.json`") from None
+    evaluated = report.get("weights_sha256")
+    if weights_sha256 is not None and evaluated not in (None, weights_sha256):
+        raise WeightsError(f"the report evaluated weights {evaluated[:12]}..., not these ({weights_sha256[:12]}...); "
+                           "evaluate this checkpoint and pass that report")
     if report.get("random_weights"):
         raise WeightsError("this evaluation ran random weights (--random-weights); its metrics describe no checkpoint")
     return {name: values}
