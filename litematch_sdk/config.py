@@ -40,21 +40,28 @@ class LiteMatchConfig:
     ffn_expansion: float = 2.66
     # High-frequency encoder E2 (eqs. 5-6)
     e2_stem_dims: tuple[int, int] = (24, 48)
-    # Cost-volume refinement (eq. 9)
+    # Cost-volume refinement (eq. 9): phi_1..phi_5 over [C_{n-1}, f_L4], one set per step n
     cost_refine_steps: int = 2
     cost_refine_layers: int = 5
-    cost_refine_hidden: int = 64
-    cost_guide_dim: int = 48
+    cost_refine_hidden: int = 80
     # Non-iterative refinement (eqs. 10-11)
     refine_dims: tuple[int, int, int] = (64, 96, 128)
-    refine_blocks: tuple[int, int, int] = (1, 1, 2)
+    refine_blocks: tuple[int, int, int] = (1, 1, 4)
     refine_heads: tuple[int, int, int] = (2, 4, 4)
-    decoder_blocks: tuple[int, int, int] = (1, 1, 1)   # at 1/16, 1/8, 1/4
-    # Iterative refinement head (eq. 12)
-    ir_hidden_dims: tuple[int, int, int] = (48, 96, 128)
-    ir_context_dims: tuple[int, int, int] = (64, 128, 208)
-    ir_context_blocks: int = 2
-    ir_motion_dim: int = 64
+    decoder_blocks: tuple[int, int, int] = (2, 1, 1)   # at 1/16, 1/8, 1/4
+    # E_corr, a light RAFT motion encoder (eq. 10): cost convs (1x1, 3x3), disparity convs
+    # (7x7, 3x3), a 1x1 projection of f_L4, fused by a 3x3 conv to corr_dim channels
+    corr_cost_dims: tuple[int, int] = (64, 64)
+    corr_disp_dims: tuple[int, int] = (16, 16)
+    corr_feat_dim: int = 32
+    corr_dim: int = 64
+    # Iterative refinement head (eq. 12): context once per image, a light update per iteration
+    ir_hidden_dims: tuple[int, int, int] = (16, 32, 64)
+    ir_context_dims: tuple[int, int, int] = (32, 128, 280)
+    ir_context_blocks: tuple[int, int, int] = (1, 1, 3)
+    ir_motion_cost_dims: tuple[int, int] = (24, 16)
+    ir_motion_disp_dims: tuple[int, int] = (8, 8)
+    ir_motion_dim: int = 16
     ir_corr_radius: int = 4
     ir_corr_levels: int = 2
     ir_iters: int = 4

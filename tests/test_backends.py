@@ -35,9 +35,9 @@ pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRA
 
 #: A ~0.16M-parameter LiteMatch, so exporting it and running it stays cheap.
 TINY = dict(max_disp=64, stem_dims=(8, 16), feat_dim=16, e1_blocks=1, e1_heads=2, e2_stem_dims=(8, 16),
-            cost_refine_steps=1, cost_refine_layers=2, cost_refine_hidden=16, cost_guide_dim=8,
+            cost_refine_steps=1, cost_refine_layers=2, cost_refine_hidden=16, corr_cost_dims=(8, 8), corr_disp_dims=(4, 4), corr_feat_dim=8, corr_dim=8,
             refine_dims=(16, 16, 16), refine_blocks=(1, 1, 1), refine_heads=(1, 1, 1),
-            ir_hidden_dims=(16, 16, 16), ir_context_dims=(16, 16, 16), ir_context_blocks=1,
+            ir_hidden_dims=(16, 16, 16), ir_context_dims=(16, 16, 16), ir_context_blocks=(1, 1, 1), ir_motion_cost_dims=(8, 8), ir_motion_disp_dims=(4, 4),
             ir_motion_dim=16, ir_iters=2)
 SHA = "ab" * 32
 HAS_CUDA_EP = "CUDAExecutionProvider" in ort.get_available_providers()

@@ -3,6 +3,8 @@ import pytest
 import torch
 
 from litematch_sdk.config import LiteMatchConfig, variant_config
+from litematch_sdk.bench import count_macs
+from litematch_sdk.model.budget import COMPONENTS, COMPONENT_TOLERANCE, PAPER_TOTALS, TOTAL_TOLERANCE, count_params
 from litematch_sdk.model import STAGE1_MODULES, build_model
 from litematch_sdk.model.cost_volume import correlation_volume, soft_argmax
 from litematch_sdk.model.fusion import GatedFusion
@@ -48,10 +50,64 @@ def test_eval_is_deterministic(base):
 
 def test_parameter_budget_matches_paper():
     # Table S1: base 3.36M, IR 9.58M; within 2 %.
-    n_base = sum(p.numel() for p in build_model("base").parameters())
-    n_ir = sum(p.numel() for p in build_model("ir").parameters())
-    assert abs(n_base / 3.36e6 - 1) < 0.02, n_base
-    assert abs(n_ir / 9.58e6 - 1) < 0.02, n_ir
+    for variant, paper in PAPER_TOTALS.items():
+        n = sum(p.numel() for p in build_model(variant).parameters())
+        assert abs(n / (paper * 1e6) - 1) < TOTAL_TOLERANCE, (variant, n)
+
+
+@pytest.mark.parametrize("component", COMPONENTS, ids=lambda c: c.name)
+def test_each_component_is_sized_as_table5_implies(component):
+    # Table 5's row differences (and Table S1 for IR) price each component; within 15 %.
+    n = count_params(build_model("ir"), component.modules)
+    assert abs(n / (component.paper_params * 1e6) - 1) < COMPONENT_TOLERANCE, (component.name, n)
+
+
+def test_compute_budget_matches_table3():
+    # Table 3: base 79.8 G (+-10 %); IR 179 G at its 32-iteration default (+-20 %), ~3 G per iteration.
+    size = (384, 1248)
+    base = count_macs("base", None, size) / 1e9
+    ir4, ir32 = (count_macs("ir", n, size) / 1e9 for n in (4, 32))
+    assert abs(base / 79.8 - 1) < 0.10, base
+    assert abs(ir32 / 179.0 - 1) < 0.20, ir32
+    assert 2.0 < (ir32 - ir4) / 28 < 3.5, (ir4, ir32)
+
+
+def test_cost_refinement_is_eq9_as_written():
+    # phi over [C_{n-1}, f_L4] (no projection), five 3x3 convs each with LeakyReLU, one phi per step n.
+    cfg = variant_config("base")
+    refine = build_model("base").cost_refine
+    assert len(refine.steps) == 2
+    for step in refine.steps:
+        convs = list(step.convs)
+        assert len(convs) == 5 and all(c.kernel_size == (3, 3) for c in convs)
+        assert convs[0].in_channels == cfg.disp_bins + cfg.feat_dim and convs[-1].out_channels == cfg.disp_bins
+    # the last layer is activated too: the residual is LeakyReLU of its output
+    step = refine.steps[0]
+    cost, feat = torch.zeros(1, cfg.disp_bins, 8, 8), torch.randn(1, cfg.feat_dim, 8, 8)
+    with torch.no_grad():
+        x = torch.cat([cost, feat], 1)
+        for conv in step.convs[:-1]:
+            x = torch.nn.functional.leaky_relu(conv(x), 0.1)
+        pre = step.convs[-1](x)
+        out = step(cost, feat)
+    assert torch.allclose(out - cost, torch.nn.functional.leaky_relu(pre, 0.1), atol=1e-6)
+
+
+def test_ir_gate_keeps_confident_pixels():
+    # The selective update: with the gate closed (large negative bias) every D_t stays at D'2;
+    # open, the same head moves it.
+    torch.manual_seed(0)
+    head = build_model("ir").ir.eval()
+    f_l, cost = torch.randn(1, 96, 16, 32), torch.randn(1, 48, 16, 32)
+    d0 = torch.rand(1, 1, 16, 32) * 20
+    with torch.no_grad():
+        head.gate.bias.fill_(-60.0)
+        closed = head(f_l, cost, d0, 3)
+        head.gate.bias.fill_(60.0)
+        opened = head(f_l, cost, d0, 3)
+    assert all(torch.allclose(d, d0, atol=1e-5) for d, _ in closed)
+    assert (opened[-1][0] - d0).abs().max() > 1e-3
+    assert [m is None for _, m in closed] == [False, False, False]      # all_masks defaults to True
 
 
 @pytest.mark.parametrize("h,w", [(64, 128), (61, 93), (32, 250), (96, 160)])

@@ -16,6 +16,9 @@ from ..config import MIN_SIDE, PAD_MULTIPLE, VARIANTS
 
 #: The paper's evaluation size (KITTI, padded), at which GMACs are reported by default.
 DEFAULT_SIZE = "384x1248"
+#: Table 3's IR cost is "under default iterative settings", which its accuracy figures tie to
+#: Table S3's 32-iteration row; info reports IR's GMACs at this count too.
+PAPER_IR_ITERS = 32
 
 
 def parse_size(value: str) -> tuple[int, int]:
@@ -31,18 +34,33 @@ def parse_size(value: str) -> tuple[int, int]:
 
 
 def model_info(variant: str, iters: int | None, size: tuple[int, int]) -> dict[str, Any]:
-    """Parameter count of a random-init model and its GMACs at 1x3xHxW (FlopCounterMode, MACs = FLOPs/2)."""
+    """Parameters (total and per paper component, beside the paper's figure) of a variant and its
+    GMACs at 1x3xHxW (FlopCounterMode, MACs = FLOPs/2); IR also at the paper's 32 iterations."""
     import torch
 
     from ..bench import count_macs
     from ..model import build_model
+    from ..model.budget import PAPER_TOTALS, component_table
 
     with torch.device("meta"):
         model = build_model(variant, iters)
     h, w = size
-    return {"variant": variant, "iters": model.cfg.ir_iters if variant == "ir" else None,
+    info = {"variant": variant, "iters": model.cfg.ir_iters if variant == "ir" else None,
             "params": sum(p.numel() for p in model.parameters()),
+            "paper_params": int(PAPER_TOTALS[variant] * 1e6),
             f"gmacs_{h}x{w}": round(count_macs(variant, iters, size) / 1e9, 3)}
+    if variant == "ir" and info["iters"] != PAPER_IR_ITERS:
+        info[f"gmacs_{h}x{w}_at_{PAPER_IR_ITERS}_iters"] = round(count_macs(variant, PAPER_IR_ITERS, size) / 1e9, 3)
+    info["components"] = component_table(model)
+    return info
+
+
+def _model_text(info: dict[str, Any]) -> list[str]:
+    lines = [f"{k:<28} {v}" for k, v in info.items() if k != "components"]
+    lines.append(f"{'component':<26} {'modules':<22} {'ours':>10} {'paper':>10} {'ratio':>6}")
+    lines += [f"{r['component']:<26} {'+'.join(r['modules']):<22} {r['params']:>10,} {r['paper_params']:>10,} "
+              f"{r['ratio']:>6.2f}" for r in info["components"]]
+    return lines
 
 
 def graph_info(path: Path) -> dict[str, Any]:
@@ -99,4 +117,4 @@ def command(graph: Path | None, variant: str | None, iters: int | None, size: st
     if iters is not None and variant != "ir":
         raise click.UsageError("--iters applies only to --variant ir; the base model is single-pass")
     info = model_info(variant, iters, parse_size(size or DEFAULT_SIZE))
-    click.echo(json.dumps(info, indent=2) if as_json else "\n".join(f"{k:<16} {v}" for k, v in info.items()))
+    click.echo(json.dumps(info, indent=2) if as_json else "\n".join(_model_text(info)))

@@ -12,8 +12,10 @@ from .layers import lrelu
 def correlation_volume(f_l: torch.Tensor, f_r: torch.Tensor, bins: int) -> torch.Tensor:
     """C0[b, d, y, x] = <f_L(y, x), f_R(y, x - d)> / sqrt(C) for d in [0, bins); 0 where x < d.
 
-    Pad-and-slice form: no in-place writes, so the exported graph has no ScatterND.
+    Pad-and-slice form: no in-place writes, so the exported graph has no ScatterND. Computed in
+    float32 also under bf16 autocast: the volume is what the CVC loss sharpens.
     """
+    f_l, f_r = f_l.float(), f_r.float()
     c, w = f_l.shape[1], f_l.shape[-1]
     f_r_pad = F.pad(f_r, (bins - 1, 0))
     scale = c ** -0.5
@@ -22,7 +24,8 @@ def correlation_volume(f_l: torch.Tensor, f_r: torch.Tensor, bins: int) -> torch
 
 
 def soft_argmax(cost: torch.Tensor) -> torch.Tensor:
-    """Expected disparity (in bins) under Softmax_d(cost): (B, D, H, W) -> (B, 1, H, W)."""
+    """Expected disparity (in bins) under Softmax_d(cost): (B, D, H, W) -> (B, 1, H, W), in float32."""
+    cost = cost.float()
     prob = cost.softmax(dim=1)
     bins = torch.arange(cost.shape[1], device=cost.device, dtype=cost.dtype).view(1, -1, 1, 1)
     return (prob * bins).sum(1, keepdim=True)
@@ -30,44 +33,45 @@ def soft_argmax(cost: torch.Tensor) -> torch.Tensor:
 
 def peak_probability(cost: torch.Tensor) -> torch.Tensor:
     """Confidence: the largest bin probability of Softmax_d(cost), (B, 1, H, W) in [0, 1]."""
-    return cost.softmax(dim=1).amax(dim=1, keepdim=True)
+    return cost.float().softmax(dim=1).amax(dim=1, keepdim=True)
 
 
 class CostRefinementStep(nn.Module):
-    """phi of eq. 9: `layers` 3x3 convolutions with LeakyReLU over [C_{n-1}, f_L4].
+    """phi of eq. 9: `layers` 3x3 convolutions, each followed by LeakyReLU, over [C_{n-1}, f_L4].
 
-    The last convolution has no activation so the residual added to C_{n-1} can be negative.
+    f_L4 is concatenated as it is (no projection). LeakyReLU(0.1) passes negative values
+    (scaled by 0.1), so the residual added to C_{n-1} can still lower a bin's logit.
     """
 
-    def __init__(self, bins: int, guide: int, hidden: int, layers: int):
+    def __init__(self, bins: int, feat: int, hidden: int, layers: int):
         super().__init__()
-        dims = [bins + guide] + [hidden] * (layers - 1) + [bins]
+        dims = [bins + feat] + [hidden] * (layers - 1) + [bins]
         self.convs = nn.ModuleList(nn.Conv2d(a, b, 3, 1, 1) for a, b in zip(dims[:-1], dims[1:]))
 
-    def forward(self, cost: torch.Tensor, guide: torch.Tensor) -> torch.Tensor:
-        x = torch.cat([cost, guide], dim=1)
-        for i, conv in enumerate(self.convs):
-            x = conv(x)
-            if i < len(self.convs) - 1:
-                x = lrelu(x)
+    def forward(self, cost: torch.Tensor, f_l: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([cost, f_l], dim=1)
+        for conv in self.convs:
+            x = lrelu(conv(x))
         return cost + x
 
 
 class CostVolumeRefinement(nn.Module):
-    """C_n = C_{n-1} + phi_n([C_{n-1}, f_L4]), n = 1..cost_refine_steps (eq. 9). Returns [C_1, C_2, ...]."""
+    """C_n = C_{n-1} + phi([C_{n-1}, f_L4]), n = 1..cost_refine_steps (eq. 9). Returns [C_1, C_2, ...].
+
+    Each step n has its own phi: one phi shared by both steps would need twice the width to reach
+    Table 5's 0.62M and would cost 36 GMACs at 384x1248 instead of 19 (docs/architecture.md).
+    """
 
     def __init__(self, cfg: LiteMatchConfig):
         super().__init__()
-        self.guide = nn.Conv2d(cfg.feat_dim, cfg.cost_guide_dim, 1)
         self.steps = nn.ModuleList(
-            CostRefinementStep(cfg.disp_bins, cfg.cost_guide_dim, cfg.cost_refine_hidden, cfg.cost_refine_layers)
+            CostRefinementStep(cfg.disp_bins, cfg.feat_dim, cfg.cost_refine_hidden, cfg.cost_refine_layers)
             for _ in range(cfg.cost_refine_steps)
         )
 
     def forward(self, cost: torch.Tensor, f_l: torch.Tensor) -> list[torch.Tensor]:
-        guide = self.guide(f_l)
         out = []
         for step in self.steps:
-            cost = step(cost, guide)
+            cost = step(cost, f_l)
             out.append(cost)
         return out

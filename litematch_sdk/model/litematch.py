@@ -91,7 +91,7 @@ class LiteMatch(nn.Module):
         final = out["D_base"]
         if self.ir is not None:
             n = self.cfg.ir_iters if iters is None else iters
-            steps = self.ir(f_l, c2, d2r, n)
+            steps = self.ir(f_l, c2, d2r, n, all_masks=want_all)
             if want_all:
                 out["D_iters"] = [convex_upsample(d, m, factor) for d, m in steps]
                 final = out["D_iters"][-1]

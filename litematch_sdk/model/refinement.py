@@ -41,33 +41,50 @@ class DisparityContextEncoder(PyramidEncoder):
         return super().forward(torch.cat([f_l, disp_n], dim=1))
 
 
-class MotionFeatures(nn.Module):
-    """RAFT's motion encoder front: costs (1x1, 3x3) and disparity (7x7, 3x3), concatenated."""
+class MotionEncoder(nn.Module):
+    """RAFT's motion encoder: costs (1x1, 3x3) and disparity (7x7, 3x3), with optional context
+    channels, fused by a 3x3 convolution; the disparity itself is appended as the last channel.
 
-    out_dim = 96
+    E_corr of eq. 10 runs it on C2 with a projection of f_L4 as context; the IR head of eq. 12
+    runs it on the costs looked up around the current estimate.
+    """
 
-    def __init__(self, cost_planes: int):
+    def __init__(self, cost_planes: int, cost_dims: tuple[int, int], disp_dims: tuple[int, int], out: int,
+                 context: int = 0):
         super().__init__()
-        self.cost1 = nn.Conv2d(cost_planes, 64, 1)
-        self.cost2 = conv3x3(64, 64)
-        self.disp1 = nn.Conv2d(1, 32, 7, 1, 3)
-        self.disp2 = conv3x3(32, 32)
+        self.cost1 = nn.Conv2d(cost_planes, cost_dims[0], 1)
+        self.cost2 = conv3x3(cost_dims[0], cost_dims[1])
+        self.disp1 = nn.Conv2d(1, disp_dims[0], 7, 1, 3)
+        self.disp2 = conv3x3(disp_dims[0], disp_dims[1])
+        self.fuse = conv3x3(cost_dims[1] + disp_dims[1] + context, out - 1)
 
-    def forward(self, cost: torch.Tensor, disp_n: torch.Tensor) -> torch.Tensor:
-        c = lrelu(self.cost2(lrelu(self.cost1(cost))))
-        d = lrelu(self.disp2(lrelu(self.disp1(disp_n))))
-        return torch.cat([c, d], dim=1)
+    def forward(self, cost: torch.Tensor, disp_n: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
+        parts = [lrelu(self.cost2(lrelu(self.cost1(cost)))), lrelu(self.disp2(lrelu(self.disp1(disp_n))))]
+        if context is not None:
+            parts.append(context)
+        return torch.cat([lrelu(self.fuse(torch.cat(parts, dim=1))), disp_n], dim=1)
 
 
-class CorrespondenceEncoder(PyramidEncoder):
-    """E_corr: RAFT motion-encoder-style fusion of C2, D2 and f_L4, then the pyramid."""
+class CorrespondenceEncoder(nn.Module):
+    """E_corr: the motion encoder over C2, D2 and f_L4 at 1/4, average-pooled to 1/8 and 1/16.
+
+    Light on purpose: Table 5 prices E_corr at 0.11M (3.36M - 3.25M without it).
+    """
 
     def __init__(self, cfg: LiteMatchConfig):
-        super().__init__(MotionFeatures.out_dim + cfg.feat_dim, cfg)
-        self.motion = MotionFeatures(cfg.disp_bins)
+        super().__init__()
+        self.feat = nn.Conv2d(cfg.feat_dim, cfg.corr_feat_dim, 1)
+        self.motion = MotionEncoder(cfg.disp_bins, cfg.corr_cost_dims, cfg.corr_disp_dims, cfg.corr_dim,
+                                    context=cfg.corr_feat_dim)
+        self.levels = len(cfg.refine_dims)
 
     def forward(self, cost: torch.Tensor, disp_n: torch.Tensor, f_l: torch.Tensor) -> list[torch.Tensor]:
-        return super().forward(torch.cat([self.motion(cost, disp_n), f_l], dim=1))
+        x = self.motion(cost, disp_n, lrelu(self.feat(f_l)))
+        feats = [x]
+        for _ in range(self.levels - 1):
+            x = F.avg_pool2d(x, 2)
+            feats.append(x)
+        return feats
 
 
 class DisparityHead(nn.Module):
@@ -128,7 +145,7 @@ class NonIterativeRefinement(nn.Module):
         self.bins = cfg.disp_bins
         self.geo = DisparityContextEncoder(cfg)
         self.corr = CorrespondenceEncoder(cfg)
-        self.psi = nn.ModuleList(nn.Conv2d(2 * d, d, 1) for d in cfg.refine_dims)
+        self.psi = nn.ModuleList(nn.Conv2d(d + cfg.corr_dim, d, 1) for d in cfg.refine_dims)
         self.decoder = HierarchicalDecoder(cfg)
         d0 = cfg.refine_dims[0]
         self.disp_head = DisparityHead(d0, d0)

@@ -1,0 +1,26 @@
+"""What the processor can do, read without importing torch (ground floor: imports nothing of ours)."""
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+#: CPU flags (Linux /proc/cpuinfo names) that mean bf16 matmuls run natively, not emulated.
+NATIVE_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
+
+
+@functools.lru_cache(maxsize=1)
+def cpu_flags() -> frozenset[str]:
+    """The flags of the first processor in /proc/cpuinfo; empty where that file does not exist."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return frozenset()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            return frozenset(line.split(":", 1)[1].split())
+    return frozenset()
+
+
+def cpu_has_native_bf16() -> bool:
+    """True where the CPU reports AMX-BF16 or AVX512-BF16 (bf16 autocast is then a speed-up)."""
+    return any(flag in cpu_flags() for flag in NATIVE_BF16_FLAGS)
