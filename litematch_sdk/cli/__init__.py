@@ -20,6 +20,7 @@ SUBCOMMANDS = {
     "train": "train_cmd",
     "eval": "eval_cmd",
     "bench": "bench_cmd",
+    "serve": "serve_cmd",
 }
 
 
@@ -42,4 +43,5 @@ def main() -> None:
     litematch infer left.png right.png -o disp.png
     litematch export --variant ir --iters 4
     litematch weights list
+    litematch serve
     """

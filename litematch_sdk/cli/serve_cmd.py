@@ -1,0 +1,70 @@
+"""`litematch serve`: the HTTP API and the page to try it (needs the `serve` extra).
+
+    litematch serve                                   # http://127.0.0.1:8000, the base model
+    litematch serve --model base --model ir --workers 2 --queue 8
+    LITEMATCH_API_KEY=... litematch serve --host 0.0.0.0
+"""
+from __future__ import annotations
+
+import click
+
+from ..matcher import BACKENDS
+from .infer_cmd import USER_ERRORS, _messages_to_stderr
+
+
+@click.command("serve")
+@click.option("--host", default="127.0.0.1", show_default=True,
+              help="Address to bind. Anything but loopback without --api-key prints a warning.")
+@click.option("--port", type=click.IntRange(0, 65535), default=8000, show_default=True)
+@click.option("--model", "models", multiple=True,
+              help="Manifest name, .pt or .onnx; repeat to serve several (the first is the default). [default: base]")
+@click.option("--iters", type=click.IntRange(min=1), default=None, help="IR iterations (ir models).")
+@click.option("--backend", type=click.Choice(BACKENDS), default="auto", show_default=True)
+@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
+@click.option("--threads", type=click.IntRange(min=1), default=None, help="Intra-op threads of the backend.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Predictions run at once (threads sharing the loaded models).")
+@click.option("--queue", type=click.IntRange(min=0), default=4, show_default=True,
+              help="Requests that may wait for a worker; more get 503 with Retry-After.")
+@click.option("--api-key", envvar="LITEMATCH_API_KEY", default=None, show_envvar=True,
+              help="Require this key (Authorization: Bearer KEY or X-API-Key) on /v1/* and /metrics.")
+@click.option("--max-pixels", type=click.IntRange(min=1), default=2_100_000, show_default=True,
+              help="Largest network input (padded height x width) after scale / max_side.")
+@click.option("--max-image-pixels", type=click.IntRange(min=1), default=16_000_000, show_default=True,
+              help="Largest uploaded image (checked from its header, before decoding).")
+@click.option("--max-body-mb", type=click.FloatRange(min=0, min_open=True), default=32.0, show_default=True,
+              help="Largest request body in MiB.")
+@click.option("--timeout", type=click.FloatRange(min=0, min_open=True), default=60.0, show_default=True,
+              help="Seconds a request may take, upload included.")
+@click.option("--random-weights", is_flag=True, help="Serve an UNTRAINED random model (testing only).")
+@click.option("--log-level", type=click.Choice(["critical", "error", "warning", "info", "debug"]),
+              default="info", show_default=True)
+def command(host: str, port: int, models: tuple[str, ...], iters: int | None, backend: str, device: str,
+            threads: int | None, workers: int, queue: int, api_key: str | None, max_pixels: int,
+            max_image_pixels: int, max_body_mb: float, timeout: float, random_weights: bool, log_level: str) -> None:
+    """Serve disparity over HTTP: POST /v1/disparity, a page at /, /healthz, /readyz, /metrics."""
+    try:
+        from ..serve import ServeSettings, create_app, load_models
+        from ..serve.server import exposure_warning, serve
+    except ImportError as e:
+        raise click.ClickException(str(e)) from None
+    try:
+        settings = ServeSettings(host=host, port=port, workers=workers, queue=queue, api_key=api_key or None,
+                                 max_pixels=max_pixels, max_image_pixels=max_image_pixels,
+                                 max_body_bytes=int(max_body_mb * 2**20), timeout_s=timeout)
+    except ValueError as e:
+        raise click.UsageError(str(e)) from None
+    warning = exposure_warning(settings)
+    if warning:
+        click.echo(f"warning: {warning}", err=True)
+    with _messages_to_stderr():
+        try:
+            matchers = load_models(list(models) or ["base"], backend=backend, device=device, iters=iters,
+                                   threads=threads, random_init=random_weights)
+        except USER_ERRORS as e:
+            raise click.ClickException(str(e)) from None
+        for name, m in matchers.items():
+            untrained = "  UNTRAINED random weights" if m.info["random_init"] else ""
+            click.echo(f"model {name}: {m.info['variant']} on {m.info['backend']}{untrained}", err=True)
+        click.echo(f"serving on http://{host}:{port}/ ({workers} worker(s), queue {queue})", err=True)
+        serve(create_app(matchers, settings), settings, log_level)

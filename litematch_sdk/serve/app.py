@@ -1,0 +1,211 @@
+"""The FastAPI application: routes, the inference call and its deadline.
+
+Serving path: request -> `StereoMatcher` (loaded once at start-up) -> backend -> model/graph.
+Everything CPU-heavy (decoding, the network, encoding) runs on the `InferencePool`; the event
+loop only checks headers and limits, so a full pool never blocks health probes or metrics.
+"""
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from functools import partial
+from importlib.resources import files
+from typing import Annotated, Literal
+
+from fastapi import FastAPI, File, Form, Request, UploadFile
+from fastapi.responses import HTMLResponse, JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
+
+from .. import __version__
+from ..matcher import StereoMatcher
+from ..viz import COLORMAPS
+from . import errors
+from .errors import ApiError
+from .guard import DEADLINE_KEY, GuardMiddleware
+from .metrics import CONTENT_TYPE, Metrics, MetricsMiddleware
+from .models import describe
+from .pool import InferencePool, QueueFull
+from .render import Rendered, render
+from .settings import ServeSettings
+from .uploads import decode_image, image_size
+
+STATIC = files(__package__) / "static"
+ROUTES = {"/", "/healthz", "/readyz", "/metrics", "/v1/models", "/v1/disparity", "/v1/openapi.json"}
+#: The page's scripts and styles come from this server only; no CDN, no inline code.
+PAGE_HEADERS = {"Content-Security-Policy": "default-src 'self'; img-src 'self' data: blob:; object-src 'none'; "
+                                           "frame-ancestors 'none'; base-uri 'none'",
+                "X-Content-Type-Options": "nosniff", "Referrer-Policy": "no-referrer"}
+ERROR_RESPONSES = {code: {"description": text, "content": {"application/json": {"example": {
+    "error": {"code": name, "message": "what went wrong and how to fix it"}}}}}
+    for code, name, text in ((401, "unauthorized", "API key missing or wrong"),
+                             (413, "body_too_large", "request body over --max-body-mb"),
+                             (422, "invalid_image", "bad image, option or size (over --max-pixels ...)"),
+                             (503, "queue_full", "every inference slot is busy; see Retry-After"),
+                             (504, "timeout", "no result within --timeout"))}
+
+
+def _pick(matchers: dict[str, StereoMatcher], model: str | None) -> tuple[str, StereoMatcher]:
+    name = model or next(iter(matchers))
+    if name not in matchers:
+        raise ApiError(422, "unknown_model", f"model {name!r} is not served here; choose one of "
+                       f"{', '.join(matchers)} (GET /v1/models)")
+    return name, matchers[name]
+
+
+def _check_options(name: str, matcher: StereoMatcher, iters: int | None, scale: float | None,
+                   max_side: int | None, output: str, cmap: str, confidence: bool) -> None:
+    served = matcher.info.get("iters")
+    if iters is not None and served is None:
+        raise ApiError(422, "invalid_option", f"model {name!r} has no iterations (iters is for the ir variant)")
+    if iters is not None and iters != served:
+        raise ApiError(422, "invalid_option", f"model {name!r} is served with iters={served}; the count is "
+                       "fixed when the server starts (litematch serve --iters N)")
+    if scale is not None and max_side is not None:
+        raise ApiError(422, "invalid_option", "give either scale or max_side, not both")
+    if cmap.lower() not in COLORMAPS:
+        raise ApiError(422, "invalid_option", f"unknown colour map {cmap!r}; choose one of "
+                       f"{', '.join(sorted(COLORMAPS))}")
+    if confidence and output != "json":
+        raise ApiError(422, "invalid_option", f"confidence=true needs output=json; the {output} body holds "
+                       "the disparity only")
+
+
+def _check_pixels(matcher: StereoMatcher, size: tuple[int, int], scale: float | None, max_side: int | None,
+                  limit: int) -> None:
+    try:
+        plan = matcher.plan(size, scale=scale, max_side=max_side)
+    except ValueError as e:
+        raise ApiError(422, "invalid_input", str(e)) from None
+    h, w = plan.padded_size
+    if h * w > limit:
+        raise ApiError(422, "too_many_pixels", f"the network would run at {w}x{h} = {h * w} pixels, over the "
+                       f"limit of {limit} (--max-pixels); pass max_side (e.g. max_side=1280) or a smaller scale")
+
+
+def _predict(name: str, matcher: StereoMatcher, metrics: Metrics, left: bytes, right: bytes,
+             scale: float | None, max_side: int | None, **render_kw: object) -> Rendered:
+    """Decode, predict and encode one pair (runs on a pool thread)."""
+    try:
+        result = matcher.predict(decode_image("left", left), decode_image("right", right),
+                                 scale=scale, max_side=max_side)
+    except MemoryError:
+        raise ApiError(503, "out_of_memory", "the server ran out of memory for this pair; retry with a "
+                       "smaller max_side") from None
+    except ValueError as e:                       # the SDK's input errors (sizes, channels, ranges)
+        raise ApiError(422, "invalid_input", str(e)) from None
+    metrics.inference.labels(name).observe(result.metadata["latency_ms"]["model"] / 1e3)
+    return render(name, result, **render_kw)
+
+
+async def _until_disconnect(request: Request) -> None:
+    while (await request.receive())["type"] != "http.disconnect":
+        pass
+
+
+async def _result(request: Request, job: "asyncio.Future[Rendered]", timeout_s: float) -> Rendered:
+    """The job's result; cancels it (freeing a waiting slot) when the client leaves or the deadline passes."""
+    remaining = request.scope["state"][DEADLINE_KEY] - time.monotonic()
+    gone = asyncio.ensure_future(_until_disconnect(request))
+    try:
+        done, _ = await asyncio.wait({job, gone}, timeout=max(remaining, 0.0), return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        gone.cancel()
+    if job in done:
+        return job.result()
+    job.cancel()
+    if gone in done:
+        raise ApiError(499, "client_closed", "the client closed the connection")
+    raise ApiError(504, "timeout", f"no result within the {timeout_s:g} s request timeout (--timeout); retry "
+                   "with a smaller max_side or when the server is less busy")
+
+
+def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | None = None) -> FastAPI:
+    """The service over `matchers` (name -> loaded matcher; the first is the default model)."""
+    if not matchers:
+        raise ValueError("create_app needs at least one model")
+    settings = settings or ServeSettings()
+    pool = InferencePool(settings.workers, settings.queue)
+    metrics = Metrics(pool, ROUTES)
+    catalogue = [describe(name, m) for name, m in matchers.items()]
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        app.state.draining = False
+        yield
+        app.state.draining = True
+        await asyncio.to_thread(pool.shutdown)       # requests in flight finish first
+
+    app = FastAPI(title="LiteMatch stereo", version=__version__, lifespan=lifespan, docs_url=None,
+                  redoc_url=None, openapi_url="/v1/openapi.json",
+                  description="Disparity from a rectified stereo pair. Errors are JSON: "
+                              '{"error": {"code": ..., "message": ...}}.')
+    app.state.draining, app.state.pool, app.state.metrics = False, pool, metrics
+    errors.install(app)
+    app.add_middleware(GuardMiddleware, settings=settings)
+    app.add_middleware(MetricsMiddleware, metrics=metrics)
+    app.mount("/static", StaticFiles(directory=str(STATIC)), name="static")
+
+    @app.get("/", include_in_schema=False)
+    async def page() -> HTMLResponse:
+        return HTMLResponse((STATIC / "index.html").read_text(encoding="utf-8"), headers=PAGE_HEADERS)
+
+    @app.get("/healthz", summary="Liveness: the process answers")
+    async def healthz() -> dict[str, str]:
+        return {"status": "ok"}
+
+    @app.get("/readyz", summary="Readiness: models loaded and not shutting down",
+             responses={503: ERROR_RESPONSES[503]})
+    async def readyz() -> JSONResponse:
+        if app.state.draining:
+            return errors.error_response(503, "draining", "the server is shutting down")
+        return JSONResponse({"status": "ready", "models": list(matchers), **pool.stats()})
+
+    @app.get("/metrics", summary="Prometheus metrics", response_class=Response)
+    async def prometheus() -> Response:
+        return Response(metrics.render(), media_type=CONTENT_TYPE)
+
+    @app.get("/v1/models", summary="The models this server holds")
+    async def models() -> dict[str, object]:
+        return {"default": catalogue[0]["name"], "models": catalogue,
+                "limits": {"max_body_bytes": settings.max_body_bytes, "max_image_pixels": settings.max_image_pixels,
+                           "max_pixels": settings.max_pixels, "timeout_s": settings.timeout_s}}
+
+    @app.post("/v1/disparity", summary="Disparity of a rectified pair", response_class=Response,
+              responses={200: {"content": {t: {} for t in ("image/png", "application/octet-stream",
+                                                           "application/x-pfm", "application/json")},
+                               "description": "png: coloured disparity; npy / pfm: float32 disparity in input "
+                                              "pixels (inf = invalid); json: summary + base64 PNGs"},
+                         **ERROR_RESPONSES})
+    async def disparity(
+        request: Request,
+        left: Annotated[UploadFile, File(description="left image (PNG, JPEG, ...)")],
+        right: Annotated[UploadFile, File(description="right image, same size")],
+        model: Annotated[str | None, Form(description="model name (GET /v1/models); default: the first")] = None,
+        iters: Annotated[int | None, Form(ge=1, description="IR iterations; must equal the served model's")] = None,
+        scale: Annotated[float | None, Form(gt=0, description="resize factor for the network, e.g. 0.5")] = None,
+        max_side: Annotated[int | None, Form(ge=1, description="shrink so the longest side is at most this")] = None,
+        output: Annotated[Literal["png", "npy", "pfm", "json"], Form()] = "png",
+        cmap: Annotated[str, Form(description="colour map of the png")] = "turbo",
+        colorbar: Annotated[bool, Form(description="draw a labelled colour bar under the png")] = False,
+        confidence: Annotated[bool, Form(description="add the confidence map (output=json)")] = False,
+    ) -> Response:
+        name, matcher = _pick(matchers, model)
+        _check_options(name, matcher, iters, scale, max_side, output, cmap, confidence)
+        left_bytes, right_bytes = await left.read(), await right.read()
+        size = image_size("left", left_bytes, settings.max_image_pixels)
+        image_size("right", right_bytes, settings.max_image_pixels)
+        _check_pixels(matcher, size, scale, max_side, settings.max_pixels)
+        job = partial(_predict, name, matcher, metrics, left_bytes, right_bytes, scale, max_side,
+                      output=output, cmap=cmap.lower(), colorbar=colorbar, confidence=confidence)
+        try:
+            running = pool.submit(job)
+        except QueueFull as e:
+            raise ApiError(503, "queue_full", f"all {pool.capacity} inference slots are busy "
+                           f"({settings.workers} running, {settings.queue} waiting); retry after "
+                           f"{e.retry_after} s", {"Retry-After": str(e.retry_after)}) from None
+        out = await _result(request, running, settings.timeout_s)
+        return Response(out.body, media_type=out.media_type, headers=out.headers)
+
+    return app

@@ -1,0 +1,48 @@
+"""The models a server holds: loaded once at start-up, named, and described for ``GET /v1/models``."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from ..matcher import StereoMatcher
+
+#: Suffixes that make a --model value a file rather than a manifest name.
+MODEL_FILE_SUFFIXES = (".pt", ".pth", ".onnx")
+
+
+def model_name(spec: str) -> str:
+    """The name a request picks a model by: a manifest name as given, a file by its stem."""
+    return Path(spec).stem if Path(spec).suffix.lower() in MODEL_FILE_SUFFIXES else spec
+
+
+def load_models(specs: list[str], *, backend: str = "auto", device: str = "cpu", iters: int | None = None,
+                threads: int | None = None, random_init: bool = False) -> dict[str, StereoMatcher]:
+    """One `StereoMatcher` per spec (manifest name, .pt or .onnx), by `model_name`; the first is the default."""
+    if not specs:
+        raise ValueError("give at least one model (--model base)")
+    names = [model_name(s) for s in specs]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise ValueError(f"two --model values share the name {', '.join(dupes)}; requests pick a model by that "
+                         "name: rename one of the files")
+    return {name: StereoMatcher(spec, backend=backend, device=device, iters=iters, threads=threads,
+                                random_init=random_init) for name, spec in zip(names, specs)}
+
+
+def _precision(matcher: StereoMatcher) -> str:
+    meta = getattr(matcher.backend, "meta", None)
+    if isinstance(meta, dict) and meta.get("precision"):
+        return str(meta["precision"])
+    model = getattr(matcher.backend, "model", None)
+    if model is not None:
+        dtype = next(model.parameters()).dtype
+        return {"float32": "fp32", "float16": "fp16", "bfloat16": "bf16"}.get(str(dtype).split(".")[-1], str(dtype))
+    return "unknown"
+
+
+def describe(name: str, matcher: StereoMatcher) -> dict[str, Any]:
+    """name, variant, iters, sha256, backend, device, precision and whether the weights are random."""
+    i = matcher.info
+    return {"name": name, "variant": i.get("variant"), "iters": i.get("iters"), "sha256": i.get("weights_sha256"),
+            "backend": i.get("backend"), "device": i.get("device"), "precision": _precision(matcher),
+            "random_init": bool(i.get("random_init"))}

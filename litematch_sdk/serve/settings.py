@@ -1,0 +1,59 @@
+"""The limits and switches of one `litematch serve` instance, validated once."""
+from __future__ import annotations
+
+import ipaddress
+from dataclasses import dataclass
+
+MIB = 1024 * 1024
+
+
+@dataclass(frozen=True)
+class ServeSettings:
+    """What the server admits and how long it waits.
+
+    `workers` inference threads run at once and up to `queue` more requests wait; beyond that
+    a request gets 503 with Retry-After. `max_body_bytes` caps a request body (413),
+    `max_image_pixels` each uploaded image (422, checked from the header before decoding) and
+    `max_pixels` the network input after ``scale`` / ``max_side`` (422). `timeout_s` is the
+    deadline of a whole request, upload included (408 while uploading, 504 after). With
+    `api_key` set, /v1/* and /metrics need ``Authorization: Bearer KEY`` or ``X-API-Key: KEY``.
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 8000
+    workers: int = 1
+    queue: int = 4
+    max_body_bytes: int = 32 * MIB
+    max_image_pixels: int = 16_000_000
+    max_pixels: int = 2_100_000
+    timeout_s: float = 60.0
+    api_key: str | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("workers", "max_body_bytes", "max_image_pixels", "max_pixels"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.queue < 0:
+            raise ValueError(f"queue must be 0 or more, got {self.queue}")
+        if not 0 <= self.port <= 65535:
+            raise ValueError(f"port must be in 0..65535, got {self.port}")
+        if not self.timeout_s > 0:
+            raise ValueError(f"timeout_s must be positive, got {self.timeout_s}")
+        if self.api_key is not None and len(self.api_key) < 16:
+            raise ValueError("the API key must be at least 16 characters; make one with "
+                             "`python -c 'import secrets; print(secrets.token_urlsafe(32))'`")
+
+    @property
+    def capacity(self) -> int:
+        """Requests admitted at once: running plus waiting."""
+        return self.workers + self.queue
+
+    @property
+    def loopback(self) -> bool:
+        """Whether `host` only accepts connections from this machine."""
+        if self.host == "localhost":
+            return True
+        try:
+            return ipaddress.ip_address(self.host).is_loopback
+        except ValueError:
+            return False

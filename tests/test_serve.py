@@ -1,0 +1,335 @@
+"""`litematch serve` through FastAPI's test client: results equal `predict`, each bad input gets
+the right 4xx as JSON, the API key, the body and pixel limits, a full queue answers 503, metrics.
+
+A tiny random-init checkpoint written to a tmp dir stands in for trained weights, and a gated
+backend (it waits for an event) makes "busy" deterministic without timing.
+"""
+from __future__ import annotations
+
+import io
+import struct
+import threading
+import zlib
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+fastapi = pytest.importorskip("fastapi", reason="needs the serve extra")
+from fastapi.testclient import TestClient  # noqa: E402
+
+from litematch_sdk import StereoMatcher  # noqa: E402
+from litematch_sdk.config import LiteMatchConfig  # noqa: E402
+from litematch_sdk.io import read_pfm  # noqa: E402
+from litematch_sdk.model import build_model  # noqa: E402
+from litematch_sdk.serve import ServeSettings, create_app, load_models  # noqa: E402
+from litematch_sdk.serve.render import color_range  # noqa: E402
+from litematch_sdk.weights import save_checkpoint, sha256_file  # noqa: E402
+from test_backends import TINY  # noqa: E402
+
+pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),
+              pytest.mark.usefixtures("isolated_home")]
+KEY = "k" * 24
+
+
+def png(img: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    Image.fromarray(img).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def pair(h: int = 64, w: int = 96, shift: int = 4, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A random-texture pair whose right view is the left shifted by `shift` px."""
+    rng = np.random.default_rng(seed)
+    left = cv2.resize(rng.integers(0, 256, (h // 4, w // 4 + 4, 3), dtype=np.uint8), (w + 16, h),
+                      interpolation=cv2.INTER_NEAREST)
+    return left[:, :w].copy(), left[:, shift:w + shift].copy()
+
+
+def files(left: np.ndarray | bytes, right: np.ndarray | bytes) -> dict[str, tuple[str, bytes, str]]:
+    enc = lambda x: x if isinstance(x, bytes) else png(x)
+    return {"left": ("l.png", enc(left), "image/png"), "right": ("r.png", enc(right), "image/png")}
+
+
+@pytest.fixture(scope="module")
+def tiny_ckpt(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.manual_seed(0)
+    model = build_model("base", config=LiteMatchConfig(variant="base", **TINY))
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, half=False)
+
+
+@pytest.fixture
+def matcher(tiny_ckpt: Path) -> StereoMatcher:
+    return StereoMatcher(tiny_ckpt, backend="torch")
+
+
+def client(matchers: dict[str, StereoMatcher], **settings: object) -> TestClient:
+    return TestClient(create_app(matchers, ServeSettings(**settings)), raise_server_exceptions=False)
+
+
+@pytest.fixture
+def api(matcher: StereoMatcher) -> Iterator[TestClient]:
+    with client({"tiny": matcher}) as c:
+        yield c
+
+
+class GatedBackend:
+    """Returns disparity 1 everywhere, but only once `gate` is set; counts its runs."""
+
+    pad_multiple, min_side, fixed_size = 32, 32, None
+
+    def __init__(self) -> None:
+        self.gate, self.started, self.runs = threading.Event(), threading.Semaphore(0), 0
+
+    def run(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self.runs += 1
+        self.started.release()
+        assert self.gate.wait(10), "test left the gate closed"
+        shape = (1, 1, *left.shape[2:])
+        return np.ones(shape, np.float32), np.full(shape, 0.5, np.float32)
+
+    def describe(self) -> dict[str, object]:
+        return {"backend": "gated", "device": "cpu", "variant": "base", "iters": None}
+
+
+# --------------------------------------------------------------------------- good requests
+
+def test_npy_and_pfm_equal_predict_and_png_is_the_coloured_map(api: TestClient, matcher: StereoMatcher,
+                                                               tmp_path: Path) -> None:
+    left, right = pair()
+    want = matcher.predict(left, right)
+    r = api.post("/v1/disparity", files=files(left, right), data={"output": "npy"})
+    assert r.status_code == 200 and r.headers["content-type"] == "application/octet-stream"
+    got = np.load(io.BytesIO(r.content))
+    assert got.shape == (64, 96) and got.dtype == np.float32
+    np.testing.assert_allclose(got, np.where(want.valid, want.disparity, np.inf), rtol=0, atol=1e-5)
+    assert r.headers["x-litematch-model"] == "tiny" and r.headers["x-litematch-size"] == "96x64"
+    assert r.headers["x-litematch-backend"] == "torch" and r.headers["x-litematch-random-init"] == "false"
+
+    r = api.post("/v1/disparity", files=files(left, right), data={"output": "pfm"})
+    (tmp_path / "served.pfm").write_bytes(r.content)
+    np.testing.assert_array_equal(read_pfm(tmp_path / "served.pfm"), got)
+
+    r = api.post("/v1/disparity", files=files(left, right))                      # default output: png
+    assert r.status_code == 200 and r.headers["content-type"] == "image/png"
+    vmin, vmax = color_range(want)
+    assert [float(v) for v in r.headers["x-litematch-range"].split(",")] == pytest.approx([vmin, vmax], abs=1e-3)
+    shown = np.asarray(Image.open(io.BytesIO(r.content)))
+    np.testing.assert_array_equal(shown, want.colorize("turbo", vmin=vmin, vmax=vmax))
+
+
+def test_json_with_colorbar_and_confidence(api: TestClient, matcher: StereoMatcher) -> None:
+    import base64
+
+    left, right = pair()
+    want = matcher.predict(left, right)
+    r = api.post("/v1/disparity", files=files(left, right),
+                 data={"output": "json", "colorbar": "true", "confidence": "true", "cmap": "viridis"})
+    assert r.status_code == 200
+    body = r.json()
+    assert (body["model"], body["width"], body["height"], body["random_init"]) == ("tiny", 96, 64, False)
+    assert body["weights_sha256"] == matcher.info["weights_sha256"] and body["range"]["cmap"] == "viridis"
+    assert body["confidence_mean"] == pytest.approx(float(want.confidence.mean()), abs=1e-6)
+    colored = np.asarray(Image.open(io.BytesIO(base64.b64decode(body["disparity_png"]))))
+    assert colored.shape == (64 + 16 + 22, 96, 3)                     # map, bar, labels
+    np.testing.assert_array_equal(colored[:64], want.colorize("viridis", vmin=body["range"]["vmin"],
+                                                              vmax=body["range"]["vmax"]))
+    conf = np.asarray(Image.open(io.BytesIO(base64.b64decode(body["confidence_png"]))))
+    np.testing.assert_array_equal(conf, want.confidence_image())
+
+
+def test_models_health_ready_schema_and_page(api: TestClient, tiny_ckpt: Path) -> None:
+    models = api.get("/v1/models").json()
+    assert models["default"] == "tiny"
+    assert models["models"] == [{"name": "tiny", "variant": "base", "iters": None, "sha256": sha256_file(tiny_ckpt),
+                                 "backend": "torch", "device": "cpu", "precision": "fp32", "random_init": False}]
+    assert api.get("/healthz").json() == {"status": "ok"}
+    ready = api.get("/readyz").json()
+    assert ready["status"] == "ready" and ready["models"] == ["tiny"] and ready["capacity"] == 5
+    schema = api.get("/v1/openapi.json").json()
+    assert {"/v1/disparity", "/v1/models", "/healthz", "/readyz", "/metrics"} <= set(schema["paths"])
+    page = api.get("/")
+    assert page.status_code == 200 and "/static/app.js" in page.text
+    assert "default-src 'self'" in page.headers["content-security-policy"]
+    assert "http" not in page.text.replace("http-equiv", "")                    # no CDN: nothing off-server
+    assert api.get("/static/app.js").status_code == 200 and api.get("/docs").status_code == 404
+
+
+# --------------------------------------------------------------------------- bad input -> JSON 4xx
+
+def error(r, status: int, code: str, *words: str) -> None:
+    assert r.status_code == status, r.text
+    err = r.json()["error"]
+    assert err["code"] == code, err
+    assert "Traceback" not in r.text
+    for w in words:
+        assert w in err["message"], err["message"]
+
+
+def test_bad_inputs_get_the_right_4xx(api: TestClient) -> None:
+    left, right = pair()
+    post = lambda **kw: api.post("/v1/disparity", **kw)
+    error(post(files={"left": files(left, right)["left"]}), 422, "invalid_request", "right")
+    error(post(files=files(b"not an image", right)), 422, "invalid_image", "left", "PNG")
+    error(post(files=files(left, b"")), 422, "invalid_image", "right", "empty")
+    error(post(files=files(png(left)[:200], right)), 422, "invalid_image", "left", "corrupt")
+    error(post(files=files(left, right[:, :80])), 422, "invalid_input", "80x64", "96x64")
+    small = np.zeros((16, 96, 3), np.uint8)
+    error(post(files=files(small, small)), 422, "invalid_input", "at least 32 px")
+    error(post(files=files(left, right), data={"max_side": "20"}), 422, "invalid_input", "below the minimum")
+    error(post(files=files(left, right), data={"scale": "0.5", "max_side": "64"}), 422, "invalid_option", "either")
+    error(post(files=files(left, right), data={"scale": "-1"}), 422, "invalid_request", "scale")
+    error(post(files=files(left, right), data={"output": "gif"}), 422, "invalid_request", "output")
+    error(post(files=files(left, right), data={"model": "nope"}), 422, "unknown_model", "tiny")
+    error(post(files=files(left, right), data={"iters": "8"}), 422, "invalid_option", "ir variant")
+    error(post(files=files(left, right), data={"cmap": "rainbowz"}), 422, "invalid_option", "turbo")
+    error(post(files=files(left, right), data={"confidence": "true"}), 422, "invalid_option", "output=json")
+    error(api.get("/v1/nothing"), 404, "not_found")
+    error(api.get("/v1/disparity"), 405, "method_not_allowed")
+
+
+def test_grey_left_with_rgb_right_is_not_silently_mixed(api: TestClient, matcher: StereoMatcher) -> None:
+    """Whatever the SDK does with a grey/RGB pair (issue 13), the server does the same as predict."""
+    left, right = pair()
+    grey = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
+    r = api.post("/v1/disparity", files=files(grey, right), data={"output": "npy"})
+    try:
+        want = matcher.predict(np.repeat(grey[:, :, None], 3, axis=2).astype(np.float32), right.astype(np.float32))
+    except ValueError as e:
+        error(r, 422, "invalid_input", str(e)[:30])
+        return
+    assert r.status_code == 200
+    np.testing.assert_allclose(np.load(io.BytesIO(r.content)), np.where(want.valid, want.disparity, np.inf),
+                               atol=1e-5)
+
+
+def claimed_size_png(width: int, height: int) -> bytes:
+    """A 1x1 grey PNG whose header claims `width` x `height` (a decompression bomb's first bytes)."""
+    data = bytearray(png(np.zeros((1, 1), np.uint8)))
+    data[16:24] = struct.pack(">II", width, height)                  # IHDR width, height
+    data[29:33] = struct.pack(">I", zlib.crc32(bytes(data[12:29])))  # IHDR CRC over type + fields
+    return bytes(data)
+
+
+def test_pixel_limits_refuse_before_decoding(matcher: StereoMatcher) -> None:
+    """A PNG claiming 20000x20000 is refused from its header; the network size limit names --max-pixels."""
+    bomb, big = claimed_size_png(20000, 20000), claimed_size_png(4000, 4000)
+    backend = GatedBackend()
+    gated = StereoMatcher.from_backend(backend, model="gated")
+    with client({"gated": gated}, max_image_pixels=100 * 100, max_pixels=64 * 96) as c:
+        error(c.post("/v1/disparity", files=files(bomb, bomb)), 422, "too_many_pixels", "--max-image-pixels")
+        error(c.post("/v1/disparity", files=files(big, big)), 422, "too_many_pixels", "4000x4000 is 16000000")
+        error(c.post("/v1/disparity", files=files(*pair(128, 96))), 422, "too_many_pixels", "96x128 is 12288",
+              "--max-image-pixels")
+        error(c.post("/v1/disparity", files=files(*pair(64, 96)), data={"scale": "2"}), 422, "too_many_pixels",
+              "192x128", "--max-pixels", "max_side")
+    assert backend.runs == 0
+
+
+def test_body_limit_is_413_before_parsing(api: TestClient, matcher: StereoMatcher) -> None:
+    left, right = pair()
+    with client({"tiny": matcher}, max_body_bytes=4096) as c:
+        big = np.random.default_rng(0).integers(0, 256, (64, 96, 3), dtype=np.uint8)
+        error(c.post("/v1/disparity", files=files(big, big)), 413, "body_too_large", "4096 bytes", "--max-body-mb")
+
+        def chunks() -> Iterator[bytes]:                 # no Content-Length: counted as it streams
+            for _ in range(10):
+                yield b"x" * 1000
+        r = c.post("/v1/disparity", content=chunks(), headers={"content-type": "multipart/form-data; boundary=b"})
+        error(r, 413, "body_too_large", "4096 bytes")
+        assert c.post("/v1/disparity", files=files(left[:32, :32], right[:32, :32])).status_code == 200
+
+
+def test_api_key_401_costs_no_inference() -> None:
+    backend = GatedBackend()
+    backend.gate.set()
+    gated = StereoMatcher.from_backend(backend, model="gated")
+    with client({"gated": gated}, api_key=KEY) as c:
+        for headers in ({}, {"Authorization": "Bearer wrong-key-wrong-key"}, {"X-API-Key": KEY[:-1]}):
+            r = c.post("/v1/disparity", files=files(*pair()), headers=headers)
+            error(r, 401, "unauthorized", "API key")
+            assert r.headers["www-authenticate"] == "Bearer"
+        error(c.get("/v1/models"), 401, "unauthorized")
+        error(c.get("/metrics"), 401, "unauthorized")
+        assert backend.runs == 0
+        assert c.get("/healthz").status_code == 200 and c.get("/readyz").status_code == 200
+        assert c.get("/").status_code == 200
+        for headers in ({"Authorization": f"Bearer {KEY}"}, {"X-API-Key": KEY}):
+            assert c.post("/v1/disparity", files=files(*pair()), headers=headers).status_code == 200
+        assert backend.runs == 2
+
+
+# --------------------------------------------------------------------------- load
+
+def test_full_queue_is_503_with_retry_after_and_metrics_count_it() -> None:
+    """workers=1, queue=1: one runs, one waits, the third is refused at once; all free afterwards."""
+    backend = GatedBackend()
+    gated = StereoMatcher.from_backend(backend, model="gated")
+    with client({"gated": gated}, workers=1, queue=1) as c:
+        results: list[int] = []
+        post = lambda: results.append(c.post("/v1/disparity", files=files(*pair()), data={"output": "npy"})
+                                      .status_code)
+        threads = [threading.Thread(target=post) for _ in range(2)]
+        threads[0].start()
+        assert backend.started.acquire(timeout=10)           # the first is running
+        threads[1].start()
+        for _ in range(200):                                  # the second is admitted and waiting
+            if c.get("/readyz").json()["waiting"] == 1:
+                break
+            threading.Event().wait(0.02)
+        r = c.post("/v1/disparity", files=files(*pair()))
+        error(r, 503, "queue_full", "retry after")
+        assert int(r.headers["retry-after"]) >= 1
+        metrics = c.get("/metrics").text
+        assert "litematch_queue_depth 1.0" in metrics and "litematch_inference_running 1.0" in metrics
+        backend.gate.set()
+        for t in threads:
+            t.join(10)
+        assert results == [200, 200] and backend.runs == 2
+        assert c.post("/v1/disparity", files=files(*pair())).status_code == 200
+        metrics = c.get("/metrics").text
+    assert 'litematch_requests_total{route="/v1/disparity",status="200"} 3.0' in metrics
+    assert 'litematch_errors_total{status="503"} 1.0' in metrics
+    assert "litematch_queue_depth 0.0" in metrics
+    assert 'litematch_request_duration_seconds_count{route="/v1/disparity"} 4.0' in metrics
+    assert 'litematch_inference_seconds_count{model="gated"} 3.0' in metrics
+
+
+def test_timeout_is_504_and_the_slot_frees_when_the_run_ends() -> None:
+    backend = GatedBackend()
+    gated = StereoMatcher.from_backend(backend, model="gated")
+    with client({"gated": gated}, workers=1, queue=0, timeout_s=0.3) as c:
+        error(c.post("/v1/disparity", files=files(*pair())), 504, "timeout", "0.3 s", "--timeout")
+        error(c.post("/v1/disparity", files=files(*pair())), 503, "queue_full")   # still running
+        backend.gate.set()
+        for _ in range(200):
+            if c.get("/readyz").json()["running"] == 0:
+                break
+            threading.Event().wait(0.02)
+        assert c.post("/v1/disparity", files=files(*pair())).status_code == 200
+
+
+def test_models_load_once_and_random_weights_are_opt_in_and_reported(tiny_ckpt: Path,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    built: list[str] = []
+    real = StereoMatcher.__init__
+
+    def counting(self: StereoMatcher, model: object, **kw: object) -> None:
+        built.append(str(model))
+        real(self, model, **kw)
+
+    monkeypatch.setattr(StereoMatcher, "__init__", counting)
+    with pytest.raises(ValueError, match="share the name tiny"):
+        load_models([str(tiny_ckpt), str(tiny_ckpt)], backend="torch")
+    matchers = load_models(["base"], backend="torch", random_init=True)
+    assert built == ["base"]
+    with client(matchers) as c:
+        for _ in range(3):
+            r = c.post("/v1/disparity", files=files(*pair()))
+            assert r.status_code == 200 and r.headers["x-litematch-random-init"] == "true"
+        assert c.get("/v1/models").json()["models"][0]["random_init"] is True
+    assert built == ["base"]
