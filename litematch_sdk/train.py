@@ -6,9 +6,12 @@ head for ``ir``) with L_stage2. AdamW with a OneCycle schedule, as in the paper.
 """
 from __future__ import annotations
 
+import contextlib
 import json
-import math
+import queue
+import threading
 import time
+from collections import defaultdict
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable, Iterator
@@ -21,6 +24,7 @@ from .config import variant_config
 from .data.sample import StereoSample
 from .data.synthetic import heldout_set, render_pair
 from .data.textures import TexturePool
+from .hardware import cpu_has_native_bf16
 from .losses import stage1_loss, stage2_loss
 from .model import STAGE1_MODULES, LiteMatch, build_model
 
@@ -46,6 +50,46 @@ class TrainConfig:
     val_pairs: int = 8
     threads: int | None = None
     minutes: float | None = None     # wall-clock budget; the schedule then runs on elapsed time
+    precision: str = "auto"          # bf16 | fp32 | auto (bf16 where the device runs it natively)
+
+
+PRECISIONS = ("auto", "bf16", "fp32")
+
+
+def resolve_precision(precision: str, device: str) -> str:
+    """'auto' -> 'bf16' on CUDA with bf16 support or a CPU with AMX/AVX512-BF16, else 'fp32'."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {precision!r}; choose one of {', '.join(PRECISIONS)}")
+    if precision != "auto":
+        return precision
+    if device.startswith("cuda"):
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
+    return "bf16" if cpu_has_native_bf16() else "fp32"
+
+
+def autocast(precision: str, device: str) -> contextlib.AbstractContextManager:
+    """bf16 autocast of the forward pass (master weights, losses, softmax and CVC stay float32)."""
+    if precision == "bf16":
+        return torch.autocast(torch.device(device).type, dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
+def to_float32(outputs: dict) -> dict:
+    """The model's outputs as float32 for the losses (lists of tensors included)."""
+    return {k: [t.float() for t in v] if isinstance(v, list) else v.float() for k, v in outputs.items()}
+
+
+def prefetch(batches: Iterator, depth: int = 2) -> Iterator:
+    """Render the next batches on a thread while the current step runs (numpy and OpenCV release the GIL)."""
+    q: queue.Queue = queue.Queue(maxsize=depth)
+
+    def work() -> None:
+        for b in batches:
+            q.put(b)
+
+    threading.Thread(target=work, daemon=True).start()
+    while True:
+        yield q.get()
 
 
 def one_cycle(progress: float, pct_start: float = 0.05, floor: float = 0.02) -> float:
@@ -129,6 +173,12 @@ def validate(model: LiteMatch, pairs: list[StereoSample], stage: int, device: st
     return {"epe": float(np.mean(errs)), "d1": float(np.mean(d1s))}
 
 
+def _lap(phase: dict, name: str, tick: float) -> float:
+    now = time.perf_counter()
+    phase[name] += now - tick
+    return now
+
+
 def save_trainer_state(path: Path, model, opt, step: int, elapsed: float, cfg: TrainConfig) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "elapsed": elapsed,
@@ -171,8 +221,11 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
     frozen = {k: v.detach().clone() for k, v in model.state_dict().items() if is_stage1_param(k)} \
         if cfg.stage == 2 else {}
     val = heldout_set(cfg.val_pairs, *cfg.crop)
-    batches = dataset_batches(cfg, step)
+    batches = prefetch(dataset_batches(cfg, step))
+    precision = resolve_precision(cfg.precision, cfg.device)
+    log(f"precision {precision}, {torch.get_num_threads()} threads, device {cfg.device}")
     t0, ema = time.time(), None
+    phase = defaultdict(float)                   # seconds per step phase since the last log line
     prov = provenance.record(asdict(cfg), step, provenance.hardware(cfg.device, torch.get_num_threads()), init_meta)
 
     def progress() -> float:
@@ -183,21 +236,30 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
     while step < cfg.steps and progress() < 1:
         for group in opt.param_groups:
             group["lr"] = cfg.lr * one_cycle(progress())
+        tick = time.perf_counter()
         left, right, disp, valid = to_tensors(next(batches), cfg.device)
-        outputs = model(left, right, iters=cfg.iters, intermediates=True, stage=cfg.stage)
+        tick = _lap(phase, "data", tick)
+        with autocast(precision, cfg.device):
+            outputs = model(left, right, iters=cfg.iters, intermediates=True, stage=cfg.stage)
+        outputs = to_float32(outputs)
         if cfg.stage == 1:
             loss, _ = stage1_loss(outputs, disp, valid, model.cfg.downsample)
         else:
             loss, _ = stage2_loss(outputs, disp, valid)
+        tick = _lap(phase, "forward", tick)
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        tick = _lap(phase, "backward", tick)
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
+        _lap(phase, "optimiser", tick)
         step += 1
         ema = loss.item() if ema is None else 0.95 * ema + 0.05 * loss.item()
         if step % 20 == 0:
+            split = " ".join(f"{k} {v / 20:.3f}" for k, v in phase.items())
             log(f"step {step} loss {ema:.4f} lr {opt.param_groups[0]['lr']:.2e} "
-                f"progress {100 * progress():.1f}% {time.strftime('%H:%M:%S')}")
+                f"progress {100 * progress():.1f}% {time.strftime('%H:%M:%S')} s/step: {split}")
+            phase.clear()
         last = step == cfg.steps or progress() >= 1
         if step % cfg.ckpt_every == 0 or last:
             meta = {"stage": cfg.stage, "steps": step, "train_config": asdict(cfg),

@@ -131,3 +131,38 @@ def test_copy_skimage_textures_names_the_missing_dependency(tmp_path: Path, monk
     monkeypatch.setitem(sys.modules, "skimage.data", None)
     with pytest.raises(ImportError, match="pip install scikit-image"):
         copy_skimage_textures(tmp_path / "tex")
+
+
+def test_bf16_steps_lower_the_loss_and_keep_fp32_where_it_matters():
+    # bf16 autocast of the forward pass; master weights, cost volumes and losses stay float32.
+    from litematch_sdk.losses import stage1_loss
+    from litematch_sdk.train import autocast, to_float32, to_tensors
+
+    torch.manual_seed(0)
+    model = build_model("base").train()
+    left, right, disp, valid = to_tensors([render_pair(7, 64, 96)], "cpu")
+    opt = torch.optim.AdamW([p for n, p in model.named_parameters() if is_stage1_param(n)], lr=1e-3)
+    losses = []
+    for _ in range(6):
+        with autocast("bf16", "cpu"):
+            out = model(left, right, intermediates=True, stage=1)
+        assert out["C0"].dtype == out["C2"].dtype == out["D2"].dtype == torch.float32
+        loss, _ = stage1_loss(to_float32(out), disp, valid, model.cfg.downsample)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert all(p.dtype == torch.float32 for p in model.parameters())
+    assert np.isfinite(losses).all() and losses[-1] < 0.9 * losses[0], losses
+
+
+def test_precision_auto_follows_the_cpu_and_unknown_is_refused(monkeypatch: pytest.MonkeyPatch):
+    import litematch_sdk.train as train_mod
+
+    monkeypatch.setattr(train_mod, "cpu_has_native_bf16", lambda: True)
+    assert train_mod.resolve_precision("auto", "cpu") == "bf16"
+    monkeypatch.setattr(train_mod, "cpu_has_native_bf16", lambda: False)
+    assert train_mod.resolve_precision("auto", "cpu") == "fp32"
+    assert train_mod.resolve_precision("bf16", "cpu") == "bf16"
+    with pytest.raises(ValueError, match="unknown precision 'fp8'"):
+        train_mod.resolve_precision("fp8", "cpu")

@@ -37,8 +37,11 @@ def _crop(value: str) -> tuple[int, int]:
 @click.option("--threads", type=click.IntRange(1), default=None)
 @click.option("--minutes", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Wall-clock budget: the LR schedule runs on elapsed time and training stops when it is spent.")
+@click.option("--precision", type=click.Choice(("auto", "bf16", "fp32")), default="auto", show_default=True,
+              help="bf16 autocast of the forward pass (fp32 master weights and losses); auto: bf16 where the "
+                   "CPU (AMX/AVX512-BF16) or CUDA device runs it natively.")
 def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, init, resume, iters, device, seed, val_every,
-            threads, minutes):
+            threads, minutes, precision):
     """Train LiteMatch on procedural data or a dataset you point at.
 
     \b
@@ -55,7 +58,8 @@ def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, ini
             raise click.ClickException("--device cuda asked for, but torch sees no CUDA device; use --device cpu")
     cfg = TrainConfig(stage=stage, variant=variant, data=data, textures=textures, steps=steps, batch=batch, crop=_crop(crop), lr=lr,
                       out=out_dir, init=init, resume=resume, device=device, seed=seed, iters=iters,
-                      val_every=val_every, ckpt_every=val_every, threads=threads, minutes=minutes)
+                      val_every=val_every, ckpt_every=val_every, threads=threads, minutes=minutes,
+                      precision=precision)
     try:
         path = train(cfg, log=lambda s: click.echo(s, err=True))
     except (ValueError, FileNotFoundError) as e:
