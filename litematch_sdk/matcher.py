@@ -29,15 +29,20 @@ import warnings
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import __version__
 from .backends import Backend, BackendError
 from .io import load_image, save_image, write_disparity
+from .pointcloud import PointCloud, disparity_to_depth, disparity_to_points
 from .preprocess import Plan, from_network, make_plan, to_network
+from .validity import ValidityOptions
 from .viz import colorize
+
+if TYPE_CHECKING:
+    from .camera import Rectification, StereoRig
 
 PathLike = str | os.PathLike
 ImageSource = Any            # a path, a numpy array or a PIL image: see litematch_sdk.io.load_image
@@ -56,31 +61,61 @@ class StereoResult:
     """One prediction at the input resolution.
 
     `disparity` is float32 HxW in positive input pixels (x_right = x_left - d), `confidence`
-    float32 HxW in [0, 1], `valid` where the disparity is finite and > 0, and `metadata`
-    records the backend, model, sizes and the latency split.
+    float32 HxW in [0, 1], `valid` where the disparity is finite and > 0 and passed the
+    filters asked for (`litematch_sdk.validity`), and `metadata` records the backend, model,
+    sizes and the latency split. `image` is the uint8 RGB left view the disparity refers to
+    (the rectified one with a rig) and `rectification` the rectified geometry, when known.
     """
 
     disparity: np.ndarray
     confidence: np.ndarray
     valid: np.ndarray
     metadata: dict[str, Any] = field(default_factory=dict)
+    image: np.ndarray | None = None
+    rectification: "Rectification | None" = None
 
     def colorize(self, cmap: str = "turbo", vmin: float | None = None, vmax: float | None = None) -> np.ndarray:
         """The disparity as uint8 HxWx3 RGB; invalid pixels are black (see `litematch_sdk.viz.colorize`)."""
         return colorize(self.disparity, cmap=cmap, vmin=vmin, vmax=vmax, valid=self.valid)
 
-    def to_depth(self, fx: float, baseline: float) -> np.ndarray:
-        """Depth = fx * baseline / disparity as float32 (metres for a baseline in metres).
+    def _geometry(self, rig: "StereoRig | None") -> "Rectification":
+        if rig is not None:
+            h, w = self.disparity.shape
+            return rig.rectification((w, h))
+        if self.rectification is None:
+            raise ValueError("this result has no camera geometry: pass rig=StereoRig.from_file(...) (or fx and "
+                             "baseline to to_depth), or predict with rig=")
+        return self.rectification
 
-        `fx` is the focal length in input pixels. Pixels whose disparity is not > 0 are NaN.
+    def to_depth(self, fx: float | None = None, baseline: float | None = None, *, doffs: float = 0.0,
+                 rig: "StereoRig | None" = None, min_depth: float | None = None,
+                 max_depth: float | None = None) -> np.ndarray:
+        """Depth = f * B / (disparity + doffs) as float32 HxW, NaN where invalid or outside the range.
+
+        Give `fx` (rectified focal length, input pixels), `baseline` and `doffs` (cx_right -
+        cx_left, pixels), or a `rig`, or nothing after ``predict(..., rig=)``; the depth is in
+        the baseline's unit (the rig's `unit`). See `litematch_sdk.pointcloud.disparity_to_depth`.
         """
-        for name, v in (("fx", fx), ("baseline", baseline)):
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive number, got {v}; fx is the focal length in pixels "
-                                 "and baseline the camera distance in metres")
-        with np.errstate(divide="ignore", invalid="ignore"):
-            depth = np.float32(fx * baseline) / self.disparity
-        return np.where(self.valid, depth, np.float32(np.nan)).astype(np.float32)
+        if fx is None and baseline is None:
+            g = self._geometry(rig)
+            fx, baseline, doffs = g.focal, g.baseline, g.doffs
+        elif fx is None or baseline is None or rig is not None:
+            raise ValueError("give fx and baseline together, or a rig, not both")
+        return disparity_to_depth(self.disparity, fx, baseline, doffs, valid=self.valid,
+                                  min_depth=min_depth, max_depth=max_depth)
+
+    def to_points(self, rig: "StereoRig | None" = None, *, min_depth: float | None = None,
+                  max_depth: float | None = None) -> PointCloud:
+        """The valid pixels as a coloured point cloud in the rectified left camera's frame (rig unit).
+
+        XYZ by the rig's Q matrix (as `cv2.reprojectImageTo3D`), colours from `image` (white
+        when the result carries none); ``.save("cloud.ply")`` writes it.
+        """
+        points, mask = disparity_to_points(self.disparity, self._geometry(rig).Q, valid=self.valid,
+                                           min_depth=min_depth, max_depth=max_depth)
+        colors = (np.full((len(points), 3), 255, np.uint8) if self.image is None
+                  else np.asarray(self.image, np.uint8)[mask])
+        return PointCloud(points, colors, mask)
 
     def confidence_image(self) -> np.ndarray:
         """The confidence as a uint8 HxW grey image (0 -> 0, 1 -> 255)."""
@@ -268,13 +303,24 @@ class StereoMatcher:
                          scale=scale, max_side=max_side)
 
     def predict(self, left: ImageSource, right: ImageSource, *, scale: float | None = None,
-                max_side: int | None = None, bgr: bool = False) -> StereoResult:
+                max_side: int | None = None, bgr: bool = False, rig: "StereoRig | None" = None,
+                lr_check: float | None = None, min_confidence: float | None = None,
+                speckle_size: int | None = None) -> StereoResult:
         """Disparity of a rectified pair (paths, numpy arrays or PIL images; see `io.load_image`).
 
         `scale` (e.g. 0.5) or `max_side` (longest side limit) resizes the pair before the
-        network; the outputs come back at the input size, disparity in input pixels. `bgr`
+        network; the outputs come back at the input size, disparity in input pixels. `rig` (a
+        `litematch_sdk.camera.StereoRig`) rectifies a raw pair first. `lr_check` (px),
+        `min_confidence` (0..1) and `speckle_size` (px) mark untrusted pixels invalid
+        (`litematch_sdk.validity`; `lr_check` runs the network again on the mirrored pair). `bgr`
         declares array inputs to be in OpenCV's BGR order.
         """
+        options = ValidityOptions(lr_check, min_confidence, speckle_size)
+        if rig is not None or options.active:
+            from .trusted import predict_trusted
+
+            return predict_trusted(self, left, right, rig=rig, options=options, bgr=bgr, scale=scale,
+                                   max_side=max_side)
         self._warn_untrained()
         t0 = time.perf_counter()
         lt, rt, plan = self._inputs(left, right, scale, max_side, bgr)

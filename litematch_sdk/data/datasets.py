@@ -14,6 +14,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from ..camera.formats import parse_calib
 from ..io import load_image, read_disparity, read_kitti_disparity
 from .sample import StereoSample
 
@@ -152,34 +153,6 @@ class Kitti2015(_Kitti):
 
 def _rel_name(path: Path, root: Path) -> str:
     return path.name if path == root else path.relative_to(root).as_posix()
-
-
-def _calib_value(value: str) -> Any:
-    if value.startswith("["):
-        return np.array([row.split() for row in value.strip("[]").split(";")], dtype=np.float64)
-    for kind in (int, float):
-        try:
-            return kind(value)
-        except ValueError:
-            pass
-    return value
-
-
-def parse_calib(path: str | os.PathLike) -> dict[str, Any]:
-    """Parse a Middlebury/ETH3D ``calib.txt`` (``key=value`` lines).
-
-    Matrices (``cam0=[f 0 cx; 0 f cy; 0 0 1]``) become 3x3 float arrays, integers
-    int, other numbers float, anything else stays a string; ``fx`` is added as ``cam0[0, 0]``.
-    """
-    calib: dict[str, Any] = {}
-    for line in Path(path).read_text().splitlines():
-        key, sep, value = (s.strip() for s in line.partition("="))
-        if not sep:
-            continue
-        calib[key] = _calib_value(value)
-    if "cam0" in calib:
-        calib["fx"] = float(calib["cam0"][0, 0])
-    return calib
 
 
 class _SceneDirs(StereoDataset):

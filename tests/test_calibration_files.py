@@ -1,0 +1,258 @@
+"""Calibration files: each format written here by hand (as its own tools write it) reads back as the same rig."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from litematch_sdk.camera import FORMATS, CalibrationError, StereoRig, write_opencv
+from litematch_sdk.data.datasets import parse_calib
+
+W, H = 320, 240
+K1 = np.array([[300.0, 0, 158.0], [0, 302.0, 121.0], [0, 0, 1]])
+K2 = np.array([[296.0, 0, 163.0], [0, 298.0, 118.0], [0, 0, 1]])
+D1 = np.array([-0.12, 0.03, 0.001, -0.0005, 0.0])
+D2 = np.array([-0.10, 0.02, -0.0008, 0.0006, 0.0])
+R = cv2.Rodrigues(np.array([0.01, -0.03, 0.02]))[0]
+T = np.array([-0.12, 0.004, -0.002])
+#: A rectified rig with a principal-point offset (doffs = 4.5 px), in mm like Middlebury.
+KR1 = np.array([[700.0, 0, 300.0], [0, 700.0, 200.0], [0, 0, 1]])
+KR2 = KR1 + [[0, 0, 4.5], [0, 0, 0], [0, 0, 0]]
+
+
+def raw_rig() -> StereoRig:
+    return StereoRig(K1, D1, K2, D2, R, T, size=(W, H))
+
+
+def flat(a: np.ndarray) -> list[float]:
+    return [float(v) for v in np.asarray(a).ravel()]
+
+
+def assert_same_rig(a: StereoRig, b: StereoRig, atol: float = 1e-9) -> None:
+    for name in ("K1", "K2", "R", "T"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=atol, err_msg=name)
+    for name in ("D1", "D2"):
+        da, db = (np.pad(getattr(r, name), (0, 5 - getattr(r, name).size)) for r in (a, b))
+        np.testing.assert_allclose(da, db, atol=atol, err_msg=name)
+    assert a.size == b.size and a.unit == b.unit
+
+
+def ros_camera(k: np.ndarray, d: np.ndarray, r: np.ndarray, p: np.ndarray, name: str, size=(W, H)) -> dict:
+    """A camera_info dict as camera_calibration_parsers writes it."""
+    return {"image_width": size[0], "image_height": size[1], "camera_name": name,
+            "camera_matrix": {"rows": 3, "cols": 3, "data": flat(k)}, "distortion_model": "plumb_bob",
+            "distortion_coefficients": {"rows": 1, "cols": len(d), "data": flat(d)},
+            "rectification_matrix": {"rows": 3, "cols": 3, "data": flat(r)},
+            "projection_matrix": {"rows": 3, "cols": 4, "data": flat(p)}}
+
+
+def kalibr_doc(extra_cam2: bool = False) -> dict:
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = R, T
+    cam = lambda k, d: {"camera_model": "pinhole", "intrinsics": flat([k[0, 0], k[1, 1], k[0, 2], k[1, 2]]),  # noqa: E731
+                        "distortion_model": "radtan", "distortion_coeffs": flat(d[:4]), "resolution": [W, H],
+                        "rostopic": "/cam/image_raw"}
+    doc = {"cam0": cam(K1, D1), "cam1": {**cam(K2, D2), "T_cn_cnm1": pose.tolist()}}
+    if extra_cam2:                      # cam2 sits 0.1 further right of cam1, same orientation
+        step = np.eye(4)
+        step[0, 3] = -0.1
+        doc["cam2"] = {**cam(K2, D2), "T_cn_cnm1": step.tolist()}
+    return doc
+
+
+def kitti_text(f: float = 721.5377, cx: float = 609.5593, cy: float = 172.854, b: float = 0.5327) -> str:
+    """calib_cam_to_cam.txt with cameras 00..03; camera 02 at +0.06 m, 03 at 0.06 - b."""
+    lines = ["calib_time: 09-Jan-2012 13:57:47", "corner_dist: 9.950000e-02"]
+    for i, tx in enumerate((0.0, -0.54, 0.06, 0.06 - b)):
+        p = np.array([[f, 0, cx, f * tx], [0, f, cy, 0], [0, 0, 1, 0]])
+        lines += [f"S_0{i}: 1.392000e+03 5.120000e+02", f"K_0{i}: " + " ".join(f"{v:e}" for v in flat(K1)),
+                  f"D_0{i}: -3.7e-01 2.0e-01 1.9e-03 1.4e-03 -7.2e-02", f"S_rect_0{i}: 1.242000e+03 3.750000e+02",
+                  f"P_rect_0{i}: " + " ".join(f"{v:.12e}" for v in flat(p))]
+    return "\n".join(lines) + "\n"
+
+
+def middlebury_text(doffs: float = 4.5, baseline: float = 193.001) -> str:
+    cam = lambda k: f"[{k[0, 0]} 0 {k[0, 2]}; 0 {k[1, 1]} {k[1, 2]}; 0 0 1]"   # noqa: E731
+    return (f"cam0={cam(KR1)}\ncam1={cam(KR2)}\ndoffs={doffs}\nbaseline={baseline}\nwidth=640\nheight=400\n"
+            "ndisp=180\nvmin=23\nvmax=150\n")
+
+
+# --------------------------------------------------------------------------- round trips
+
+@pytest.mark.parametrize("suffix", [".yaml", ".xml", ".json"])
+def test_opencv_file_round_trip(tmp_path: Path, suffix: str) -> None:
+    rig = raw_rig()
+    path = write_opencv(tmp_path / f"stereo{suffix}", rig, rig.rectification())
+    back = StereoRig.from_file(path)
+    assert_same_rig(back, rig)
+    assert back.saved is not None                     # the saved rectification is used, not recomputed
+    np.testing.assert_allclose(back.rectification().Q, rig.rectification().Q, rtol=1e-12)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"stereo{suffix}"]
+
+
+def test_opencv_stereo_calib_sample_files_with_other_key_names(tmp_path: Path) -> None:
+    """OpenCV's stereo_calib sample writes intrinsics.yml (M1 D1 M2 D2) and extrinsics.yml (R T ...), no size."""
+    fs = cv2.FileStorage(str(tmp_path / "intrinsics.yml"), cv2.FILE_STORAGE_WRITE)
+    for name, value in (("M1", K1), ("D1", D1.reshape(1, -1)), ("M2", K2), ("D2", D2.reshape(1, -1))):
+        fs.write(name, value)
+    fs.release()
+    fs = cv2.FileStorage(str(tmp_path / "extrinsics.yml"), cv2.FILE_STORAGE_WRITE)
+    fs.write("R", R)
+    fs.write("T", T.reshape(3, 1))
+    fs.release()
+    rig = StereoRig.from_file(tmp_path / "intrinsics.yml", tmp_path / "extrinsics.yml", unit="mm")
+    assert rig.size is None and rig.unit == "mm"
+    np.testing.assert_allclose(rig.K1, K1)
+    np.testing.assert_allclose(rig.T, T)
+    with pytest.raises(CalibrationError, match="does not give the image size"):
+        rig.rectification()
+    np.testing.assert_allclose(rig.rectification((W, H)).Q, raw_rig().rectification().Q, rtol=1e-12)
+
+
+def test_ros_camera_info_pair_round_trip(tmp_path: Path) -> None:
+    rig = raw_rig()
+    g = rig.rectification()
+    for side, cam in (("left", ros_camera(K1, D1, g.R1, g.P1, "left")), ("right", ros_camera(K2, D2, g.R2, g.P2, "right"))):
+        (tmp_path / f"{side}.yaml").write_text(yaml.safe_dump(cam))
+    back = StereoRig.from_file(tmp_path / "left.yaml", tmp_path / "right.yaml")
+    assert_same_rig(back, rig)
+    np.testing.assert_allclose(back.rectification().P2, g.P2, rtol=1e-12)
+    (tmp_path / "both.yaml").write_text(yaml.safe_dump({"left": ros_camera(K1, D1, g.R1, g.P1, "l"),
+                                                        "right": ros_camera(K2, D2, g.R2, g.P2, "r")}))
+    assert_same_rig(StereoRig.from_file(tmp_path / "both.yaml"), rig)
+
+
+def test_ros_camera_info_of_rectified_cameras_is_a_rectified_rig(tmp_path: Path) -> None:
+    p1 = np.hstack([KR1, np.zeros((3, 1))])
+    p2 = np.hstack([KR2, [[-700.0 * 0.2], [0], [0]]])
+    doc = {"left": ros_camera(KR1, np.zeros(5), np.eye(3), p1, "l", (640, 400)),
+           "right": ros_camera(KR2, np.zeros(5), np.eye(3), p2, "r", (640, 400))}
+    (tmp_path / "rect.yaml").write_text(yaml.safe_dump(doc))
+    rig = StereoRig.from_file(tmp_path / "rect.yaml")
+    g = rig.rectification()
+    assert rig.rectified and not g.needs_remap
+    assert (g.focal, g.baseline, g.doffs) == pytest.approx((700.0, 0.2, 4.5))
+
+
+def test_kalibr_camchain_round_trip_and_chained_cameras(tmp_path: Path) -> None:
+    (tmp_path / "camchain.yaml").write_text(yaml.safe_dump(kalibr_doc(extra_cam2=True)))
+    rig = StereoRig.from_file(tmp_path / "camchain.yaml")
+    want = StereoRig(K1, D1[:4], K2, D2[:4], R, T, size=(W, H))
+    assert_same_rig(rig, want)
+    far = StereoRig.from_file(tmp_path / "camchain.yaml", cameras=("cam0", "cam2"))
+    np.testing.assert_allclose(far.R, R, atol=1e-12)
+    np.testing.assert_allclose(far.T, T + [-0.1, 0, 0], atol=1e-12)
+
+
+def test_kitti_cam_to_cam_gives_the_rectified_colour_pair(tmp_path: Path) -> None:
+    (tmp_path / "calib_cam_to_cam.txt").write_text(kitti_text())
+    rig = StereoRig.from_file(tmp_path / "calib_cam_to_cam.txt")
+    g = rig.rectification()
+    assert rig.rectified and rig.size == (1242, 375) and rig.unit == "m"
+    assert (g.focal, g.baseline, g.doffs, g.cx, g.cy) == pytest.approx((721.5377, 0.5327, 0.0, 609.5593, 172.854))
+    grey = StereoRig.from_file(tmp_path / "calib_cam_to_cam.txt", cameras=("00", "01"))
+    assert grey.rectification().baseline == pytest.approx(0.54)
+
+
+def test_middlebury_calib_txt_keeps_doffs_and_millimetres(tmp_path: Path) -> None:
+    (tmp_path / "calib.txt").write_text(middlebury_text())
+    rig = StereoRig.from_file(tmp_path / "calib.txt")
+    g = rig.rectification()
+    assert rig.rectified and rig.unit == "mm" and rig.size == (640, 400)
+    assert (g.focal, g.baseline, g.doffs) == pytest.approx((700.0, 193.001, 4.5))
+    # the dataset reader parses the same file through the same function
+    assert parse_calib(tmp_path / "calib.txt")["doffs"] == 4.5
+
+
+def test_every_format_of_one_rectified_rig_gives_one_geometry(tmp_path: Path) -> None:
+    """Middlebury, ROS and OpenCV descriptions of one rectified rig agree on focal, baseline, doffs and Q."""
+    (tmp_path / "calib.txt").write_text(middlebury_text(baseline=200.0))
+    mb = StereoRig.from_file(tmp_path / "calib.txt")
+    write_opencv(tmp_path / "rig.yaml", mb)
+    p1, p2 = mb.rectification().P1, mb.rectification().P2
+    (tmp_path / "ros.yaml").write_text(yaml.safe_dump({"left": ros_camera(KR1, np.zeros(5), np.eye(3), p1, "l", (640, 400)),
+                                                       "right": ros_camera(KR2, np.zeros(5), np.eye(3), p2, "r", (640, 400))}))
+    rigs = [StereoRig.from_file(tmp_path / n) for n in ("calib.txt", "ros.yaml", "rig.yaml")]
+    assert all(r.rectified for r in rigs)
+    for r in rigs[1:]:
+        np.testing.assert_allclose(r.rectification().Q, rigs[0].rectification().Q, rtol=1e-12)
+    g = rigs[2].rectification()
+    assert (g.focal, g.baseline, g.doffs) == pytest.approx((700.0, 200.0, 4.5))
+
+
+# --------------------------------------------------------------------------- errors
+
+def test_missing_keys_name_the_file_the_key_and_the_formats(tmp_path: Path) -> None:
+    fs = cv2.FileStorage(str(tmp_path / "partial.yaml"), cv2.FILE_STORAGE_WRITE)
+    for name, value in (("K1", K1), ("D1", D1), ("K2", K2), ("D2", D2), ("R", R)):
+        fs.write(name, value)
+    fs.release()
+    with pytest.raises(CalibrationError) as e:
+        StereoRig.from_file(tmp_path / "partial.yaml")
+    msg = str(e.value)
+    assert str(tmp_path / "partial.yaml") in msg and "no 'T'" in msg and FORMATS in msg
+
+    cam = ros_camera(K1, D1, np.eye(3), np.hstack([K1, np.zeros((3, 1))]), "l")
+    del cam["projection_matrix"]
+    (tmp_path / "l.yaml").write_text(yaml.safe_dump(cam))
+    (tmp_path / "r.yaml").write_text(yaml.safe_dump(cam))
+    with pytest.raises(CalibrationError, match=r"l\.yaml: this ROS camera_info calibration has no 'projection_matrix'"):
+        StereoRig.from_file(tmp_path / "l.yaml", tmp_path / "r.yaml")
+
+    (tmp_path / "calib.txt").write_text("cam0=[700 0 300; 0 700 200; 0 0 1]\ncam1=[700 0 300; 0 700 200; 0 0 1]\n")
+    with pytest.raises(CalibrationError, match=r"calib\.txt: this Middlebury/ETH3D calibration has no 'baseline'"):
+        StereoRig.from_file(tmp_path / "calib.txt")
+
+    (tmp_path / "kitti.txt").write_text(kitti_text().replace("P_rect_03", "P_rect_9"))
+    with pytest.raises(CalibrationError, match="no 'P_rect_03'"):
+        StereoRig.from_file(tmp_path / "kitti.txt")
+
+    doc = kalibr_doc()
+    del doc["cam1"]["T_cn_cnm1"]
+    (tmp_path / "camchain.yaml").write_text(yaml.safe_dump(doc))
+    with pytest.raises(CalibrationError, match="no 'cam1.T_cn_cnm1'"):
+        StereoRig.from_file(tmp_path / "camchain.yaml")
+
+
+def test_non_positive_focal_length_is_refused(tmp_path: Path) -> None:
+    (tmp_path / "calib.txt").write_text(middlebury_text().replace("cam0=[700.0", "cam0=[-700.0"))
+    with pytest.raises(CalibrationError, match=r"calib\.txt: K1 has focal lengths fx=-700, fy=700; both must be positive"):
+        StereoRig.from_file(tmp_path / "calib.txt")
+
+
+def test_mismatched_image_sizes_are_refused(tmp_path: Path) -> None:
+    g = raw_rig().rectification()
+    (tmp_path / "l.yaml").write_text(yaml.safe_dump(ros_camera(K1, D1, g.R1, g.P1, "l")))
+    (tmp_path / "r.yaml").write_text(yaml.safe_dump(ros_camera(K2, D2, g.R2, g.P2, "r", size=(640, 480))))
+    with pytest.raises(CalibrationError, match=r"mismatched image size: .*l\.yaml is 320x240 but .*r\.yaml is 640x480"):
+        StereoRig.from_file(tmp_path / "l.yaml", tmp_path / "r.yaml")
+    doc = kalibr_doc()
+    doc["cam1"]["resolution"] = [640, 480]
+    (tmp_path / "camchain.yaml").write_text(yaml.safe_dump(doc))
+    with pytest.raises(CalibrationError, match="mismatched image size"):
+        StereoRig.from_file(tmp_path / "camchain.yaml")
+
+
+def test_inconsistent_or_unknown_files_are_refused(tmp_path: Path) -> None:
+    (tmp_path / "calib.txt").write_text(middlebury_text(doffs=9.0))
+    with pytest.raises(CalibrationError, match="doffs=9.0 but cam1 cx - cam0 cx = 4.5"):
+        StereoRig.from_file(tmp_path / "calib.txt")
+    rig, wider = raw_rig(), StereoRig(K1, D1, K2, D2, R, T * 2, size=(W, H))
+    path = write_opencv(tmp_path / "stereo.yaml", rig, rig.rectification())
+    other = write_opencv(tmp_path / "other.yaml", wider, wider.rectification())
+    path.write_text(path.read_text().split("Q: ")[0] + "Q: " + other.read_text().split("Q: ")[1])   # Q of another rig
+    with pytest.raises(CalibrationError, match="does not match the saved P1 and P2"):
+        StereoRig.from_file(path)
+    (tmp_path / "notes.yaml").write_text("camera: {name: left}\n")
+    with pytest.raises(CalibrationError, match="unknown calibration format; litematch reads OpenCV"):
+        StereoRig.from_file(tmp_path / "notes.yaml")
+    with pytest.raises(CalibrationError, match="calibration file not found"):
+        StereoRig.from_file(tmp_path / "missing.yaml")
+    doc = kalibr_doc()
+    doc["cam0"]["distortion_model"] = "equidistant"
+    (tmp_path / "fisheye.yaml").write_text(yaml.safe_dump(doc))
+    with pytest.raises(CalibrationError, match="distortion_model 'equidistant'; litematch reads radtan"):
+        StereoRig.from_file(tmp_path / "fisheye.yaml")
