@@ -192,17 +192,23 @@ def test_bad_inputs_get_the_right_4xx(api: TestClient) -> None:
     error(api.get("/v1/disparity"), 405, "method_not_allowed")
 
 
-def test_grey_left_with_rgb_right_is_not_silently_mixed(api: TestClient, matcher: StereoMatcher) -> None:
-    """Whatever the SDK does with a grey/RGB pair (issue 13), the server does the same as predict."""
+@pytest.mark.parametrize("case", ["grey left, RGB right", "16-bit PNGs"])
+def test_uploads_follow_the_sdk_input_rules(api: TestClient, matcher: StereoMatcher, case: str) -> None:
+    """The server hands decoded arrays to predict: a grey/RGB pair (hardening issue) is treated, or
+    refused, exactly as predict treats it, and 16-bit PNGs keep their range."""
     left, right = pair()
-    grey = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
-    r = api.post("/v1/disparity", files=files(grey, right), data={"output": "npy"})
+    if case == "grey left, RGB right":
+        left = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
+    else:
+        left, right = (x.astype(np.uint16) * 257 + 3 for x in (left, right))
+    enc = lambda x: cv2.imencode(".png", x if x.ndim == 2 else x[:, :, ::-1])[1].tobytes()
+    r = api.post("/v1/disparity", files=files(enc(left), enc(right)), data={"output": "npy"})
     try:
-        want = matcher.predict(np.repeat(grey[:, :, None], 3, axis=2).astype(np.float32), right.astype(np.float32))
+        want = matcher.predict(left, right)
     except ValueError as e:
-        error(r, 422, "invalid_input", str(e)[:30])
+        error(r, 422, "invalid_input", str(e)[:40])
         return
-    assert r.status_code == 200
+    assert r.status_code == 200, r.text
     np.testing.assert_allclose(np.load(io.BytesIO(r.content)), np.where(want.valid, want.disparity, np.inf),
                                atol=1e-5)
 

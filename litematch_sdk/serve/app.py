@@ -89,7 +89,7 @@ def _predict(name: str, matcher: StereoMatcher, metrics: Metrics, left: bytes, r
     """Decode, predict and encode one pair (runs on a pool thread)."""
     try:
         result = matcher.predict(decode_image("left", left), decode_image("right", right),
-                                 scale=scale, max_side=max_side)
+                                 scale=scale, max_side=max_side, bgr=True)
     except MemoryError:
         raise ApiError(503, "out_of_memory", "the server ran out of memory for this pair; retry with a "
                        "smaller max_side") from None

@@ -2,7 +2,8 @@
 
 The header check is what makes a 16000x16000 PNG of a few kilobytes (a decompression bomb)
 cost nothing: it is refused from its first bytes. Decoding uses OpenCV at the file's native
-depth (16-bit PNGs keep their range) and `litematch_sdk.io.load_image`'s conversion.
+depth and channels (16-bit PNGs keep their range, grey stays grey) and hands the arrays to
+`StereoMatcher.predict` with ``bgr=True``, so the SDK's own input rules apply to the pair.
 """
 from __future__ import annotations
 
@@ -13,7 +14,6 @@ import cv2
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from ..io import load_image
 from .errors import ApiError
 
 
@@ -40,11 +40,8 @@ def image_size(name: str, data: bytes, max_pixels: int) -> tuple[int, int]:
 
 
 def decode_image(name: str, data: bytes) -> np.ndarray:
-    """float32 HxWx3 RGB in 0..255 (422 when OpenCV cannot decode it)."""
+    """The image as OpenCV decodes it: HxW grey or HxWx3/4 BGR(A), uint8 or uint16 (422 if it cannot)."""
     img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise ApiError(422, "invalid_image", f"{name}: the file is corrupt or truncated; OpenCV cannot decode it")
-    try:
-        return load_image(img, bgr=True)
-    except ValueError as e:
-        raise ApiError(422, "invalid_image", f"{name}: {e}") from None
+    return img

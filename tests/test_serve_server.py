@@ -1,0 +1,208 @@
+"""`litematch serve` on a real uvicorn, loopback only: graceful shutdown, clients that leave, slow
+uploads, and the CLI end to end (start, ready, predict, SIGTERM, clean shutdown).
+
+The in-process servers listen on a socket bound here to 127.0.0.1 port 0; the CLI one on a free
+loopback port. Nothing binds any other address.
+"""
+from __future__ import annotations
+
+import io
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("fastapi", reason="needs the serve extra")
+import httpx  # noqa: E402
+import uvicorn  # noqa: E402
+from click.testing import CliRunner  # noqa: E402
+
+from litematch_sdk import StereoMatcher  # noqa: E402
+from litematch_sdk.cli import main  # noqa: E402
+from litematch_sdk.serve import ServeSettings, create_app  # noqa: E402
+from litematch_sdk.serve.server import exposure_warning, uvicorn_config  # noqa: E402
+from test_serve import GatedBackend, files, pair, tiny_ckpt  # noqa: E402,F401 (fixture)
+
+pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),
+              pytest.mark.usefixtures("isolated_home")]
+
+
+def wait_for(cond: Callable[[], bool], what: str, timeout: float = 10.0) -> None:
+    end = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < end, f"timed out waiting for {what}"
+        time.sleep(0.02)
+
+
+class Running:
+    """A uvicorn server in a thread over a gated backend; `url` is http://127.0.0.1:PORT."""
+
+    def __init__(self, **settings: object):
+        self.backend = GatedBackend()
+        app = create_app({"gated": StereoMatcher.from_backend(self.backend, model="gated")},
+                         ServeSettings(**settings))
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.server = uvicorn.Server(uvicorn_config(app, ServeSettings(**settings), log_level="warning"))
+        self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.sock]}, daemon=True)
+        self.thread.start()
+        wait_for(lambda: self.server.started, "uvicorn to start")
+
+    def stats(self) -> dict:
+        return httpx.get(f"{self.url}/readyz", timeout=5).json()
+
+    def stop(self) -> None:
+        self.backend.gate.set()
+        self.server.should_exit = True
+        self.thread.join(15)
+        self.sock.close()
+
+
+@pytest.fixture
+def running(request: pytest.FixtureRequest) -> Iterator[Callable[..., Running]]:
+    servers: list[Running] = []
+
+    def start(**settings: object) -> Running:
+        servers.append(Running(**settings))
+        return servers[-1]
+
+    yield start
+    for s in servers:
+        s.stop()
+
+
+def post(url: str, results: list, **data: str) -> None:
+    results.append(httpx.post(f"{url}/v1/disparity", files=files(*pair()), data=data, timeout=20))
+
+
+def raw_request(url: str) -> tuple[bytes, bytes]:
+    """The head and body bytes of a multipart POST of a pair, for a raw socket."""
+    req = httpx.Request("POST", f"{url}/v1/disparity", files=files(*pair()))
+    body = req.read()
+    head = "".join(f"{k}: {v}\r\n" for k, v in req.headers.items())
+    return f"POST /v1/disparity HTTP/1.1\r\n{head}\r\n".encode(), body
+
+
+def test_shutdown_finishes_the_request_in_flight(running: Callable[..., Running]) -> None:
+    srv = running()
+    results: list[httpx.Response] = []
+    client = threading.Thread(target=post, args=(srv.url, results))
+    client.start()
+    assert srv.backend.started.acquire(timeout=10)
+    srv.server.should_exit = True                          # what SIGTERM / Ctrl-C do
+    time.sleep(0.3)
+    assert client.is_alive() and srv.thread.is_alive()     # waiting for the request in flight
+    srv.backend.gate.set()
+    client.join(10)
+    srv.thread.join(10)
+    assert [r.status_code for r in results] == [200] and not srv.thread.is_alive()
+
+
+def test_client_leaving_the_queue_frees_its_slot(running: Callable[..., Running]) -> None:
+    """workers=1, queue=1: A runs; B waits, then hangs up; C takes B's slot instead of a 503."""
+    srv = running(workers=1, queue=1)
+    results: list[httpx.Response] = []
+    a = threading.Thread(target=post, args=(srv.url, results))
+    a.start()
+    assert srv.backend.started.acquire(timeout=10)
+    head, body = raw_request(srv.url)
+    b = socket.create_connection(("127.0.0.1", srv.port))
+    b.sendall(head + body)
+    wait_for(lambda: srv.stats()["waiting"] == 1, "B to queue")
+    b.close()
+    wait_for(lambda: srv.stats()["waiting"] == 0, "B's slot to free")
+    c = threading.Thread(target=post, args=(srv.url, results))
+    c.start()
+    wait_for(lambda: srv.stats()["waiting"] == 1, "C to queue")
+    srv.backend.gate.set()
+    a.join(10), c.join(10)
+    assert [r.status_code for r in results] == [200, 200] and srv.backend.runs == 2     # B never ran
+
+
+def test_upload_cut_off_or_too_slow_takes_no_slot(running: Callable[..., Running]) -> None:
+    srv = running(timeout_s=0.5)
+    srv.backend.gate.set()
+    head, body = raw_request(srv.url)
+    with socket.create_connection(("127.0.0.1", srv.port)) as cut:      # hangs up mid-upload
+        cut.sendall(head + body[: len(body) // 2])
+    with socket.create_connection(("127.0.0.1", srv.port), timeout=5) as slow:   # stalls mid-upload
+        slow.sendall(head + body[: len(body) // 2])
+        reply = b""
+        while chunk := slow.recv(65536):                  # the server closes after its reply
+            reply += chunk
+        reply = reply.decode()
+    assert reply.startswith("HTTP/1.1 408") and '"code":"request_timeout"' in reply and "--timeout" in reply
+    stats = srv.stats()
+    assert (stats["running"], stats["waiting"], srv.backend.runs) == (0, 0, 0)
+    results: list[httpx.Response] = []
+    post(srv.url, results)
+    assert results[0].status_code == 200
+
+
+# --------------------------------------------------------------------------- the CLI
+
+def test_exposed_bind_without_key_warns() -> None:
+    assert exposure_warning(ServeSettings()) is None
+    assert exposure_warning(ServeSettings(host="::1")) is None
+    assert exposure_warning(ServeSettings(host="0.0.0.0", api_key="x" * 16)) is None
+    assert "without an API key" in exposure_warning(ServeSettings(host="0.0.0.0"))
+    # the warning comes before the models load; a missing model then stops it before anything binds
+    r = CliRunner().invoke(main, ["serve", "--host", "0.0.0.0", "--model", "missing.pt"])
+    assert r.exit_code == 1 and "without an API key" in r.output and "missing.pt" in r.output
+
+
+def test_cli_refuses_a_short_key_and_names_the_extra_when_missing(monkeypatch: pytest.MonkeyPatch) -> None:
+    r = CliRunner().invoke(main, ["serve", "--api-key", "short"])
+    assert r.exit_code == 2 and "at least 16 characters" in r.output
+    assert "--max-pixels" in CliRunner().invoke(main, ["serve", "--help"]).output
+    for name in [m for m in sys.modules if m == "litematch_sdk.serve" or m.startswith("litematch_sdk.serve.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "fastapi", None)                     # as if not installed
+    r = CliRunner().invoke(main, ["serve"])
+    assert r.exit_code == 1 and "litematch-sdk[serve]" in r.output and "fastapi" in r.output
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_cli_serves_and_stops_cleanly_on_sigterm(tiny_ckpt: Path, tmp_path: Path) -> None:
+    port = free_port()
+    log = tmp_path / "serve.log"
+    with open(log, "w") as out:
+        proc = subprocess.Popen([sys.executable, "-c", "from litematch_sdk.cli import main; main()", "serve", "--model", str(tiny_ckpt),
+                                 "--backend", "torch", "--port", str(port), "--threads", "1"],
+                                stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    url = f"http://127.0.0.1:{port}"
+    try:
+        def ready() -> bool:
+            assert proc.poll() is None, log.read_text()
+            try:
+                return httpx.get(f"{url}/readyz", timeout=2).status_code == 200
+            except httpx.TransportError:
+                return False
+        wait_for(ready, "the server to be ready", timeout=60)
+        r = httpx.post(f"{url}/v1/disparity", files=files(*pair()), data={"output": "npy"}, timeout=30)
+        assert r.status_code == 200 and r.headers["x-litematch-model"] == "tiny"
+        assert np.isfinite(np.load(io.BytesIO(r.content))).any()
+        proc.send_signal(signal.SIGTERM)
+        # uvicorn shuts down gracefully, then re-raises the signal it caught (the Unix convention)
+        assert proc.wait(30) == -signal.SIGTERM, log.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    text = log.read_text()
+    assert "serving on http://127.0.0.1:" in text and "model tiny: base on torch" in text
+    assert "Application shutdown complete" in text and "Traceback" not in text
