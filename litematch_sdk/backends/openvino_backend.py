@@ -1,0 +1,171 @@
+"""The OpenVINO backend: the exported LiteMatch graph compiled for the CPU, in bf16 where it is native.
+
+OpenVINO reads the same ``.onnx`` file as onnxruntime, unchanged, with its metadata (one source
+of truth). ``precision="auto"`` compiles with ``INFERENCE_PRECISION_HINT=bf16`` on CPUs that
+report native bf16 (AVX512-BF16 / AMX) and f32 elsewhere. Compiled blobs are cached under
+``<home>/openvino/<graph sha256>/`` (`litematch_sdk.cache`), verified before each use, so a second
+process starts fast. Each thread gets its own infer request, so one backend serves many threads.
+Imports neither torch nor (until a backend is built) openvino.
+"""
+from __future__ import annotations
+
+import threading
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import PRECISIONS, BackendError, GraphLoadError, check_precision
+from .graph import first_line, graph_facts, run_error
+
+DEVICE = "CPU"
+INSTALL = "pip install 'litematch-sdk[openvino]' (or pip install openvino)"
+
+
+class PrecisionFallbackWarning(UserWarning):
+    """OpenVINO compiled the graph in another precision than the one asked for (the CPU lacks it)."""
+
+
+def import_openvino() -> Any:
+    """The openvino module, or a clear error naming the extra that installs it."""
+    try:
+        import openvino
+    except ImportError:
+        raise BackendError(f"the openvino backend needs OpenVINO, which is not installed: {INSTALL}, or use "
+                           "backend='onnxruntime' or 'torch'") from None
+    return openvino
+
+
+def has_openvino() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("openvino") is not None
+
+
+def native_bf16(core: Any) -> bool:
+    """Whether the CPU computes bf16 natively (OpenVINO's BF16 optimisation capability)."""
+    return "BF16" in core.get_property(DEVICE, "OPTIMIZATION_CAPABILITIES")
+
+
+def resolve_precision(core: Any, precision: str) -> str:
+    """`precision` with "auto" made concrete: bf16 where native, else f32."""
+    check_precision(precision, PRECISIONS, "the openvino backend")
+    if precision == "auto":
+        return "bf16" if native_bf16(core) else "f32"
+    return precision
+
+
+class OpenVinoBackend:
+    """Runs the LiteMatch graph at `path` with OpenVINO on the CPU.
+
+    `precision` is "auto", "bf16", "f16" or "f32"; `threads` sets OpenVINO's inference threads
+    (default: its own choice). `cache_dir` is where compiled blobs are kept: True (default) means
+    ``<home>/openvino/<graph sha256>/``, None disables the cache.
+    """
+
+    def __init__(self, path: str | Path, precision: str = "auto", threads: int | None = None,
+                 cache_dir: Path | bool | None = True):
+        ov = import_openvino()
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise BackendError(f"ONNX graph not found: {self.path}; check the path or export one with "
+                               "`litematch export`")
+        if threads is not None and threads < 1:
+            raise BackendError(f"threads must be >= 1, got {threads}")
+        core = ov.Core()
+        self.precision = resolve_precision(core, precision)
+        model = _read(core, self.path)
+        facts = graph_facts(_metadata(model), self.path, [i.get_any_name() for i in model.inputs],
+                            [o.get_any_name() for o in model.outputs])
+        self.meta = facts.meta
+        self.pad_multiple, self.min_side, self.fixed_size = facts.pad_multiple, facts.min_side, facts.fixed_size
+        self.max_batch = facts.batch
+        self._inputs = facts.input_names
+        config = {"INFERENCE_PRECISION_HINT": self.precision, "PERFORMANCE_HINT": "LATENCY"}
+        if threads is not None:
+            config["INFERENCE_NUM_THREADS"] = int(threads)
+        if cache_dir is True:
+            from ..cache import openvino_cache_dir, sha256_of
+
+            cache_dir = openvino_cache_dir(sha256_of(self.path))
+        self.cache_dir = cache_dir or None
+        self.compiled = _compile(core, model, config, self.cache_dir, self.path)
+        self._outputs = [self.compiled.output(name) for name in facts.output_names]
+        compiled = self.compiled.get_property("INFERENCE_PRECISION_HINT").to_string()
+        if compiled != self.precision:
+            warnings.warn(f"OpenVINO compiled {self.path.name} in {compiled}, not the {self.precision} asked for "
+                          "(this CPU lacks it)", PrecisionFallbackWarning, stacklevel=4)
+            self.precision = compiled
+        self._local = threading.local()
+
+    def _request(self) -> Any:
+        request = getattr(self._local, "request", None)
+        if request is None:
+            request = self._local.request = self.compiled.create_infer_request()
+        return request
+
+    def run(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        request = self._request()
+        try:
+            result = request.infer({self._inputs[0]: left, self._inputs[1]: right})
+        except Exception as e:       # OpenVINO raises RuntimeError (and friends) for shapes it cannot run
+            raise run_error(e, "OpenVINO", self.path, left) from None
+        disp, conf = (np.array(result[o], dtype=np.float32, copy=True) for o in self._outputs)
+        return disp, conf
+
+    def describe(self) -> dict[str, Any]:
+        return {"backend": "openvino", "device": "cpu", "providers": None, "precision": self.precision,
+                "threads": int(self.compiled.get_property("INFERENCE_NUM_THREADS")), "graph": str(self.path),
+                "dynamic": self.fixed_size is None,
+                **{k: self.meta.get(k) for k in ("variant", "iters", "weights_sha256", "random_init")}}
+
+
+def _read(core: Any, path: Path) -> Any:
+    try:
+        return core.read_model(str(path))
+    except Exception as e:           # OpenVINO's frontend errors are RuntimeErrors with long traces
+        raise GraphLoadError(f"OpenVINO cannot load {path} ({first_line(e)}); the file is corrupt or not an ONNX graph: "
+                           "export it again with `litematch export`") from None
+
+
+def _metadata(model: Any) -> dict[str, Any]:
+    """The graph's LiteMatch metadata: OpenVINO keeps ONNX metadata_props under rt_info["framework"]."""
+    from ..onnx_meta import read_metadata
+
+    info = model.get_rt_info()
+    props = info["framework"] if "framework" in info else {}
+    return read_metadata({k: v.astype(str) for k, v in props.items()})
+
+
+def _compile(core: Any, model: Any, config: dict[str, Any], cache: Path | None, path: Path) -> Any:
+    """Compile `model`, through the verified blob cache `cache` when given."""
+    if cache is None:
+        return _compile_once(core, model, config, path)
+    from ..cache import blobs_problem, discard, record_blobs, warn_discarded
+
+    why = blobs_problem(cache)
+    if why is not None:
+        warn_discarded("OpenVINO compiled model", cache, why, "compiling the graph again")
+        discard(cache)
+    had_blobs = cache.is_dir() and any(cache.iterdir())
+    cache.mkdir(parents=True, exist_ok=True)
+    try:
+        compiled = _compile_once(core, model, {**config, "CACHE_DIR": str(cache)}, path)
+    except BackendError as e:
+        if not had_blobs:
+            raise
+        warn_discarded("OpenVINO compiled model", cache, f"OpenVINO could not load it ({e})",
+                       "compiling the graph again")
+        discard(cache)
+        compiled = _compile_once(core, model, {**config, "CACHE_DIR": str(cache)}, path)
+    record_blobs(cache)
+    return compiled
+
+
+def _compile_once(core: Any, model: Any, config: dict[str, Any], path: Path) -> Any:
+    try:
+        return core.compile_model(model, DEVICE, config)
+    except Exception as e:
+        raise BackendError(f"OpenVINO could not compile {path} for the CPU ({first_line(e)}); use backend='onnxruntime' "
+                           "or 'torch'") from None
