@@ -138,7 +138,7 @@ def test_upload_cut_off_or_too_slow_takes_no_slot(running: Callable[..., Running
     with socket.create_connection(("127.0.0.1", srv.port), timeout=5) as slow:   # stalls mid-upload
         slow.sendall(head + body[: len(body) // 2])
         reply = b""
-        while chunk := slow.recv(65536):                  # the server closes after its reply
+        while not reply.endswith(b"}}") and (chunk := slow.recv(65536)):    # up to the end of the JSON
             reply += chunk
         reply = reply.decode()
     assert reply.startswith("HTTP/1.1 408") and '"code":"request_timeout"' in reply and "--timeout" in reply

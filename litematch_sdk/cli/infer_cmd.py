@@ -1,44 +1,36 @@
 """`litematch infer`: disparity for one stereo pair or a batch of pairs.
 
 One pair:  ``litematch infer LEFT RIGHT -o OUT.png [--raw OUT.pfm] [--confidence CONF.png]``
-Batch:     ``litematch infer --left-dir L --right-dir R -o OUTDIR`` (pairs share a file name) or
-           ``litematch infer --left-glob 'l/*.png' --right-glob 'r/*.png' -o OUTDIR`` (sorted, zipped).
+Batch:     ``litematch infer --left-dir L --right-dir R -o OUTDIR`` (pairs share a file name),
+           ``litematch infer --left-glob 'l/*.png' --right-glob 'r/*.png' -o OUTDIR`` (sorted, zipped) or
+           ``litematch infer --manifest pairs.csv -o OUTDIR`` (columns left,right[,name]; or JSONL).
+Cluster:   any batch with ``--ray local|auto|ADDRESS --workers N`` runs on Ray (`litematch_sdk.distributed`).
 
-In batch mode each pair writes ``OUTDIR/<left stem>.png`` (coloured disparity), and ``--raw`` /
-``--confidence`` take only an extension (e.g. ``--raw .pfm``) and write ``<stem>_disp.<ext>`` /
-``<stem>_conf.<ext>``. A failing pair is reported and skipped; the exit code is then 1.
+In batch mode each pair writes ``OUTDIR/<name>.png`` (coloured disparity; the name is the left stem
+unless a manifest gives one), and ``--raw`` / ``--confidence`` take only an extension (e.g. ``--raw
+.pfm``) and write ``<name>_disp.<ext>`` / ``<name>_conf.<ext>``. A failing pair is reported and
+skipped; the exit code is then 1.
 """
 from __future__ import annotations
 
 import contextlib
-import glob
 import logging
 import sys
 import warnings
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import click
 
 from ..config import VARIANTS
-from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS, load_image, save_image
-from ..matcher import BACKENDS, StereoMatcher, StereoResult
-from ..viz import COLORMAPS, side_by_side
+from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
+from ..matcher import BACKENDS, StereoMatcher
+from ..outputs import Targets, batch_suffix, batch_targets, write_outputs
+from ..pairing import Pair, check_names, dir_pairs, glob_pairs, read_manifest
+from ..viz import COLORMAPS
 
-#: Extensions taken as images when pairing the files of --left-dir and --right-dir.
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
 USER_ERRORS = (ValueError, OSError)          # the SDK's input and weights errors are ValueErrors
-
-
-@dataclass(frozen=True)
-class Targets:
-    """The files one pair writes: coloured disparity (or panel), and optionally raw and confidence."""
-
-    color: Path
-    raw: Path | None = None
-    confidence: Path | None = None
 
 
 def _check_suffix(path: Path, allowed: Any, option: str) -> None:
@@ -47,56 +39,22 @@ def _check_suffix(path: Path, allowed: Any, option: str) -> None:
                                    f"use one of {', '.join(allowed)}")
 
 
-def _write(result: StereoResult, left: Path, targets: Targets, cmap: str, panel: bool) -> list[Path]:
-    """Render everything first, then write each file atomically; returns the paths written."""
-    colored = result.colorize(cmap)
-    if panel:
-        colored = side_by_side(load_image(left), colored)
-    written = []
-    if targets.raw is not None:
-        written.append(result.save(targets.raw, kind="raw"))
-    if targets.confidence is not None:
-        written.append(result.save(targets.confidence, kind="confidence"))
-    written.append(save_image(targets.color, colored))
-    return written
-
-
 def _batch_suffix(value: str | None, allowed: Any, option: str) -> str | None:
-    if value is None:
-        return None
-    suffix = value if value.startswith(".") else f".{value}"
-    if "/" in suffix or suffix.lower() not in allowed:
-        raise click.ClickException(f"in batch mode {option} takes only an extension, one of {', '.join(allowed)}; "
-                                   f"got {value!r}")
-    return suffix
+    try:
+        return batch_suffix(value, allowed, option)
+    except ValueError as e:
+        raise click.ClickException(str(e)) from None
 
 
-def _dir_pairs(left_dir: Path, right_dir: Path) -> tuple[list[tuple[Path, Path]], list[str]]:
-    """Pairs of same-named images, and a message for each name found in only one directory."""
-    def images(d: Path) -> dict[str, Path]:
-        if not d.is_dir():
-            raise click.ClickException(f"directory not found: {d}")
-        return {p.name: p for p in d.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES}
-
-    lefts, rights = images(left_dir), images(right_dir)
-    if not lefts and not rights:
-        raise click.ClickException(f"no images ({', '.join(IMAGE_SUFFIXES)}) in {left_dir} or {right_dir}")
-    pairs = [(lefts[n], rights[n]) for n in sorted(lefts.keys() & rights.keys())]
-    orphans = [f"{d / n}: no file of that name in {other}"
-               for names, d, other in ((lefts, left_dir, right_dir), (rights, right_dir, left_dir))
-               for n in sorted(names.keys() - (lefts.keys() & rights.keys()))]
-    return pairs, orphans
-
-
-def _glob_pairs(left_glob: str, right_glob: str) -> list[tuple[Path, Path]]:
-    lefts, rights = ([Path(p) for p in sorted(glob.glob(g, recursive=True)) if Path(p).is_file()]
-                     for g in (left_glob, right_glob))
-    if not lefts:
-        raise click.ClickException(f"--left-glob {left_glob!r} matched no files")
-    if len(lefts) != len(rights):
-        raise click.ClickException(f"--left-glob matched {len(lefts)} files but --right-glob matched "
-                                   f"{len(rights)}; the patterns must select the same number of images")
-    return list(zip(lefts, rights))
+def _batch_pairs(mode: str, dirs: tuple[Any, Any], globs: tuple[Any, Any],
+                 manifest: Path | None) -> tuple[list[Pair], list[str]]:
+    """The pairs of a batch, and a message for each image that has no partner."""
+    try:
+        if mode == "dirs":
+            return dir_pairs(*dirs)
+        return (glob_pairs(*globs) if mode == "globs" else read_manifest(manifest)), []
+    except ValueError as e:
+        raise click.ClickException(str(e)) from None
 
 
 @contextlib.contextmanager
@@ -129,23 +87,17 @@ def _pair_targets(output: Path, raw: str | None, confidence: str | None) -> Targ
     return targets
 
 
-def _run_batch(matcher: StereoMatcher, pairs: list[tuple[Path, Path]], failures: list[str], out_dir: Path,
+def _run_batch(matcher: StereoMatcher, pairs: list[Pair], failures: list[str], out_dir: Path,
                raw: str | None, conf: str | None, predict_kw: dict[str, Any], cmap: str, panel: bool) -> None:
-    stems = [left.stem for left, _ in pairs]
-    dupes = sorted({s for s in stems if stems.count(s) > 1})
-    if dupes:
-        raise click.ClickException(f"several left images are named {', '.join(dupes)}; their outputs in "
-                                   f"{out_dir} would overwrite each other: rename them or run them separately")
     for msg in failures:
         click.echo(f"failed: {msg}", err=True)
     total, done = len(pairs) + len(failures), 0
     with click.progressbar(pairs, label="infer", file=sys.stderr) as bar:
-        for left, right in bar:
-            name = left.stem
-            targets = Targets(out_dir / f"{name}.png", raw and out_dir / f"{name}_disp{raw}",
-                              conf and out_dir / f"{name}_conf{conf}")
+        for pair in bar:
+            left, right = pair.left, pair.right
             try:
-                _write(matcher.predict(left, right, **predict_kw), left, targets, cmap, panel)
+                write_outputs(matcher.predict(left, right, **predict_kw), left,
+                              batch_targets(out_dir, pair.name, raw, conf), cmap, panel)
                 done += 1
             except USER_ERRORS as e:
                 failures.append(f"{left} / {right}: {e}")
@@ -155,13 +107,14 @@ def _run_batch(matcher: StereoMatcher, pairs: list[tuple[Path, Path]], failures:
         raise click.ClickException(f"{len(failures)} of {total} pairs failed")
 
 
-def _mode(left: Path | None, right: Path | None, dirs: tuple[Any, Any], globs: tuple[Any, Any]) -> str:
-    given = {"pair": (left, right), "dirs": dirs, "globs": globs}
+def _mode(left: Path | None, right: Path | None, dirs: tuple[Any, Any], globs: tuple[Any, Any],
+          manifest: Path | None) -> str:
+    given = {"pair": (left, right), "dirs": dirs, "globs": globs, "manifest": (manifest,)}
     full = [k for k, v in given.items() if all(x is not None for x in v)]
     partial = [k for k, v in given.items() if any(x is not None for x in v) and k not in full]
     if len(full) != 1 or partial:
         raise click.UsageError("give either LEFT RIGHT, or --left-dir and --right-dir, or --left-glob and "
-                               "--right-glob (exactly one of these)")
+                               "--right-glob, or --manifest (exactly one of these)")
     return full[0]
 
 
@@ -190,12 +143,24 @@ def _mode(left: Path | None, right: Path | None, dirs: tuple[Any, Any], globs: t
 @click.option("--left-glob", default=None,
               help="Batch: pattern of left images (sorted, zipped with --right-glob).")
 @click.option("--right-glob", default=None)
+@click.option("--manifest", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Batch: a CSV (header left,right[,name]) or JSONL list of pairs; paths relative to it.")
+@click.option("--ray", "ray_address", default=None, metavar="local|auto|ADDRESS",
+              help="Batch on Ray: 'local' starts Ray here, 'auto' joins the running cluster, or a cluster address.")
+@click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True,
+              help="With --ray: actors, each holding one loaded model.")
+@click.option("--cpus-per-worker", type=click.IntRange(min=1), default=1, show_default=True,
+              help="With --ray: CPUs reserved per actor, also its thread count.")
 def command(left: Path | None, right: Path | None, output: Path, model: str | None, variant: str | None,
             iters: int | None, backend: str, device: str, cmap: str, raw: str | None, confidence: str | None,
             scale: float | None, max_side: int | None, random_weights: bool, panel: bool,
-            left_dir: Path | None, right_dir: Path | None, left_glob: str | None, right_glob: str | None) -> None:
-    """Predict disparity for LEFT RIGHT, or for a batch of pairs (--left-dir/--right-dir or globs)."""
-    mode = _mode(left, right, (left_dir, right_dir), (left_glob, right_glob))
+            left_dir: Path | None, right_dir: Path | None, left_glob: str | None, right_glob: str | None,
+            manifest: Path | None, ray_address: str | None, workers: int, cpus_per_worker: int) -> None:
+    """Predict disparity for LEFT RIGHT, or for a batch of pairs (--left-dir/--right-dir, globs or
+    --manifest), on this machine or, with --ray, on a Ray cluster (resumable: done pairs are skipped)."""
+    mode = _mode(left, right, (left_dir, right_dir), (left_glob, right_glob), manifest)
+    if ray_address is not None and mode == "pair":
+        raise click.UsageError("--ray runs batches: give --left-dir/--right-dir, globs or --manifest")
     if cmap.lower() not in COLORMAPS:
         raise click.ClickException(f"unknown colour map {cmap!r}; choose one of {', '.join(sorted(COLORMAPS))}")
     if scale is not None and max_side is not None:
@@ -205,16 +170,27 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
     else:
         suffixes = (_batch_suffix(raw, DISPARITY_EXTENSIONS, "--raw"),
                     _batch_suffix(confidence, tuple(SAVE_FORMATS), "--confidence"))
-        pairs, orphans = (_dir_pairs(left_dir, right_dir) if mode == "dirs"
-                          else (_glob_pairs(left_glob, right_glob), []))
+        pairs, orphans = _batch_pairs(mode, (left_dir, right_dir), (left_glob, right_glob), manifest)
+        try:
+            check_names(pairs, output)
+        except ValueError as e:
+            raise click.ClickException(str(e)) from None
     predict_kw = {"scale": scale, "max_side": max_side}
+    if ray_address is not None:
+        from .infer_ray import run_on_ray
+
+        return run_on_ray(pairs, orphans, output, address=ray_address, workers=workers,
+                          cpus_per_worker=cpus_per_worker, raw=suffixes[0], confidence=suffixes[1],
+                          cmap=cmap, panel=panel, predict_kw=predict_kw, random_weights=random_weights,
+                          matcher_kw={"model": model or variant or "base", "backend": backend, "device": device,
+                                      "variant": variant, "iters": iters})
     with _messages_to_stderr():
         try:
             matcher = StereoMatcher(model or variant or "base", backend=backend, device=device, variant=variant,
                                     iters=iters, random_init=random_weights)
             if mode != "pair":
                 return _run_batch(matcher, pairs, orphans, output, *suffixes, predict_kw, cmap, panel)
-            for path in _write(matcher.predict(left, right, **predict_kw), left, targets, cmap, panel):
+            for path in write_outputs(matcher.predict(left, right, **predict_kw), left, targets, cmap, panel):
                 click.echo(f"wrote {path}")
         except USER_ERRORS as e:
             raise click.ClickException(str(e)) from None

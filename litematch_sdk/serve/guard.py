@@ -12,6 +12,7 @@ import secrets
 import time
 
 from starlette.exceptions import HTTPException
+from starlette.responses import JSONResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from .errors import error_response
@@ -77,7 +78,8 @@ class GuardMiddleware:
 
         await self.app(scope, guarded_receive, send)
 
-    def _refusal(self, scope: Scope):
+    def _refusal(self, scope: Scope) -> JSONResponse | None:
+        """The 401 / 400 / 413 answer for a request that must not be read, or None."""
         s = self.settings
         if s.api_key is not None and needs_key(scope["path"]):
             key = presented_key(scope)

@@ -1,0 +1,183 @@
+"""The driver of a distributed batch: plan, run on a Ray Data actor pool, record, summarise.
+
+Resumable and loss-free: a pair whose files all exist is done (every file is written
+atomically) and is skipped; the rest run through ``map_batches`` over a fixed pool of
+`PairPredictor` actors. Ray restarts a dead actor (``max_restarts``) and reruns the batches it
+held (``max_task_retries``); a retried pair rewrites the same files, atomically, so each output
+exists once and whole. Pairs that fail on bad input are recorded and the job goes on.
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+import warnings
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
+from ..outputs import batch_suffix
+from ..pairing import Pair, check_names, dir_pairs, read_manifest
+from .ray_import import import_ray
+from .results import ResultsLog, last_status, normalise
+from .worker import RESULT_COLUMNS, BatchSpec, MatcherSpec, PairPredictor
+
+#: Pairs per Ray Data block at most: a block is what a dead worker's retry redoes.
+MAX_PAIRS_PER_BLOCK = 64
+PairSource = str | os.PathLike | tuple[Any, Any] | Iterable[Pair | tuple[Any, ...]]
+
+
+class DistributedError(RuntimeError):
+    """The Ray job could not start or was stopped (the results recorded so far are kept)."""
+
+
+@dataclass
+class JobSummary:
+    """How a run went: counts, wall time, where the results are, and each failure's record."""
+
+    total: int
+    ok: int = 0
+    failed: int = 0
+    skipped: int = 0
+    seconds: float = 0.0
+    results: Path | None = None
+    unpaired: list[str] = field(default_factory=list)
+    failures: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def pairs_per_second(self) -> float:
+        done = self.ok + self.failed
+        return done / self.seconds if self.seconds > 0 else math.nan
+
+    @property
+    def exit_code(self) -> int:
+        """0 when every pair has complete outputs, 1 when a pair failed or an image had no partner."""
+        return int(bool(self.failed or self.unpaired))
+
+
+def _as_pairs(source: PairSource) -> tuple[list[Pair], list[str]]:
+    if isinstance(source, (str, os.PathLike)):
+        return read_manifest(source), []
+    if isinstance(source, tuple) and len(source) == 2 and all(Path(s).is_dir() for s in source):
+        return dir_pairs(Path(source[0]), Path(source[1]))
+    return [p if isinstance(p, Pair) else Pair.of(*p) for p in source], []
+
+
+def plan_pairs(pairs: Sequence[Pair], batch: BatchSpec) -> tuple[list[Pair], list[Pair]]:
+    """(to do, already complete): a pair is complete when every file it writes exists."""
+    todo, done = [], []
+    for p in pairs:
+        (done if batch.targets(p.name).complete() else todo).append(p)
+    return todo, done
+
+
+def _connect(ray: Any, address: str | None) -> bool:
+    """Join or start Ray; True when this call started it (and so shuts it down)."""
+    if ray.is_initialized():
+        return False
+    try:
+        ray.init(address=address)          # "local" starts a new instance, "auto" joins this machine's
+    except Exception as e:
+        raise DistributedError(f"could not {'start' if address in (None, 'local') else 'join'} Ray "
+                               f"(address {address!r}): {type(e).__name__}: {e}") from e
+    return True
+
+
+def _check_cpus(ray: Any, workers: int, cpus_per_worker: int, local: bool) -> None:
+    have, need = ray.cluster_resources().get("CPU", 0), workers * cpus_per_worker
+    if need > have and local:
+        raise DistributedError(f"{workers} workers x {cpus_per_worker} CPUs need {need} CPUs but this Ray "
+                               f"instance has {have:g}: lower --workers or --cpus-per-worker")
+
+
+def _last_line(e: BaseException) -> str:
+    lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+    return lines[-1] if lines else type(e).__name__
+
+
+def _dataset(ray: Any, todo: list[Pair], batch: BatchSpec, matcher: MatcherSpec, workers: int,
+             cpus_per_worker: int, max_restarts: int, max_task_retries: int) -> Any:
+    rows = [{"name": p.name, "left": str(p.left.absolute()), "right": str(p.right.absolute())} for p in todo]
+    blocks = max(min(len(rows), workers * 4), math.ceil(len(rows) / MAX_PAIRS_PER_BLOCK))
+    ray.data.DataContext.get_current().enable_progress_bars = False      # the caller draws one bar per pair
+    with warnings.catch_warnings():
+        # Ray 2.61 deprecates actor options passed as **ray_remote_args with no named replacement
+        # yet for these two; the extra pins ray < 2.64, where they are still read.
+        warnings.filterwarnings("ignore", message=".*ray_remote_args. is deprecated")
+        return ray.data.from_items(rows, override_num_blocks=blocks).map_batches(
+            PairPredictor, batch_size=1, batch_format="numpy",
+            fn_constructor_kwargs={"matcher": matcher, "batch": batch, "threads": cpus_per_worker},
+            compute=ray.data.ActorPoolStrategy(size=workers), num_cpus=cpus_per_worker,
+            num_gpus=1 if str(matcher.device).startswith("cuda") else None,
+            max_restarts=max_restarts, max_task_retries=max_task_retries)
+
+
+def infer_pairs(source: PairSource, batch: BatchSpec, matcher: MatcherSpec = MatcherSpec(), *,
+                workers: int = 2, cpus_per_worker: int = 1, address: str | None = None,
+                max_restarts: int = -1, max_task_retries: int = 3, results: Path | None = None,
+                on_result: Callable[[dict[str, Any]], None] | None = None) -> JobSummary:
+    """Predict every pair of `source` on Ray and write its files into ``batch.out_dir``.
+
+    `source` is a CSV/JSONL manifest path, a ``(left_dir, right_dir)`` tuple of folders, or a
+    list of `Pair` / ``(left, right[, name])``. `address`: None or "local" starts Ray here,
+    "auto" joins the running cluster, anything else is a cluster address; an already running
+    ``ray.init`` is used as it is. `workers` actors each reserve `cpus_per_worker` CPUs (and
+    run that many threads; one GPU each with ``device="cuda"``). An actor that dies is
+    restarted up to `max_restarts` times (-1: always) and its batches retried up to
+    `max_task_retries` times. Results go to `results` (default ``out_dir/results.jsonl``);
+    `on_result` sees every record, skipped ones included. Input and Ray errors raise before
+    any pair runs; a stopped job raises `DistributedError` after recording what finished.
+    """
+    out_dir = Path(batch.out_dir).absolute()
+    batch = BatchSpec(out_dir, batch_suffix(batch.raw, DISPARITY_EXTENSIONS, "raw"),
+                      batch_suffix(batch.confidence, tuple(SAVE_FORMATS), "confidence"),
+                      batch.cmap, batch.panel, batch.scale, batch.max_side)
+    pairs, unpaired = _as_pairs(source)
+    check_names(pairs, out_dir)
+    todo, done = plan_pairs(pairs, batch)
+    summary = JobSummary(total=len(pairs), skipped=len(done), results=results or out_dir / "results.jsonl",
+                         unpaired=unpaired)
+    previous = last_status(summary.results)
+    t0 = time.perf_counter()
+    with ResultsLog(summary.results) as log:
+        for p in done:
+            record = {"name": p.name, "left": str(p.left), "right": str(p.right), "status": "skipped"}
+            if previous.get(p.name) not in ("ok", "skipped"):     # complete on disk, but never recorded
+                log.append(record)
+            if on_result:
+                on_result(record)
+        if todo:
+            _run(todo, batch, matcher, log, summary, on_result, workers=workers, cpus_per_worker=cpus_per_worker,
+                 address=address, max_restarts=max_restarts, max_task_retries=max_task_retries)
+    summary.seconds = time.perf_counter() - t0
+    return summary
+
+
+def _run(todo: list[Pair], batch: BatchSpec, matcher: MatcherSpec, log: ResultsLog, summary: JobSummary,
+         on_result: Callable[[dict[str, Any]], None] | None, *, workers: int, cpus_per_worker: int,
+         address: str | None, max_restarts: int, max_task_retries: int) -> None:
+    ray = import_ray()
+    started = _connect(ray, address)
+    try:
+        _check_cpus(ray, workers, cpus_per_worker, local=address in (None, "local"))
+        ds = _dataset(ray, todo, batch, matcher, workers, cpus_per_worker, max_restarts, max_task_retries)
+        try:
+            for row in ds.iter_rows():
+                record = normalise({c: row[c] for c in RESULT_COLUMNS})
+                log.append(record)
+                if record["status"] == "ok":
+                    summary.ok += 1
+                else:
+                    summary.failed += 1
+                    summary.failures.append(record)
+                if on_result:
+                    on_result(record)
+        except ray.exceptions.RayError as e:
+            recorded = summary.ok + summary.failed
+            raise DistributedError(f"the Ray job stopped after {recorded} of {len(todo)} pairs: {_last_line(e)}; "
+                                   f"what finished is recorded in {summary.results}: rerun to resume") from e
+    finally:
+        if started:
+            ray.shutdown()

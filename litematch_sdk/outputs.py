@@ -1,0 +1,61 @@
+"""The files `litematch infer` writes for one pair, on one machine or on a Ray cluster.
+
+A batch writes ``<name>.png`` (coloured disparity, or the panel), and optionally
+``<name>_disp<raw suffix>`` and ``<name>_conf<confidence suffix>``. Every file is written
+atomically, so a file that exists is complete: a pair is done when all its files exist.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from .io import load_image, save_image
+from .matcher import StereoResult
+from .viz import side_by_side
+
+
+@dataclass(frozen=True)
+class Targets:
+    """The files one pair writes: coloured disparity (or panel), and optionally raw and confidence."""
+
+    color: Path
+    raw: Path | None = None
+    confidence: Path | None = None
+
+    def paths(self) -> list[Path]:
+        return [p for p in (self.raw, self.confidence, self.color) if p is not None]
+
+    def complete(self) -> bool:
+        """Whether every file exists (writes are atomic, so an existing file is a whole one)."""
+        return all(p.is_file() for p in self.paths())
+
+
+def batch_suffix(value: str | None, allowed: object, option: str) -> str | None:
+    """A batch's raw / confidence extension (``.pfm`` or ``pfm``) checked against `allowed`."""
+    if value is None:
+        return None
+    suffix = value if value.startswith(".") else f".{value}"
+    if "/" in suffix or suffix.lower() not in allowed:
+        raise ValueError(f"in batch mode {option} takes only an extension, one of {', '.join(allowed)}; "
+                         f"got {value!r}")
+    return suffix
+
+
+def batch_targets(out_dir: Path, name: str, raw: str | None, confidence: str | None) -> Targets:
+    """The files of the pair `name` in a batch writing to `out_dir`."""
+    return Targets(out_dir / f"{name}.png", raw and out_dir / f"{name}_disp{raw}",
+                   confidence and out_dir / f"{name}_conf{confidence}")
+
+
+def write_outputs(result: StereoResult, left: Path, targets: Targets, cmap: str, panel: bool) -> list[Path]:
+    """Render everything first, then write each file atomically, colour last; returns the paths."""
+    colored = result.colorize(cmap)
+    if panel:
+        colored = side_by_side(load_image(left), colored)
+    written = []
+    if targets.raw is not None:
+        written.append(result.save(targets.raw, kind="raw"))
+    if targets.confidence is not None:
+        written.append(result.save(targets.confidence, kind="confidence"))
+    written.append(save_image(targets.color, colored))
+    return written

@@ -1,0 +1,198 @@
+"""Batch inference on a local Ray cluster (2 CPUs): parity with `predict`, a bad pair, resume, a killed worker.
+
+One Ray session and one tiny-image run are shared by the module (Ray takes seconds to start);
+every job writes a checkpoint-loaded model's outputs (trained-shape random weights saved once,
+so all actors hold the same weights) and is compared with single-process predictions.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import signal
+import sys
+from collections.abc import Iterator
+from importlib.util import find_spec
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from litematch_sdk import StereoMatcher
+from litematch_sdk.cli import main
+from litematch_sdk.distributed import (BatchSpec, MatcherSpec, RayMissingError, import_ray, infer_pairs,
+                                       plan_pairs)
+from litematch_sdk.io import read_disparity
+from litematch_sdk.model import build_model
+from litematch_sdk.pairing import Pair
+from litematch_sdk.weights import save_checkpoint, sha256_file
+
+needs_ray = pytest.mark.skipif(find_spec("ray") is None,
+                               reason="ray is not installed: pip install 'litematch-sdk[ray]' (or '.[test]')")
+NAMES = ("a", "b", "c", "d")
+
+
+def write_pair(left: Path, right: Path, seed: int, h: int = 64, w: int = 96) -> None:
+    img = np.random.default_rng(seed).integers(0, 255, (h, w, 3), dtype=np.uint8)
+    for path, im in ((left, img), (right, np.roll(img, -3, axis=1))):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(path), im)
+
+
+def lines(path: Path) -> list[dict]:
+    """The readable lines of a results file (a torn line, as a killed driver leaves, is not one)."""
+    out = []
+    for s in path.read_text().splitlines():
+        try:
+            out.append(json.loads(s))
+        except json.JSONDecodeError:
+            pass
+    return out
+
+
+@pytest.fixture(scope="module")
+def ray_session() -> Iterator[None]:
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"OMP_NUM_THREADS": "1"}})
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """A saved base model, four 96x64 pairs and their single-process (1 thread) predictions."""
+    root = tmp_path_factory.mktemp("dist")
+    ckpt = save_checkpoint(root / "model.pt", build_model("base"))
+    for i, n in enumerate(NAMES):
+        write_pair(root / "L" / f"{n}.png", root / "R" / f"{n}.png", seed=i)
+    matcher = StereoMatcher(ckpt, backend="torch", threads=1)
+    ref = {n: matcher.predict(root / "L" / f"{n}.png", root / "R" / f"{n}.png") for n in NAMES}
+    return {"root": root, "ckpt": ckpt, "ref": ref, "pairs": [Pair.of(root / "L" / f"{n}.png", root / "R" / f"{n}.png")
+                                                            for n in NAMES]}
+
+
+def spec(data: dict) -> MatcherSpec:
+    return MatcherSpec(str(data["ckpt"]), backend="torch")
+
+
+def assert_outputs_match(out: Path, data: dict, names: tuple[str, ...] = NAMES) -> None:
+    for n in names:
+        want = data["ref"][n]
+        disp, valid = read_disparity(out / f"{n}_disp.npy")
+        np.testing.assert_array_equal(np.where(want.valid, want.disparity, 0), disp)
+        np.testing.assert_array_equal(want.valid, valid)
+        np.testing.assert_array_equal(cv2.imread(str(out / f"{n}_conf.png"), cv2.IMREAD_UNCHANGED),
+                                      want.confidence_image())
+        np.testing.assert_array_equal(cv2.imread(str(out / f"{n}.png"))[:, :, ::-1], want.colorize())
+
+
+@pytest.fixture(scope="module")
+def first_run(ray_session: None, data: dict) -> tuple[Path, object]:
+    out = data["root"] / "out"
+    summary = infer_pairs((data["root"] / "L", data["root"] / "R"), BatchSpec(out, raw=".npy", confidence=".png"),
+                          spec(data), workers=2)
+    return out, summary
+
+
+def test_missing_ray_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)
+    with pytest.raises(RayMissingError, match=r"pip install 'litematch-sdk\[ray\]'"):
+        import_ray()
+
+
+@needs_ray
+def test_two_workers_write_what_predict_gives(first_run: tuple, data: dict) -> None:
+    out, summary = first_run
+    assert (summary.ok, summary.failed, summary.skipped, summary.exit_code) == (4, 0, 0, 0)
+    assert_outputs_match(out, data)
+    records = lines(out / "results.jsonl")
+    assert sorted(r["name"] for r in records) == list(NAMES)
+    sha = sha256_file(data["ckpt"])
+    for r in records:
+        assert r["status"] == "ok" and r["error"] is None and r["backend"] == "torch" and r["weights_sha256"] == sha
+        assert r["latency_ms"] >= r["model_ms"] > 0
+        assert sorted(Path(p).name for p in r["outputs"]) == sorted([f"{r['name']}{s}" for s in
+                                                                     (".png", "_disp.npy", "_conf.png")])
+
+
+@needs_ray
+def test_rerun_does_only_the_missing_pairs(first_run: tuple, data: dict, tmp_path: Path,
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """What an interrupted job leaves: whole pairs, a pair with one file of three, a stale temp file,
+    a torn last results line. The rerun redoes the two incomplete pairs and touches nothing else."""
+    out = tmp_path / "out"
+    shutil.copytree(first_run[0], out)
+    (out / "c.png").unlink()
+    for f in out.glob("d*"):
+        f.unlink()
+    (out / ".d.1234abcd.tmp.png").write_bytes(b"\x89PNG half")
+    results = out / "results.jsonl"
+    kept = [r for r in lines(results) if r["name"] not in ("c", "d")]
+    results.write_text("".join(json.dumps(r) + "\n" for r in kept) + '{"name": "d", "sta')
+    before = {p.name: p.stat().st_mtime_ns for p in out.glob("[ab]*")}
+    batch = BatchSpec(out, raw=".npy", confidence=".png")
+    assert [p.name for p in plan_pairs(data["pairs"], batch)[0]] == ["c", "d"]
+
+    summary = infer_pairs(data["pairs"], batch, spec(data), workers=2)
+    assert (summary.ok, summary.failed, summary.skipped) == (2, 0, 2)
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("[ab]*")} == before
+    assert_outputs_match(out, data)
+    new = lines(results)[len(kept):]
+    assert sorted(r["name"] for r in new) == ["c", "d"] and {r["status"] for r in new} == {"ok"}
+
+    monkeypatch.setattr("litematch_sdk.distributed.job.import_ray", lambda: pytest.fail("Ray started for no work"))
+    again = infer_pairs(data["pairs"], batch, spec(data), workers=2)
+    assert (again.ok, again.skipped, len(lines(results))) == (0, 4, len(kept) + 2)
+
+
+@needs_ray
+def test_cli_reports_a_corrupt_pair_finishes_the_rest_and_exits_1(ray_session: None, data: dict,
+                                                                   tmp_path: Path) -> None:
+    (tmp_path / "bad.png").write_bytes(b"not a png")
+    rows = [{"left": str(data["root"] / "L" / "a.png"), "right": str(data["root"] / "R" / "a.png"), "name": "a"},
+            {"left": str(data["root"] / "L" / "b.png"), "right": "bad.png", "name": "broken"},
+            {"left": str(data["root"] / "L" / "c.png"), "right": str(data["root"] / "R" / "c.png"), "name": "c"}]
+    with (tmp_path / "pairs.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["left", "right", "name"])
+        writer.writeheader()
+        writer.writerows(rows)
+    res = CliRunner().invoke(main, ["infer", "--manifest", str(tmp_path / "pairs.csv"), "-o", str(tmp_path / "out"),
+                                    "--raw", ".npy", "--confidence", ".png", "--backend", "torch",
+                                    "--model", str(data["ckpt"]), "--ray", "local", "--workers", "2"])
+    assert res.exit_code == 1, res.output
+    assert "bad.png" in res.stderr and "corrupt" in res.stderr and "1 of 3 pairs failed" in res.stderr
+    assert "2 done, 1 failed, 0 already complete, of 3 pairs" in res.stdout
+    assert not list((tmp_path / "out").glob("broken*"))
+    assert_outputs_match(tmp_path / "out", data, ("a", "c"))
+    status = {r["name"]: (r["status"], r["error"]) for r in lines(tmp_path / "out" / "results.jsonl")}
+    assert status["a"] == status["c"] == ("ok", None)
+    assert status["broken"][0] == "failed" and "ImageError" in status["broken"][1]
+
+
+@needs_ray
+def test_a_killed_worker_is_restarted_and_every_output_written_once(ray_session: None, data: dict,
+                                                                    tmp_path: Path) -> None:
+    """One actor, SIGKILLed after its first pair: the job can only finish through Ray's restart and retries."""
+    killed: list[int] = []
+
+    def kill_first_worker(record: dict) -> None:
+        if not killed:
+            killed.append(int(record["worker"].rsplit(":", 1)[1]))
+            os.kill(killed[0], signal.SIGKILL)
+
+    out = tmp_path / "out"
+    summary = infer_pairs(data["pairs"], BatchSpec(out, raw=".npy", confidence=".png"), spec(data), workers=1,
+                          max_task_retries=2, on_result=kill_first_worker)
+    assert (summary.ok, summary.failed) == (4, 0)
+    records = lines(out / "results.jsonl")
+    assert sorted(r["name"] for r in records) == list(NAMES)
+    pids = [int(r["worker"].rsplit(":", 1)[1]) for r in records]
+    assert pids[0] == killed[0] and len(set(pids)) == 2          # the later pairs ran on the restarted actor
+    assert_outputs_match(out, data)
+    visible = [p.name for p in out.iterdir() if not p.name.startswith(".")]   # a write cut by the kill leaves a hidden temp
+    assert sorted(visible) == sorted(["results.jsonl"] + [
+        f"{n}{s}" for n in NAMES for s in (".png", "_disp.npy", "_conf.png")])
