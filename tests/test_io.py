@@ -56,8 +56,10 @@ def test_load_image_scales_uint16_and_float() -> None:
     assert np.allclose(load_image(u16)[0, :, 0], [0.0, 255.0, 1.0])
     unit = np.array([[0.0, 0.5, 1.0]], np.float64)
     assert np.allclose(load_image(unit)[0, :, 0], [0.0, 127.5, 255.0])
-    full = np.array([[0.0, 2.0, 300.0]], np.float32)
+    full = np.array([[0.0, 2.0, 255.0]], np.float32)
     assert np.allclose(load_image(full)[0, :, 0], [0.0, 2.0, 255.0])
+    with pytest.raises(ImageError, match="values up to 300, above 255; say its range with value_range"):
+        load_image(np.array([[0.0, 2.0, 300.0]], np.float32))          # no longer clipped silently
 
 
 def test_load_image_bgr_flag_flips_arrays_only() -> None:
