@@ -14,6 +14,7 @@ from .. import __version__
 #: command name -> module (each exposes a module-level `command`)
 SUBCOMMANDS = {
     "infer": "infer_cmd",
+    "rectify": "rectify_cmd",
     "export": "export_cmd",
     "info": "info_cmd",
     "weights": "weights_cmd",
@@ -41,6 +42,7 @@ def main() -> None:
 
     \b
     litematch infer left.png right.png -o disp.png
+    litematch rectify left.png right.png --calib rig.yaml -o rectified/
     litematch export --variant ir --iters 4
     litematch weights list
     litematch serve

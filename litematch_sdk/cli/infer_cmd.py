@@ -26,6 +26,7 @@ import click
 from ..config import VARIANTS
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
 from ..matcher import BACKENDS, StereoMatcher
+from .infer_metric import MetricOutputs, metric_options
 from ..outputs import Targets, batch_suffix, batch_targets, write_outputs
 from ..pairing import Pair, check_names, dir_pairs, glob_pairs, read_manifest
 from ..viz import COLORMAPS
@@ -151,11 +152,13 @@ def _mode(left: Path | None, right: Path | None, dirs: tuple[Any, Any], globs: t
               help="With --ray: actors, each holding one loaded model.")
 @click.option("--cpus-per-worker", type=click.IntRange(min=1), default=1, show_default=True,
               help="With --ray: CPUs reserved per actor, also its thread count.")
+@metric_options
 def command(left: Path | None, right: Path | None, output: Path, model: str | None, variant: str | None,
             iters: int | None, backend: str, device: str, cmap: str, raw: str | None, confidence: str | None,
             scale: float | None, max_side: int | None, random_weights: bool, panel: bool,
             left_dir: Path | None, right_dir: Path | None, left_glob: str | None, right_glob: str | None,
-            manifest: Path | None, ray_address: str | None, workers: int, cpus_per_worker: int) -> None:
+            manifest: Path | None, ray_address: str | None, workers: int, cpus_per_worker: int,
+            **metric_kw: Any) -> None:
     """Predict disparity for LEFT RIGHT, or for a batch of pairs (--left-dir/--right-dir, globs or
     --manifest), on this machine or, with --ray, on a Ray cluster (resumable: done pairs are skipped)."""
     mode = _mode(left, right, (left_dir, right_dir), (left_glob, right_glob), manifest)
@@ -176,6 +179,9 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
         except ValueError as e:
             raise click.ClickException(str(e)) from None
     predict_kw = {"scale": scale, "max_side": max_side}
+    metric = MetricOutputs.from_options(batch=mode != "pair", ray=ray_address is not None,
+                                        inputs=[left, right] if mode == "pair" else [], **metric_kw)
+    predict_kw.update(metric.predict_kw)
     if ray_address is not None:
         from .infer_ray import run_on_ray
 
@@ -188,6 +194,7 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
         try:
             matcher = StereoMatcher(model or variant or "base", backend=backend, device=device, variant=variant,
                                     iters=iters, random_init=random_weights)
+            matcher = metric.wrap(matcher, *(() if mode == "pair" else (output, pairs)))
             if mode != "pair":
                 return _run_batch(matcher, pairs, orphans, output, *suffixes, predict_kw, cmap, panel)
             for path in write_outputs(matcher.predict(left, right, **predict_kw), left, targets, cmap, panel):
