@@ -1,5 +1,6 @@
-"""`litematch serve` through FastAPI's test client: results equal `predict`, each bad input gets
-the right 4xx as JSON, the API key, the body and pixel limits, a full queue answers 503, metrics.
+"""`litematch serve` through FastAPI's test client: results equal `predict` (disparity, and depth
+through a rig), each bad input gets the right 4xx as JSON, the API key, the body and pixel
+limits, a full queue answers 503, metrics.
 
 A tiny random-init checkpoint written to a tmp dir stands in for trained weights, and a gated
 backend (it waits for an event) makes "busy" deterministic without timing.
@@ -27,7 +28,7 @@ from litematch_sdk.config import LiteMatchConfig  # noqa: E402
 from litematch_sdk.io import read_pfm  # noqa: E402
 from litematch_sdk.model import build_model  # noqa: E402
 from litematch_sdk.serve import ServeSettings, create_app, load_models  # noqa: E402
-from litematch_sdk.serve.render import color_range  # noqa: E402
+from litematch_sdk.serve.render import color_range, disparity_of  # noqa: E402
 from litematch_sdk.weights import save_checkpoint, sha256_file  # noqa: E402
 from test_backends import TINY  # noqa: E402
 
@@ -67,8 +68,8 @@ def matcher(tiny_ckpt: Path) -> StereoMatcher:
     return StereoMatcher(tiny_ckpt, backend="torch")
 
 
-def client(matchers: dict[str, StereoMatcher], **settings: object) -> TestClient:
-    return TestClient(create_app(matchers, ServeSettings(**settings)), raise_server_exceptions=False)
+def client(matchers: dict[str, StereoMatcher], rigs: dict | None = None, **settings: object) -> TestClient:
+    return TestClient(create_app(matchers, ServeSettings(**settings), rigs), raise_server_exceptions=False)
 
 
 @pytest.fixture
@@ -116,7 +117,7 @@ def test_npy_and_pfm_equal_predict_and_png_is_the_coloured_map(api: TestClient, 
 
     r = api.post("/v1/disparity", files=files(left, right))                      # default output: png
     assert r.status_code == 200 and r.headers["content-type"] == "image/png"
-    vmin, vmax = color_range(want)
+    vmin, vmax = color_range(disparity_of(want))
     assert [float(v) for v in r.headers["x-litematch-range"].split(",")] == pytest.approx([vmin, vmax], abs=1e-3)
     shown = np.asarray(Image.open(io.BytesIO(r.content)))
     np.testing.assert_array_equal(shown, want.colorize("turbo", vmin=vmin, vmax=vmax))
@@ -339,3 +340,32 @@ def test_models_load_once_and_random_weights_are_opt_in_and_reported(tiny_ckpt: 
             assert r.status_code == 200 and r.headers["x-litematch-random-init"] == "true"
         assert c.get("/v1/models").json()["models"][0]["random_init"] is True
     assert built == ["base"]
+
+
+# --------------------------------------------------------------------------- depth through a rig
+
+def test_depth_equals_predict_with_the_rig(matcher: StereoMatcher, tmp_path: Path) -> None:
+    from litematch_sdk.camera import StereoRig, write_opencv
+    from litematch_sdk.serve import load_rigs
+
+    k = np.array([[80.0, 0, 47.5], [0, 80.0, 31.5], [0, 0, 1]])
+    d = np.array([-0.05, 0.01, 0.0, 0.0, 0.0])
+    rig = StereoRig(k, d, k, d, cv2.Rodrigues(np.array([0.0, 0.01, 0.0]))[0], np.array([-0.12, 0.0, 0.0]),
+                    size=(96, 64))
+    write_opencv(tmp_path / "cam.yaml", rig)
+    rigs = load_rigs([str(tmp_path / "cam.yaml")], unit="mm")
+    assert list(rigs) == ["cam"] and rigs["cam"].unit == "mm"
+    left, right = pair()
+    want = matcher.predict(left, right, rig=rigs["cam"]).to_depth(max_depth=2000.0)
+    assert np.isfinite(want).mean() > 0.5
+    with client({"tiny": matcher}) as plain:
+        error(plain.post("/v1/depth", files=files(left, right)), 422, "no_rig", "--rig")
+    with client({"tiny": matcher}, rigs=rigs) as c:
+        r = c.post("/v1/depth", files=files(left, right), data={"output": "npy", "max_depth": "2000"})
+        assert r.status_code == 200 and r.headers["x-litematch-unit"] == "mm"
+        np.testing.assert_allclose(np.load(io.BytesIO(r.content)), want, rtol=1e-6, equal_nan=True)
+        body = c.post("/v1/depth", files=files(left, right), data={"output": "json", "colorbar": "true"}).json()
+        assert body["range"]["unit"] == "mm" and body["depth_median"] > 0 and "depth_png" in body
+        assert c.get("/v1/models").json()["rigs"][0]["name"] == "cam"
+        error(c.post("/v1/depth", files=files(*pair(64, 128))), 422, "invalid_input", "128x64", "96x64")
+        error(c.post("/v1/depth", files=files(left, right), data={"rig": "other"}), 422, "unknown_rig", "cam")

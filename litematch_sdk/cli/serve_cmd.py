@@ -2,6 +2,7 @@
 
     litematch serve                                   # http://127.0.0.1:8000, the base model
     litematch serve --model base --model ir --workers 2 --queue 8
+    litematch serve --rig stereo.yaml                 # also POST /v1/depth for that camera
     LITEMATCH_API_KEY=... litematch serve --host 0.0.0.0
 """
 from __future__ import annotations
@@ -19,6 +20,10 @@ from .infer_cmd import USER_ERRORS, _messages_to_stderr
 @click.option("--model", "models", multiple=True,
               help="Manifest name, .pt or .onnx; repeat to serve several (the first is the default). [default: base]")
 @click.option("--iters", type=click.IntRange(min=1), default=None, help="IR iterations (ir models).")
+@click.option("--rig", "rigs", multiple=True, type=click.Path(exists=True, dir_okay=False),
+              help="Calibration file of a stereo camera for POST /v1/depth; repeat for several (named by file stem).")
+@click.option("--rig-unit", type=click.Choice(["m", "cm", "mm"]), default=None,
+              help="Length unit of the rig files' baseline when they do not say. [default: the file's, else m]")
 @click.option("--backend", type=click.Choice(BACKENDS), default="auto", show_default=True)
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 @click.option("--threads", type=click.IntRange(min=1), default=None, help="Intra-op threads of the backend.")
@@ -39,12 +44,14 @@ from .infer_cmd import USER_ERRORS, _messages_to_stderr
 @click.option("--random-weights", is_flag=True, help="Serve an UNTRAINED random model (testing only).")
 @click.option("--log-level", type=click.Choice(["critical", "error", "warning", "info", "debug"]),
               default="info", show_default=True)
-def command(host: str, port: int, models: tuple[str, ...], iters: int | None, backend: str, device: str,
+def command(host: str, port: int, models: tuple[str, ...], iters: int | None, rigs: tuple[str, ...],
+            rig_unit: str | None, backend: str, device: str,
             threads: int | None, workers: int, queue: int, api_key: str | None, max_pixels: int,
             max_image_pixels: int, max_body_mb: float, timeout: float, random_weights: bool, log_level: str) -> None:
-    """Serve disparity over HTTP: POST /v1/disparity, a page at /, /healthz, /readyz, /metrics."""
+    """Serve disparity (and depth with --rig) over HTTP: a page at /, POST /v1/disparity, /v1/depth,
+    GET /v1/models, /healthz, /readyz, /metrics."""
     try:
-        from ..serve import ServeSettings, create_app, load_models
+        from ..serve import ServeSettings, create_app, load_models, load_rigs
         from ..serve.server import exposure_warning, serve
     except ImportError as e:
         raise click.ClickException(str(e)) from None
@@ -59,6 +66,7 @@ def command(host: str, port: int, models: tuple[str, ...], iters: int | None, ba
         click.echo(f"warning: {warning}", err=True)
     with _messages_to_stderr():
         try:
+            cameras = load_rigs(list(rigs), rig_unit)
             matchers = load_models(list(models) or ["base"], backend=backend, device=device, iters=iters,
                                    threads=threads, random_init=random_weights)
         except USER_ERRORS as e:
@@ -66,5 +74,7 @@ def command(host: str, port: int, models: tuple[str, ...], iters: int | None, ba
         for name, m in matchers.items():
             untrained = "  UNTRAINED random weights" if m.info["random_init"] else ""
             click.echo(f"model {name}: {m.info['variant']} on {m.info['backend']}{untrained}", err=True)
+        for name, rig in cameras.items():
+            click.echo(f"rig {name}: {rig.source}, baseline {rig.baseline:g} {rig.unit}", err=True)
         click.echo(f"serving on http://{host}:{port}/ ({workers} worker(s), queue {queue})", err=True)
-        serve(create_app(matchers, settings), settings, log_level)
+        serve(create_app(matchers, settings, cameras), settings, log_level)

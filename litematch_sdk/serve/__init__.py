@@ -6,7 +6,7 @@ bodies and pixels are capped, each request has a deadline, every error is JSON a
 binds to 127.0.0.1 unless told otherwise. Needs the optional extra: ``pip install "litematch-sdk[serve]"``.
 
     from litematch_sdk.serve import ServeSettings, create_app, load_models
-    app = create_app(load_models(["base"]), ServeSettings())
+    app = create_app(load_models(["base"]), ServeSettings(), rigs=load_rigs(["stereo.yaml"]))
 """
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ if _missing:
                       'pip install "litematch-sdk[serve]"')
 
 from .app import create_app  # noqa: E402  (after the check, so a missing extra gets the message above)
-from .models import load_models  # noqa: E402
+from .models import load_models, load_rigs  # noqa: E402
 from .settings import ServeSettings  # noqa: E402
 
-__all__ = ["ServeSettings", "create_app", "load_models", "missing_packages"]
+__all__ = ["ServeSettings", "create_app", "load_models", "load_rigs", "missing_packages"]

@@ -8,18 +8,19 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
+from dataclasses import dataclass
 from functools import partial
 from importlib.resources import files
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-from fastapi import FastAPI, File, Form, Request, UploadFile
+from fastapi import Depends, FastAPI, File, Form, Request, UploadFile
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 
 from .. import __version__
-from ..matcher import StereoMatcher
+from ..matcher import StereoMatcher, StereoResult
 from ..viz import COLORMAPS
 from . import errors
 from .errors import ApiError
@@ -27,12 +28,15 @@ from .guard import DEADLINE_KEY, GuardMiddleware
 from .metrics import CONTENT_TYPE, Metrics, MetricsMiddleware
 from .models import describe
 from .pool import InferencePool, QueueFull
-from .render import Rendered, render
+from .render import MEDIA_TYPES, Quantity, Rendered, depth_of, disparity_of, render
 from .settings import ServeSettings
 from .uploads import decode_image, image_size
 
+if TYPE_CHECKING:
+    from ..camera import StereoRig
+
 STATIC = files(__package__) / "static"
-ROUTES = {"/", "/healthz", "/readyz", "/metrics", "/v1/models", "/v1/disparity", "/v1/openapi.json"}
+ROUTES = {"/", "/healthz", "/readyz", "/metrics", "/v1/models", "/v1/disparity", "/v1/depth", "/v1/openapi.json"}
 #: The page's scripts and styles come from this server only; no CDN, no inline code.
 PAGE_HEADERS = {"Content-Security-Policy": "default-src 'self'; img-src 'self' data: blob:; object-src 'none'; "
                                            "frame-ancestors 'none'; base-uri 'none'",
@@ -46,36 +50,68 @@ ERROR_RESPONSES = {code: {"description": text, "content": {"application/json": {
                              (504, "timeout", "no result within --timeout"))}
 
 
-def _pick(matchers: dict[str, StereoMatcher], model: str | None) -> tuple[str, StereoMatcher]:
-    name = model or next(iter(matchers))
-    if name not in matchers:
-        raise ApiError(422, "unknown_model", f"model {name!r} is not served here; choose one of "
-                       f"{', '.join(matchers)} (GET /v1/models)")
-    return name, matchers[name]
+@dataclass
+class PairForm:
+    """The multipart fields shared by /v1/disparity and /v1/depth."""
+
+    left: UploadFile
+    right: UploadFile
+    model: str | None
+    iters: int | None
+    scale: float | None
+    max_side: int | None
+    output: str
+    cmap: str
+    colorbar: bool
+    confidence: bool
 
 
-def _check_options(name: str, matcher: StereoMatcher, iters: int | None, scale: float | None,
-                   max_side: int | None, output: str, cmap: str, confidence: bool) -> None:
+def pair_form(
+    left: Annotated[UploadFile, File(description="left image (PNG, JPEG, BMP, TIFF, WebP, PPM)")],
+    right: Annotated[UploadFile, File(description="right image, same size")],
+    model: Annotated[str | None, Form(description="model name (GET /v1/models); default: the first")] = None,
+    iters: Annotated[int | None, Form(ge=1, description="IR iterations; must equal the served model's")] = None,
+    scale: Annotated[float | None, Form(gt=0, description="resize factor for the network, e.g. 0.5")] = None,
+    max_side: Annotated[int | None, Form(ge=1, description="shrink so the longest side is at most this")] = None,
+    output: Annotated[Literal["png", "npy", "pfm", "json"], Form()] = "png",
+    cmap: Annotated[str, Form(description="colour map of the png")] = "turbo",
+    colorbar: Annotated[bool, Form(description="draw a labelled colour bar under the png")] = False,
+    confidence: Annotated[bool, Form(description="add the confidence map (output=json)")] = False,
+) -> PairForm:
+    return PairForm(left, right, model, iters, scale, max_side, output, cmap, colorbar, confidence)
+
+
+def _pick(kind: str, served: dict[str, Any], name: str | None, hint: str) -> tuple[str, Any]:
+    """The served `kind` ("model", "rig") called `name`, or the first when None."""
+    if not served:
+        raise ApiError(422, f"no_{kind}", f"this server holds no {kind}; {hint}")
+    name = name or next(iter(served))
+    if name not in served:
+        raise ApiError(422, f"unknown_{kind}", f"{kind} {name!r} is not served here; choose one of "
+                       f"{', '.join(served)} (GET /v1/models)")
+    return name, served[name]
+
+
+def _check_options(name: str, matcher: StereoMatcher, form: PairForm) -> None:
     served = matcher.info.get("iters")
-    if iters is not None and served is None:
+    if form.iters is not None and served is None:
         raise ApiError(422, "invalid_option", f"model {name!r} has no iterations (iters is for the ir variant)")
-    if iters is not None and iters != served:
+    if form.iters is not None and form.iters != served:
         raise ApiError(422, "invalid_option", f"model {name!r} is served with iters={served}; the count is "
                        "fixed when the server starts (litematch serve --iters N)")
-    if scale is not None and max_side is not None:
+    if form.scale is not None and form.max_side is not None:
         raise ApiError(422, "invalid_option", "give either scale or max_side, not both")
-    if cmap.lower() not in COLORMAPS:
-        raise ApiError(422, "invalid_option", f"unknown colour map {cmap!r}; choose one of "
+    if form.cmap.lower() not in COLORMAPS:
+        raise ApiError(422, "invalid_option", f"unknown colour map {form.cmap!r}; choose one of "
                        f"{', '.join(sorted(COLORMAPS))}")
-    if confidence and output != "json":
-        raise ApiError(422, "invalid_option", f"confidence=true needs output=json; the {output} body holds "
-                       "the disparity only")
+    if form.confidence and form.output != "json":
+        raise ApiError(422, "invalid_option", f"confidence=true needs output=json; the {form.output} body holds "
+                       "one map only")
 
 
-def _check_pixels(matcher: StereoMatcher, size: tuple[int, int], scale: float | None, max_side: int | None,
-                  limit: int) -> None:
+def _check_pixels(matcher: StereoMatcher, size: tuple[int, int], form: PairForm, limit: int) -> None:
     try:
-        plan = matcher.plan(size, scale=scale, max_side=max_side)
+        plan = matcher.plan(size, scale=form.scale, max_side=form.max_side)
     except ValueError as e:
         raise ApiError(422, "invalid_input", str(e)) from None
     h, w = plan.padded_size
@@ -84,19 +120,21 @@ def _check_pixels(matcher: StereoMatcher, size: tuple[int, int], scale: float | 
                        f"limit of {limit} (--max-pixels); pass max_side (e.g. max_side=1280) or a smaller scale")
 
 
-def _predict(name: str, matcher: StereoMatcher, metrics: Metrics, left: bytes, right: bytes,
-             scale: float | None, max_side: int | None, **render_kw: object) -> Rendered:
+def _predict(name: str, matcher: StereoMatcher, metrics: Metrics, left: bytes, right: bytes, form: PairForm,
+             quantity: Callable[[StereoResult], Quantity], rig: "StereoRig | None") -> Rendered:
     """Decode, predict and encode one pair (runs on a pool thread)."""
     try:
-        result = matcher.predict(decode_image("left", left), decode_image("right", right),
-                                 scale=scale, max_side=max_side, bgr=True)
+        result = matcher.predict(decode_image("left", left), decode_image("right", right), scale=form.scale,
+                                 max_side=form.max_side, bgr=True, **({} if rig is None else {"rig": rig}))
+        q = quantity(result)
     except MemoryError:
         raise ApiError(503, "out_of_memory", "the server ran out of memory for this pair; retry with a "
                        "smaller max_side") from None
-    except ValueError as e:                       # the SDK's input errors (sizes, channels, ranges)
+    except ValueError as e:                       # the SDK's input errors (sizes, channels, ranges, rig)
         raise ApiError(422, "invalid_input", str(e)) from None
     metrics.inference.labels(name).observe(result.metadata["latency_ms"]["model"] / 1e3)
-    return render(name, result, **render_kw)
+    return render(name, result, q, form.output, cmap=form.cmap.lower(), colorbar=form.colorbar,
+                  confidence=form.confidence)
 
 
 async def _until_disconnect(request: Request) -> None:
@@ -121,11 +159,14 @@ async def _result(request: Request, job: "asyncio.Future[Rendered]", timeout_s: 
                    "with a smaller max_side or when the server is less busy")
 
 
-def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | None = None) -> FastAPI:
-    """The service over `matchers` (name -> loaded matcher; the first is the default model)."""
+def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | None = None,
+               rigs: "dict[str, StereoRig] | None" = None) -> FastAPI:
+    """The service over `matchers` (name -> loaded matcher; the first is the default model) and,
+    for /v1/depth, `rigs` (name -> `litematch_sdk.camera.StereoRig`; the first is the default)."""
     if not matchers:
         raise ValueError("create_app needs at least one model")
     settings = settings or ServeSettings()
+    rigs = rigs or {}
     pool = InferencePool(settings.workers, settings.queue)
     metrics = Metrics(pool, ROUTES)
     catalogue = [describe(name, m) for name, m in matchers.items()]
@@ -139,13 +180,36 @@ def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | Non
 
     app = FastAPI(title="LiteMatch stereo", version=__version__, lifespan=lifespan, docs_url=None,
                   redoc_url=None, openapi_url="/v1/openapi.json",
-                  description="Disparity from a rectified stereo pair. Errors are JSON: "
+                  description="Disparity and depth from a stereo pair. Errors are JSON: "
                               '{"error": {"code": ..., "message": ...}}.')
     app.state.draining, app.state.pool, app.state.metrics = False, pool, metrics
     errors.install(app)
     app.add_middleware(GuardMiddleware, settings=settings)
     app.add_middleware(MetricsMiddleware, metrics=metrics)
     app.mount("/static", StaticFiles(directory=str(STATIC)), name="static")
+
+    async def answer(request: Request, form: PairForm, quantity: Callable[[StereoResult], Quantity],
+                     rig: "StereoRig | None" = None) -> Response:
+        """Check everything that is cheap, then run the pair on the pool under the request's deadline."""
+        name, matcher = _pick("model", matchers, form.model, "start it with --model")
+        _check_options(name, matcher, form)
+        left, right = await form.left.read(), await form.right.read()
+        size = image_size("left", left, settings.max_image_pixels)
+        image_size("right", right, settings.max_image_pixels)
+        if rig is not None:
+            try:
+                rig.check_size((size[1], size[0]))
+            except ValueError as e:
+                raise ApiError(422, "invalid_input", str(e)) from None
+        _check_pixels(matcher, size, form, settings.max_pixels)
+        try:
+            running = pool.submit(partial(_predict, name, matcher, metrics, left, right, form, quantity, rig))
+        except QueueFull as e:
+            raise ApiError(503, "queue_full", f"all {pool.capacity} inference slots are busy "
+                           f"({settings.workers} running, {settings.queue} waiting); retry after "
+                           f"{e.retry_after} s", {"Retry-After": str(e.retry_after)}) from None
+        out = await _result(request, running, settings.timeout_s)
+        return Response(out.body, media_type=out.media_type, headers=out.headers)
 
     @app.get("/", include_in_schema=False)
     async def page() -> HTMLResponse:
@@ -160,52 +224,40 @@ def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | Non
     async def readyz() -> JSONResponse:
         if app.state.draining:
             return errors.error_response(503, "draining", "the server is shutting down")
-        return JSONResponse({"status": "ready", "models": list(matchers), **pool.stats()})
+        return JSONResponse({"status": "ready", "models": list(matchers), "rigs": list(rigs), **pool.stats()})
 
     @app.get("/metrics", summary="Prometheus metrics", response_class=Response)
     async def prometheus() -> Response:
         return Response(metrics.render(), media_type=CONTENT_TYPE)
 
-    @app.get("/v1/models", summary="The models this server holds")
+    @app.get("/v1/models", summary="The models (and camera rigs) this server holds")
     async def models() -> dict[str, object]:
         return {"default": catalogue[0]["name"], "models": catalogue,
+                "rigs": [{"name": n, **r.describe()} for n, r in rigs.items()],
                 "limits": {"max_body_bytes": settings.max_body_bytes, "max_image_pixels": settings.max_image_pixels,
                            "max_pixels": settings.max_pixels, "timeout_s": settings.timeout_s}}
 
     @app.post("/v1/disparity", summary="Disparity of a rectified pair", response_class=Response,
-              responses={200: {"content": {t: {} for t in ("image/png", "application/octet-stream",
-                                                           "application/x-pfm", "application/json")},
+              responses={200: {"content": {t: {} for t in MEDIA_TYPES.values()},
                                "description": "png: coloured disparity; npy / pfm: float32 disparity in input "
                                               "pixels (inf = invalid); json: summary + base64 PNGs"},
                          **ERROR_RESPONSES})
-    async def disparity(
-        request: Request,
-        left: Annotated[UploadFile, File(description="left image (PNG, JPEG, ...)")],
-        right: Annotated[UploadFile, File(description="right image, same size")],
-        model: Annotated[str | None, Form(description="model name (GET /v1/models); default: the first")] = None,
-        iters: Annotated[int | None, Form(ge=1, description="IR iterations; must equal the served model's")] = None,
-        scale: Annotated[float | None, Form(gt=0, description="resize factor for the network, e.g. 0.5")] = None,
-        max_side: Annotated[int | None, Form(ge=1, description="shrink so the longest side is at most this")] = None,
-        output: Annotated[Literal["png", "npy", "pfm", "json"], Form()] = "png",
-        cmap: Annotated[str, Form(description="colour map of the png")] = "turbo",
-        colorbar: Annotated[bool, Form(description="draw a labelled colour bar under the png")] = False,
-        confidence: Annotated[bool, Form(description="add the confidence map (output=json)")] = False,
-    ) -> Response:
-        name, matcher = _pick(matchers, model)
-        _check_options(name, matcher, iters, scale, max_side, output, cmap, confidence)
-        left_bytes, right_bytes = await left.read(), await right.read()
-        size = image_size("left", left_bytes, settings.max_image_pixels)
-        image_size("right", right_bytes, settings.max_image_pixels)
-        _check_pixels(matcher, size, scale, max_side, settings.max_pixels)
-        job = partial(_predict, name, matcher, metrics, left_bytes, right_bytes, scale, max_side,
-                      output=output, cmap=cmap.lower(), colorbar=colorbar, confidence=confidence)
-        try:
-            running = pool.submit(job)
-        except QueueFull as e:
-            raise ApiError(503, "queue_full", f"all {pool.capacity} inference slots are busy "
-                           f"({settings.workers} running, {settings.queue} waiting); retry after "
-                           f"{e.retry_after} s", {"Retry-After": str(e.retry_after)}) from None
-        out = await _result(request, running, settings.timeout_s)
-        return Response(out.body, media_type=out.media_type, headers=out.headers)
+    async def disparity(request: Request, form: Annotated[PairForm, Depends(pair_form)]) -> Response:
+        return await answer(request, form, disparity_of)
+
+    @app.post("/v1/depth", summary="Metric depth of a raw pair from a camera rig loaded at start-up",
+              response_class=Response,
+              responses={200: {"content": {t: {} for t in MEDIA_TYPES.values()},
+                               "description": "png: coloured depth; npy / pfm: float32 depth in the rig's unit "
+                                              "(NaN = invalid); json: summary + base64 PNGs"},
+                         **ERROR_RESPONSES})
+    async def depth(request: Request, form: Annotated[PairForm, Depends(pair_form)],
+                    rig: Annotated[str | None, Form(description="rig name (GET /v1/models); default: the first")] = None,
+                    min_depth: Annotated[float | None, Form(gt=0, description="nearer is invalid")] = None,
+                    max_depth: Annotated[float | None, Form(gt=0, description="farther is invalid")] = None,
+                    ) -> Response:
+        _, chosen = _pick("rig", rigs, rig, "start it with --rig CALIBRATION_FILE")
+        return await answer(request, form, partial(depth_of, unit=chosen.unit, min_depth=min_depth,
+                                                   max_depth=max_depth), chosen)
 
     return app

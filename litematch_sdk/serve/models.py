@@ -1,10 +1,13 @@
-"""The models a server holds: loaded once at start-up, named, and described for ``GET /v1/models``."""
+"""The models and camera rigs a server holds: loaded once at start-up, named, described for ``GET /v1/models``."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..matcher import StereoMatcher
+
+if TYPE_CHECKING:
+    from ..camera import StereoRig
 
 #: Suffixes that make a --model value a file rather than a manifest name.
 MODEL_FILE_SUFFIXES = (".pt", ".pth", ".onnx")
@@ -15,18 +18,31 @@ def model_name(spec: str) -> str:
     return Path(spec).stem if Path(spec).suffix.lower() in MODEL_FILE_SUFFIXES else spec
 
 
+def _unique(names: list[str], option: str) -> None:
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise ValueError(f"two {option} values share the name {', '.join(dupes)}; requests pick one by that "
+                         "name: rename one of the files")
+
+
 def load_models(specs: list[str], *, backend: str = "auto", device: str = "cpu", iters: int | None = None,
                 threads: int | None = None, random_init: bool = False) -> dict[str, StereoMatcher]:
     """One `StereoMatcher` per spec (manifest name, .pt or .onnx), by `model_name`; the first is the default."""
     if not specs:
         raise ValueError("give at least one model (--model base)")
     names = [model_name(s) for s in specs]
-    dupes = sorted({n for n in names if names.count(n) > 1})
-    if dupes:
-        raise ValueError(f"two --model values share the name {', '.join(dupes)}; requests pick a model by that "
-                         "name: rename one of the files")
+    _unique(names, "--model")
     return {name: StereoMatcher(spec, backend=backend, device=device, iters=iters, threads=threads,
                                 random_init=random_init) for name, spec in zip(names, specs)}
+
+
+def load_rigs(paths: list[str], unit: str | None = None) -> "dict[str, StereoRig]":
+    """One `StereoRig` per calibration file, by file stem; `unit` overrides the files' length unit."""
+    from ..camera import StereoRig
+
+    names = [Path(p).stem for p in paths]
+    _unique(names, "--rig")
+    return {name: StereoRig.from_file(path, unit=unit) for name, path in zip(names, paths)}
 
 
 def _precision(matcher: StereoMatcher) -> str:

@@ -1,9 +1,15 @@
-"""A prediction as the bytes of one response: coloured PNG, raw .npy / .pfm, or JSON."""
+"""A prediction as the bytes of one response: coloured PNG, raw .npy / .pfm, or JSON.
+
+Disparity and depth answer alike; a `Quantity` holds the values, their validity, their unit and
+the SDK writer of their raw files (`io.write_disparity`: inf = invalid; `pointcloud.write_depth`:
+NaN = invalid), so the raw bodies are byte for byte what `litematch infer` writes.
+"""
 from __future__ import annotations
 
 import base64
 import json
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -13,9 +19,9 @@ import numpy as np
 
 from ..io import write_disparity
 from ..matcher import StereoResult
+from ..pointcloud import write_depth
 from ..viz import ROBUST_PERCENTILES, colorize
 
-OUTPUTS = ("png", "npy", "pfm", "json")
 MEDIA_TYPES = {"png": "image/png", "npy": "application/octet-stream", "pfm": "application/x-pfm",
                "json": "application/json"}
 #: Colour bar under the image: its height and the label band below it, in pixels.
@@ -29,12 +35,35 @@ class Rendered:
     headers: dict[str, str]
 
 
-def color_range(result: StereoResult) -> tuple[float, float]:
-    """The (vmin, vmax) the colour map spans: the robust percentiles of the valid disparity."""
-    d = result.disparity[result.valid]
-    if d.size == 0:
+@dataclass(frozen=True, eq=False)
+class Quantity:
+    """One HxW map to answer with: its name ("disparity", "depth"), values, validity and unit."""
+
+    name: str
+    values: np.ndarray
+    valid: np.ndarray
+    unit: str
+    write: Callable[[Path, np.ndarray, np.ndarray], Path]
+
+
+def disparity_of(result: StereoResult) -> Quantity:
+    return Quantity("disparity", result.disparity, result.valid, "px", write_disparity)
+
+
+def depth_of(result: StereoResult, unit: str, min_depth: float | None = None,
+             max_depth: float | None = None) -> Quantity:
+    """Depth in the rig's `unit` (the result must come from ``predict(..., rig=)``)."""
+    depth = result.to_depth(min_depth=min_depth, max_depth=max_depth)
+    return Quantity("depth", depth, np.isfinite(depth), unit,
+                    lambda path, values, _valid: write_depth(path, values, unit))
+
+
+def color_range(q: Quantity) -> tuple[float, float]:
+    """The (vmin, vmax) the colour map spans: the robust percentiles of the valid values."""
+    v = q.values[q.valid]
+    if v.size == 0:
         return 0.0, 1.0
-    lo, hi = np.percentile(d, ROBUST_PERCENTILES)
+    lo, hi = np.percentile(v, ROBUST_PERCENTILES)
     return float(lo), float(max(hi, lo + 1e-3))
 
 
@@ -45,33 +74,32 @@ def _png(rgb: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def _with_colorbar(colored: np.ndarray, cmap: str, vmin: float, vmax: float) -> np.ndarray:
-    """`colored` with a bar of the colour map below it, labelled with vmin and vmax in px."""
+def _with_colorbar(colored: np.ndarray, cmap: str, vmin: float, vmax: float, unit: str) -> np.ndarray:
+    """`colored` with a bar of the colour map below it, its ends labelled in `unit`."""
     w = colored.shape[1]
     ramp = np.tile(np.linspace(vmin, vmax, w, dtype=np.float32), (BAR_HEIGHT, 1))
     bar = colorize(ramp, cmap=cmap, vmin=vmin, vmax=vmax)
     labels = np.full((LABEL_HEIGHT, w, 3), 255, np.uint8)
-    font, size = cv2.FONT_HERSHEY_SIMPLEX, 0.45
-    for text, left in ((f"{vmin:.1f} px", True), (f"{vmax:.1f} px", False)):
+    font, size, digits = cv2.FONT_HERSHEY_SIMPLEX, 0.45, 1 if unit == "px" else 2
+    for text, left in ((f"{vmin:.{digits}f} {unit}", True), (f"{vmax:.{digits}f} {unit}", False)):
         (tw, _), _ = cv2.getTextSize(text, font, size, 1)
         cv2.putText(labels, text, (2 if left else max(w - tw - 2, 0), LABEL_HEIGHT - 6), font, size, (0, 0, 0), 1,
                     cv2.LINE_AA)
     return np.concatenate([colored, bar, labels], axis=0)
 
 
-def colored_png(result: StereoResult, cmap: str, colorbar: bool) -> tuple[bytes, tuple[float, float]]:
-    vmin, vmax = color_range(result)
-    colored = result.colorize(cmap, vmin=vmin, vmax=vmax)
+def colored_png(q: Quantity, cmap: str, colorbar: bool) -> tuple[bytes, tuple[float, float]]:
+    vmin, vmax = color_range(q)
+    colored = colorize(q.values, cmap=cmap, vmin=vmin, vmax=vmax, valid=q.valid)
     if colorbar:
-        colored = _with_colorbar(colored, cmap, vmin, vmax)
+        colored = _with_colorbar(colored, cmap, vmin, vmax, q.unit)
     return _png(colored), (vmin, vmax)
 
 
-def _raw(result: StereoResult, suffix: str) -> bytes:
-    """The disparity as `write_disparity` stores it (invalid pixels inf), read back as bytes."""
+def _raw(q: Quantity, suffix: str) -> bytes:
+    """The values as the SDK writes them to a file, read back as bytes."""
     with tempfile.TemporaryDirectory(prefix="litematch-serve-") as tmp:
-        path = write_disparity(Path(tmp) / f"disparity{suffix}", result.disparity, result.valid)
-        return path.read_bytes()
+        return q.write(Path(tmp) / f"{q.name}{suffix}", q.values, q.valid).read_bytes()
 
 
 def summary(name: str, result: StereoResult) -> dict[str, Any]:
@@ -91,23 +119,22 @@ def _headers(info: dict[str, Any]) -> dict[str, str]:
             "X-LiteMatch-Latency-Ms": f"{info['latency_ms']['total']:.2f}"}
 
 
-def render(name: str, result: StereoResult, output: str, *, cmap: str = "turbo", colorbar: bool = False,
-           confidence: bool = False) -> Rendered:
+def render(name: str, result: StereoResult, q: Quantity, output: str, *, cmap: str = "turbo",
+           colorbar: bool = False, confidence: bool = False) -> Rendered:
     """The response for `output` (png, npy, pfm or json); json carries base64 PNGs and the summary."""
     info = summary(name, result)
-    headers = _headers(info)
+    headers = {**_headers(info), "X-LiteMatch-Unit": q.unit}
     if output in ("npy", "pfm"):
-        return Rendered(_raw(result, f".{output}"), MEDIA_TYPES[output], headers)
-    png, (vmin, vmax) = colored_png(result, cmap, colorbar)
+        return Rendered(_raw(q, f".{output}"), MEDIA_TYPES[output], headers)
+    png, (vmin, vmax) = colored_png(q, cmap, colorbar)
     headers["X-LiteMatch-Range"] = f"{vmin:.3f},{vmax:.3f}"
     if output == "png":
         return Rendered(png, MEDIA_TYPES["png"], headers)
-    valid = result.valid
     body: dict[str, Any] = {
-        **info, "range": {"vmin": vmin, "vmax": vmax, "cmap": cmap, "unit": "px"},
-        "valid_share": float(valid.mean()),
-        "disparity_median": float(np.median(result.disparity[valid])) if valid.any() else None,
-        "disparity_png": base64.b64encode(png).decode(),
+        **info, "range": {"vmin": vmin, "vmax": vmax, "cmap": cmap, "unit": q.unit},
+        "valid_share": float(q.valid.mean()),
+        f"{q.name}_median": float(np.median(q.values[q.valid])) if q.valid.any() else None,
+        f"{q.name}_png": base64.b64encode(png).decode(),
     }
     if confidence:
         body["confidence_mean"] = float(result.confidence.mean())
