@@ -270,6 +270,18 @@ def test_api_key_401_costs_no_inference() -> None:
         assert backend.runs == 2
 
 
+def test_an_unexpected_failure_is_a_json_500_without_traceback() -> None:
+    class Broken(GatedBackend):
+        def run(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            raise RuntimeError("secret internal detail")
+
+    with client({"broken": StereoMatcher.from_backend(Broken(), model="broken")}) as c:
+        r = c.post("/v1/disparity", files=files(*pair()))
+        error(r, 500, "internal_error", "log")
+        assert "secret internal detail" not in r.text
+        assert c.get("/healthz").status_code == 200          # and the server goes on
+
+
 # --------------------------------------------------------------------------- load
 
 def test_full_queue_is_503_with_retry_after_and_metrics_count_it() -> None:

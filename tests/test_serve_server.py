@@ -164,6 +164,8 @@ def test_exposed_bind_without_key_warns() -> None:
 def test_cli_refuses_a_short_key_and_names_the_extra_when_missing(monkeypatch: pytest.MonkeyPatch) -> None:
     r = CliRunner().invoke(main, ["serve", "--api-key", "short"])
     assert r.exit_code == 2 and "at least 16 characters" in r.output
+    r = CliRunner().invoke(main, ["serve"], env={"LITEMATCH_API_KEY": "short"})     # the environment's key
+    assert r.exit_code == 2 and "at least 16 characters" in r.output
     assert "--max-pixels" in CliRunner().invoke(main, ["serve", "--help"]).output
     for name in [m for m in sys.modules if m == "litematch_sdk.serve" or m.startswith("litematch_sdk.serve.")]:
         monkeypatch.delitem(sys.modules, name)
