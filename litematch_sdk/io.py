@@ -21,12 +21,12 @@ from PIL import Image
 PathLike = str | os.PathLike
 
 IMAGE_DTYPES = ("uint8", "uint16", "float32", "float64")
-DISPARITY_EXTENSIONS = (".pfm", ".png", ".npy")
 ValueRange = tuple[float, float]
 #: The value range of each integer image dtype; float images are 0..1 or 0..255 (`guess_range`).
 DTYPE_RANGES: dict[str, ValueRange] = {"uint8": (0.0, 255.0), "uint16": (0.0, 65535.0)}
 #: Values may overshoot a declared range by this fraction of its span (resampling ringing) and are clipped.
 RANGE_TOLERANCE = 0.01
+DISPARITY_EXTENSIONS = (".pfm", ".png", ".npy")
 SAVE_FORMATS = {".png": "PNG", ".jpg": "JPEG", ".jpeg": "JPEG", ".bmp": "BMP", ".tif": "TIFF", ".tiff": "TIFF"}
 #: KITTI stores disparity as uint16 PNG of round(d * 256); 0 marks an invalid pixel.
 KITTI_SCALE = 256.0
@@ -38,12 +38,12 @@ class ImageError(ValueError):
 
 # --------------------------------------------------------------------------- atomic writes
 
-@contextlib.contextmanager
 def temp_path(dest: Path) -> Path:
     """A fresh hidden temporary name next to `dest`, with the same suffix (so writers pick the format)."""
     return dest.with_name(f".{dest.stem}.{secrets.token_hex(4)}.tmp{dest.suffix}")
 
 
+@contextlib.contextmanager
 def atomic_path(path: PathLike) -> Iterator[Path]:
     """Yield a temporary path next to `path` (same suffix); on success it replaces `path`.
 
@@ -129,9 +129,9 @@ def read_array(src: PathLike | np.ndarray | Image.Image, *, bgr: bool = False) -
         raise ImageError(f"empty image array of shape {arr.shape}")
     if arr.dtype.name not in IMAGE_DTYPES:
         raise ImageError(f"unsupported image dtype {arr.dtype.name}; use one of {', '.join(IMAGE_DTYPES)}")
-    rgb = arr[:, :, :3]
     if arr.dtype.kind == "f" and not np.isfinite(arr).all():
         raise ImageError("float image contains NaN or inf values; replace them (e.g. np.nan_to_num) first")
+    rgb = arr[:, :, :3]
     return rgb[:, :, ::-1] if bgr and rgb.shape[2] == 3 else rgb
 
 
@@ -163,9 +163,9 @@ def check_range(value_range: Any) -> ValueRange:
     return lo, hi
 
 
-
 def to_rgb255(arr: np.ndarray, value_range: ValueRange) -> np.ndarray:
     """An HxWx1 or HxWx3 array with values in `value_range` as float32 HxWx3 RGB 0..255.
+
     Values outside the range by up to `RANGE_TOLERANCE` of its span (resampling overshoot)
     are clipped; further out, the range is wrong and the image is refused.
     """
@@ -196,7 +196,6 @@ def load_image(src: PathLike | np.ndarray | Image.Image, *, bgr: bool = False,
     """
     arr = read_array(src, bgr=bgr)
     return to_rgb255(arr, guess_range(arr) if value_range is None else check_range(value_range))
-
 
 
 def save_image(path: PathLike, rgb: np.ndarray) -> Path:

@@ -35,9 +35,12 @@ import numpy as np
 
 from . import __version__
 from .backends import Backend, BackendError
-from .io import load_image, save_image, write_disparity
+from .io import save_image, write_disparity
+from .memory import MemoryLimitError, check_memory
+from .output_checks import screen_outputs
 from .pointcloud import PointCloud, disparity_to_depth, disparity_to_points
 from .preprocess import Plan, from_network, make_plan, to_network
+from .stereo_input import load_pair, peek_size
 from .validity import ValidityOptions
 from .viz import colorize
 
@@ -280,10 +283,16 @@ class StereoMatcher:
 
     def _setup(self, backend: Backend, facts: dict[str, Any]) -> None:
         self.backend = backend
-        self.info: dict[str, Any] = {"model": None, "variant": None, "iters": None, "weights_sha256": None,
-                                     "random_init": False, **backend.describe(), **facts}
+        self._facts = dict(facts)
         self._warned = not self.info["random_init"]
         self._lock = threading.Lock()
+
+    @property
+    def info(self) -> dict[str, Any]:
+        """Model and backend facts. The backend's are read now: torch's thread count is process-wide,
+        so building another matcher with other `threads` changes this one's too."""
+        return {"model": None, "variant": None, "iters": None, "weights_sha256": None, "random_init": False,
+                **self.backend.describe(), **self._facts}
 
     def __repr__(self) -> str:
         i = self.info
@@ -305,7 +314,8 @@ class StereoMatcher:
     def predict(self, left: ImageSource, right: ImageSource, *, scale: float | None = None,
                 max_side: int | None = None, bgr: bool = False, rig: "StereoRig | None" = None,
                 lr_check: float | None = None, min_confidence: float | None = None,
-                speckle_size: int | None = None) -> StereoResult:
+                speckle_size: int | None = None,
+                value_range: tuple[float, float] | None = None) -> StereoResult:
         """Disparity of a rectified pair (paths, numpy arrays or PIL images; see `io.load_image`).
 
         `scale` (e.g. 0.5) or `max_side` (longest side limit) resizes the pair before the
@@ -313,38 +323,54 @@ class StereoMatcher:
         `litematch_sdk.camera.StereoRig`) rectifies a raw pair first. `lr_check` (px),
         `min_confidence` (0..1) and `speckle_size` (px) mark untrusted pixels invalid
         (`litematch_sdk.validity`; `lr_check` runs the network again on the mirrored pair). `bgr`
-        declares array inputs to be in OpenCV's BGR order.
+        declares array inputs to be in OpenCV's BGR order; `value_range` (low, high) the range
+        of their values (else decided once for the pair, see `stereo_input.load_pair`). A size
+        whose estimated memory does not fit is refused first (`memory.MemoryLimitError`).
+        Disparities that are not finite or not in [0, width) are marked invalid and counted in
+        the metadata (`output_checks.screen_outputs`).
         """
         options = ValidityOptions(lr_check, min_confidence, speckle_size)
         if rig is not None or options.active:
             from .trusted import predict_trusted
 
-            return predict_trusted(self, left, right, rig=rig, options=options, bgr=bgr, scale=scale,
+            return predict_trusted(self, left, right, rig=rig, options=options, bgr=bgr, value_range=value_range, scale=scale,
                                    max_side=max_side)
         self._warn_untrained()
         t0 = time.perf_counter()
-        lt, rt, plan = self._inputs(left, right, scale, max_side, bgr)
+        lt, rt, plan = self._inputs(left, right, scale, max_side, bgr, value_range)
         t1 = time.perf_counter()
         disp, conf = self.backend.run(lt, rt)
         t2 = time.perf_counter()
-        d = from_network(disp, plan, disparity=True)
-        c = np.clip(from_network(conf, plan, disparity=False), 0.0, 1.0)
-        valid = np.isfinite(d) & (d > 0)
+        d, c, valid, flags = screen_outputs(from_network(disp, plan, disparity=True),
+                                            from_network(conf, plan, disparity=False))
         t3 = time.perf_counter()
         latency = {"preprocess": t1 - t0, "model": t2 - t1, "postprocess": t3 - t2, "total": t3 - t0}
         meta = {**self.info, "input_size": plan.input_size, "network_size": plan.net_size,
-                "padded_size": plan.padded_size, "scale": plan.scale,
+                "padded_size": plan.padded_size, "scale": plan.scale, **flags,
                 "latency_ms": {k: v * 1e3 for k, v in latency.items()}}
         return StereoResult(disparity=d, confidence=c, valid=valid, metadata=meta)
 
+    def _check_memory(self, plan: Plan) -> None:
+        b = self.backend
+        check_memory(plan.input_size, plan.padded_size, self.info["variant"] or "ir",
+                     multiple=b.pad_multiple, min_side=b.min_side)
+
     def _inputs(self, left: ImageSource, right: ImageSource, scale: float | None, max_side: int | None,
-                bgr: bool) -> tuple[np.ndarray, np.ndarray, Plan]:
-        l_img, r_img = load_image(left, bgr=bgr), load_image(right, bgr=bgr)
+                bgr: bool, value_range: tuple[float, float] | None) -> tuple[np.ndarray, np.ndarray, Plan]:
+        sizes = peek_size(left), peek_size(right)
+        if None not in sizes and sizes[0] == sizes[1]:          # check before decoding anything
+            self._check_memory(self.plan(sizes[0], scale=scale, max_side=max_side))
+        try:
+            l_img, r_img = load_pair(left, right, bgr=bgr, value_range=value_range)
+        except MemoryError:
+            raise MemoryLimitError("ran out of memory decoding the images; shrink the image files first") from None
         if l_img.shape != r_img.shape:
             raise ValueError(f"left image is {l_img.shape[1]}x{l_img.shape[0]} (WxH) but right image is "
                              f"{r_img.shape[1]}x{r_img.shape[0]}; a rectified stereo pair has one size: "
                              "resize or crop them to match")
         plan = self.plan(l_img.shape[:2], scale=scale, max_side=max_side)
+        if sizes[0] is None:
+            self._check_memory(plan)
         return to_network(l_img, plan), to_network(r_img, plan), plan
 
     def predict_batch(self, pairs: Iterable[tuple[ImageSource, ImageSource]], *, progress: bool = False,

@@ -6,11 +6,13 @@ atomically, so a file that exists is complete: a pair is done when all its files
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from .io import load_image, save_image
 from .matcher import StereoResult
+from .output_plan import write_together
 from .viz import side_by_side
 
 
@@ -48,14 +50,15 @@ def batch_targets(out_dir: Path, name: str, raw: str | None, confidence: str | N
 
 
 def write_outputs(result: StereoResult, left: Path, targets: Targets, cmap: str, panel: bool) -> list[Path]:
-    """Render everything first, then write each file atomically, colour last; returns the paths."""
+    """Render everything first, then write the files together (`output_plan.write_together`:
+    temporaries renamed only once all were written); returns the paths."""
     colored = result.colorize(cmap)
     if panel:
         colored = side_by_side(load_image(left), colored)
-    written = []
+    writes: list[tuple[Path, Callable[[Path], object]]] = []
     if targets.raw is not None:
-        written.append(result.save(targets.raw, kind="raw"))
+        writes.append((targets.raw, lambda tmp: result.save(tmp, kind="raw")))
     if targets.confidence is not None:
-        written.append(result.save(targets.confidence, kind="confidence"))
-    written.append(save_image(targets.color, colored))
-    return written
+        writes.append((targets.confidence, lambda tmp: result.save(tmp, kind="confidence")))
+    writes.append((targets.color, lambda tmp: save_image(tmp, colored)))
+    return write_together(writes)        # all or nothing: a failed write leaves the previous set

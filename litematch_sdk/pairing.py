@@ -13,6 +13,8 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
+from .stems import StemError, glob_root, match_stems
+
 #: Extensions taken as images when pairing the files of two folders.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
 MANIFEST_SUFFIXES = (".csv", ".jsonl")
@@ -35,34 +37,40 @@ class Pair:
         return cls(Path(left), Path(right), name or Path(left).stem)
 
 
+def _pairs(lefts: list[Path], left_root: Path, rights: list[Path], right_root: Path) -> tuple[list[Pair], list[str]]:
+    try:
+        matched, unmatched = match_stems(lefts, left_root, rights, right_root)
+    except StemError as e:
+        raise PairingError(str(e)) from None
+    return [Pair.of(left, right) for left, right in matched], unmatched
+
+
 def dir_pairs(left_dir: Path, right_dir: Path) -> tuple[list[Pair], list[str]]:
-    """Pairs of same-named images, and a message for each name found in only one folder."""
-    def images(d: Path) -> dict[str, Path]:
+    """Pairs of images with a common stem (`litematch_sdk.stems`), and a message for each image
+    without a partner."""
+    def images(d: Path) -> list[Path]:
         if not d.is_dir():
             raise PairingError(f"directory not found: {d}")
-        return {p.name: p for p in d.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES}
+        return sorted(p for p in d.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
     lefts, rights = images(left_dir), images(right_dir)
     if not lefts and not rights:
         raise PairingError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in {left_dir} or {right_dir}")
-    both = lefts.keys() & rights.keys()
-    pairs = [Pair.of(lefts[n], rights[n]) for n in sorted(both)]
-    orphans = [f"{d / n}: no file of that name in {other}"
-               for names, d, other in ((lefts, left_dir, right_dir), (rights, right_dir, left_dir))
-               for n in sorted(names.keys() - both)]
-    return pairs, orphans
+    return _pairs(lefts, left_dir, rights, right_dir)
 
 
-def glob_pairs(left_glob: str, right_glob: str) -> list[Pair]:
-    """The files of two patterns, each sorted, zipped."""
+def glob_pairs(left_glob: str, right_glob: str) -> tuple[list[Pair], list[str]]:
+    """The files of two patterns paired by a common stem below each pattern's fixed folders
+    (`litematch_sdk.stems`), never by position, and a message for each file without a partner."""
     lefts, rights = ([Path(p) for p in sorted(glob.glob(g, recursive=True)) if Path(p).is_file()]
                      for g in (left_glob, right_glob))
     if not lefts:
         raise PairingError(f"--left-glob {left_glob!r} matched no files")
-    if len(lefts) != len(rights):
-        raise PairingError(f"--left-glob matched {len(lefts)} files but --right-glob matched "
-                           f"{len(rights)}; the patterns must select the same number of images")
-    return [Pair.of(left, right) for left, right in zip(lefts, rights)]
+    pairs, unmatched = _pairs(lefts, glob_root(left_glob), rights, glob_root(right_glob))
+    if not pairs:
+        raise PairingError(f"--left-glob matched {len(lefts)} files and --right-glob {len(rights)}, but no two "
+                           f"share a stem: {'; '.join(unmatched[:4])}")
+    return pairs, unmatched
 
 
 def _manifest_rows(path: Path) -> list[tuple[int, dict]]:

@@ -10,14 +10,8 @@ import yaml
 
 from litematch_sdk.camera import FORMATS, CalibrationError, StereoRig, write_opencv
 from litematch_sdk.data.datasets import parse_calib
+from test_camera_rig import D1, D2, K1, K2, R, T, H, W     # the synthetic rig of the rectification tests
 
-W, H = 320, 240
-K1 = np.array([[300.0, 0, 158.0], [0, 302.0, 121.0], [0, 0, 1]])
-K2 = np.array([[296.0, 0, 163.0], [0, 298.0, 118.0], [0, 0, 1]])
-D1 = np.array([-0.12, 0.03, 0.001, -0.0005, 0.0])
-D2 = np.array([-0.10, 0.02, -0.0008, 0.0006, 0.0])
-R = cv2.Rodrigues(np.array([0.01, -0.03, 0.02]))[0]
-T = np.array([-0.12, 0.004, -0.002])
 #: A rectified rig with a principal-point offset (doffs = 4.5 px), in mm like Middlebury.
 KR1 = np.array([[700.0, 0, 300.0], [0, 700.0, 200.0], [0, 0, 1]])
 KR2 = KR1 + [[0, 0, 4.5], [0, 0, 0], [0, 0, 0]]

@@ -1,6 +1,9 @@
 """`litematch infer --calib/--depth/--ply/filters` and `litematch rectify` (random-init model, tiny images)."""
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -109,3 +112,20 @@ def test_rectify_writes_the_pair_the_overlay_and_the_rectification(work: Path) -
     np.testing.assert_array_equal(overlay[9, :W], got_l[9])
     back = StereoRig.from_file("rect/rectified.yaml")
     np.testing.assert_allclose(back.rectification().Q, g.Q, rtol=1e-12)
+
+
+def test_camera_rig_example_goes_from_raw_frames_and_yaml_to_a_cloud(work: Path) -> None:
+    example = Path(__file__).resolve().parent.parent / "examples" / "camera_rig.py"
+    out = subprocess.run([sys.executable, str(example), "--demo", "demo", "--random-weights", "--backend", "torch",
+                          "--depth-out", "demo/depth.npy", "--max-depth", "5", "-o", "demo/cloud.ply"],
+                         capture_output=True, text=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert out.returncode == 0, out.stderr
+    assert sorted(p.name for p in Path("demo").iterdir()) == ["cloud.ply", "depth.npy", "left.png", "right.png",
+                                                              "stereo.yaml"]
+    rig = StereoRig.from_file("demo/stereo.yaml")
+    assert rig.size == (320, 240) and not rig.rectified and rig.D1[0] == -0.12
+    depth = np.load("demo/depth.npy")
+    points = int(np.isfinite(depth).sum())
+    assert f"wrote demo/cloud.ply: {points} points" in out.stdout
+    assert f"element vertex {points}\n" in Path("demo/cloud.ply").read_bytes()[:300].decode("ascii", "replace")
+    assert np.nanmax(depth) <= 5

@@ -22,7 +22,7 @@ D1 = np.array([-0.12, 0.03, 0.001, -0.0005, 0.0])
 D2 = np.array([-0.10, 0.02, -0.0008, 0.0006, 0.0])
 R = cv2.Rodrigues(np.array([0.01, -0.03, 0.02]))[0]
 T = np.array([-0.12, 0.004, -0.002])
-#: Iterative undistortion run to convergence (the default stops after 5 steps).
+#: Iterative undistortion run to convergence (OpenCV's default stops after 5 steps).
 CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
 
 
@@ -34,14 +34,8 @@ def rig() -> StereoRig:
 @pytest.fixture(scope="module")
 def scene(rig: StereoRig) -> dict[str, np.ndarray]:
     """The rectified ground-truth pair and the raw pair the rig would have captured."""
-    g = rig.rectification()
     s = render_pair(5, H, W, max_disp=48, photometric=False)
-    grid = np.stack(np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64)), -1).reshape(-1, 1, 2)
-    raws = []
-    for img, k, d, r, p in ((s.left, K1, D1, g.R1, g.P1), (s.right, K2, D2, g.R2, g.P2)):
-        rect = cv2.undistortPoints(grid, k, d, R=r, P=p, criteria=CRITERIA)
-        mx, my = (rect.reshape(H, W, 2)[..., i].astype(np.float32) for i in (0, 1))
-        raws.append(cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT))
+    raws = rig.rectification().unrectify(s.left, s.right)
     return {"left": s.left, "right": s.right, "disp": s.disp, "raw_left": raws[0], "raw_right": raws[1]}
 
 

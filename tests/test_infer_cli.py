@@ -88,12 +88,12 @@ def test_batch_globs_are_sorted_and_zipped(home: Path) -> None:
     assert sorted(p.name for p in (home / "OUT").iterdir()) == ["im1_L.png", "im2_L.png"]
 
 
-def test_batch_glob_counts_must_match(home: Path) -> None:
+def test_batch_glob_file_without_a_partner_is_reported(home: Path) -> None:
     write_pair(home / "left" / "a.png", home / "right" / "a.png")
     write_pair(home / "left" / "b.png", home / "other" / "b.png")
     res = infer("--left-glob", "left/*.png", "--right-glob", "right/*.png", "-o", "OUT", "--random-weights")
-    assert_user_error(res, "--left-glob matched 2 files but --right-glob matched 1")
-    assert not (home / "OUT").exists()
+    assert_user_error(res, "left/b.png: no right image with the key 'b'")
+    assert "wrote 1 of 2 results to OUT" in res.stdout and sorted(p.name for p in (home / "OUT").iterdir()) == ["a.png"]
 
 
 def test_missing_and_corrupt_files_write_nothing(home: Path) -> None:

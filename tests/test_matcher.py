@@ -66,8 +66,10 @@ def test_random_torch_prediction_shapes_and_metadata(random_base: StereoMatcher,
     assert res.disparity.shape == res.confidence.shape == res.valid.shape == size
     assert res.disparity.dtype == res.confidence.dtype == np.float32 and res.valid.dtype == bool
     assert 0.0 <= res.confidence.min() and res.confidence.max() <= 1.0
-    np.testing.assert_array_equal(res.valid, np.isfinite(res.disparity) & (res.disparity > 0))
+    d = res.disparity                  # random weights: some disparities reach past the image width
+    np.testing.assert_array_equal(res.valid, np.isfinite(d) & (d > 0) & (d < size[1]))
     m = res.metadata
+    assert m["out_of_range_pixels"] == np.count_nonzero(d >= size[1])
     assert (m["backend"], m["device"], m["variant"], m["iters"], m["random_init"]) == ("torch", "cpu", "base",
                                                                                        None, True)
     assert m["input_size"] == size and m["padded_size"] == (64, 96) and m["scale"] == 1.0

@@ -130,6 +130,23 @@ class Rectification:
         return tuple(cv2.initUndistortRectifyMap(k, _cv_dist(d), r, p, self.size, cv2.CV_32FC1)      # type: ignore[return-value]
                      for k, d, r, p in ((self.K1, self.D1, self.R1, self.P1), (self.K2, self.D2, self.R2, self.P2)))
 
+    def unrectify(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The raw, distorted views a rectified pair came from (the inverse of `remap`, for making test data).
+
+        Each raw pixel samples the rectified image where `cv2.undistortPoints` puts it.
+        """
+        if not self.needs_remap:
+            return left, right
+        w, h = self.size
+        grid = np.stack(np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)), -1).reshape(-1, 1, 2)
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+        out = []
+        for img, k, d, r, p in ((left, self.K1, self.D1, self.R1, self.P1), (right, self.K2, self.D2, self.R2, self.P2)):
+            rect = cv2.undistortPoints(grid, k, _cv_dist(d), R=r, P=p, criteria=criteria).reshape(h, w, 2)
+            out.append(cv2.remap(img, rect[..., 0].astype(np.float32), rect[..., 1].astype(np.float32),
+                                 cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT))
+        return out[0], out[1]
+
     def remap(self, left: np.ndarray, right: np.ndarray,
               interpolation: int = cv2.INTER_LINEAR) -> tuple[np.ndarray, np.ndarray]:
         """Undistort and rectify a raw pair (numpy images of `size`); returns the inputs if already rectified."""

@@ -1,15 +1,16 @@
 """`litematch infer`: disparity for one stereo pair or a batch of pairs.
 
 One pair:  ``litematch infer LEFT RIGHT -o OUT.png [--raw OUT.pfm] [--confidence CONF.png]``
-Batch:     ``litematch infer --left-dir L --right-dir R -o OUTDIR`` (pairs share a file name),
-           ``litematch infer --left-glob 'l/*.png' --right-glob 'r/*.png' -o OUTDIR`` (sorted, zipped) or
+Batch:     ``litematch infer --left-dir L --right-dir R -o OUTDIR`` (pairs share a stem),
+           ``litematch infer --left-glob 'l/*.png' --right-glob 'r/*.png' -o OUTDIR`` (by stem) or
            ``litematch infer --manifest pairs.csv -o OUTDIR`` (columns left,right[,name]; or JSONL).
 Cluster:   any batch with ``--ray local|auto|ADDRESS --workers N`` runs on Ray (`litematch_sdk.distributed`).
 
 In batch mode each pair writes ``OUTDIR/<name>.png`` (coloured disparity; the name is the left stem
 unless a manifest gives one), and ``--raw`` / ``--confidence`` take only an extension (e.g. ``--raw
 .pfm``) and write ``<name>_disp.<ext>`` / ``<name>_conf.<ext>``. A failing pair is reported and
-skipped; the exit code is then 1.
+skipped, and so is an image without a partner (pairing by stem: `litematch_sdk.stems`); the
+exit code is then 1. Every output is checked before the model runs (`litematch_sdk.output_plan`).
 """
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ import click
 from ..config import VARIANTS
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
 from ..matcher import BACKENDS, StereoMatcher
+from ..output_plan import check_output_dir, check_targets
 from .infer_metric import MetricOutputs, metric_options
 from ..outputs import Targets, batch_suffix, batch_targets, write_outputs
 from ..pairing import Pair, check_names, dir_pairs, glob_pairs, read_manifest
@@ -53,7 +55,7 @@ def _batch_pairs(mode: str, dirs: tuple[Any, Any], globs: tuple[Any, Any],
     try:
         if mode == "dirs":
             return dir_pairs(*dirs)
-        return (glob_pairs(*globs) if mode == "globs" else read_manifest(manifest)), []
+        return glob_pairs(*globs) if mode == "globs" else (read_manifest(manifest), [])
     except ValueError as e:
         raise click.ClickException(str(e)) from None
 
@@ -88,6 +90,21 @@ def _pair_targets(output: Path, raw: str | None, confidence: str | None) -> Targ
     return targets
 
 
+def _check_outputs(targets: list[tuple[Path, str]], inputs: list[Path], out_dir: Path | None = None) -> None:
+    """Refuse, before the model runs, outputs that collide, replace an input (or, for a batch in
+    `out_dir`, an image in an input folder) or cannot be written (`litematch_sdk.output_plan`)."""
+    try:
+        if out_dir is not None:
+            check_output_dir(out_dir)
+        check_targets(targets, inputs, protect_folders=out_dir is not None)
+    except ValueError as e:
+        raise click.ClickException(str(e)) from None
+
+
+def _labelled(targets: Targets, labels: tuple[str, str, str]) -> list[tuple[Path, str]]:
+    return [(p, label) for p, label in zip((targets.color, targets.raw, targets.confidence), labels) if p is not None]
+
+
 def _run_batch(matcher: StereoMatcher, pairs: list[Pair], failures: list[str], out_dir: Path,
                raw: str | None, conf: str | None, predict_kw: dict[str, Any], cmap: str, panel: bool) -> None:
     for msg in failures:
@@ -100,9 +117,10 @@ def _run_batch(matcher: StereoMatcher, pairs: list[Pair], failures: list[str], o
                 write_outputs(matcher.predict(left, right, **predict_kw), left,
                               batch_targets(out_dir, pair.name, raw, conf), cmap, panel)
                 done += 1
-            except USER_ERRORS as e:
-                failures.append(f"{left} / {right}: {e}")
-                click.echo(f"\nfailed: {left} / {right}: {e}", err=True)
+            except (*USER_ERRORS, MemoryError) as e:
+                why = e if not isinstance(e, MemoryError) else "out of memory: run it smaller with --max-side"
+                failures.append(f"{left} / {right}: {why}")
+                click.echo(f"\nfailed: {left} / {right}: {why}", err=True)
     click.echo(f"wrote {done} of {total} results to {out_dir}")
     if failures:
         raise click.ClickException(f"{len(failures)} of {total} pairs failed")
@@ -142,7 +160,7 @@ def _mode(left: Path | None, right: Path | None, dirs: tuple[Any, Any], globs: t
 @click.option("--left-dir", type=click.Path(file_okay=False, path_type=Path), default=None)
 @click.option("--right-dir", type=click.Path(file_okay=False, path_type=Path), default=None)
 @click.option("--left-glob", default=None,
-              help="Batch: pattern of left images (sorted, zipped with --right-glob).")
+              help="Batch: pattern of left images, paired with --right-glob by stem (a_left/a_right, im0/im1, L/R).")
 @click.option("--right-glob", default=None)
 @click.option("--manifest", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Batch: a CSV (header left,right[,name]) or JSONL list of pairs; paths relative to it.")
@@ -170,6 +188,7 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
         raise click.UsageError("give either --scale or --max-side, not both")
     if mode == "pair":
         targets = _pair_targets(output, raw, confidence)
+        _check_outputs(_labelled(targets, ("-o", "--raw", "--confidence")), [left, right])
     else:
         suffixes = (_batch_suffix(raw, DISPARITY_EXTENSIONS, "--raw"),
                     _batch_suffix(confidence, tuple(SAVE_FORMATS), "--confidence"))
@@ -178,6 +197,9 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
             check_names(pairs, output)
         except ValueError as e:
             raise click.ClickException(str(e)) from None
+        _check_outputs([t for p in pairs for t in _labelled(batch_targets(output, p.name, *suffixes),
+                                                              (f"the output of {p.left}",) * 3)],
+                       [f for p in pairs for f in (p.left, p.right)], output)
     predict_kw = {"scale": scale, "max_side": max_side}
     metric = MetricOutputs.from_options(batch=mode != "pair", ray=ray_address is not None,
                                         inputs=[left, right] if mode == "pair" else [], **metric_kw)

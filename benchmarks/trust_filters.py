@@ -1,0 +1,108 @@
+"""How each trust filter (left-right check, confidence threshold, speckle filter) changes the error
+over the pixels it keeps, and how many it keeps, on the held-out synthetic set and the real
+Middlebury pair.
+
+    pip install scikit-image                         # the real pair ships inside its wheel
+    python benchmarks/trust_filters.py --model base --json runs/trust_filters.json
+    python benchmarks/trust_filters.py --sdk /tmp/lm-old ...   # run the network of another checkout
+
+The network runs once per pair and once on the mirrored pair (the right view's disparity); each
+filter setting is then applied to those same outputs with `litematch_sdk.validity`, so rows differ
+only by the filter. Errors are pooled over the ground-truth-valid pixels kept (EPE px, D1 and
+Bad-1 %); "kept" is the share of those pixels. "occluded caught" is the share of the generator's
+occluded pixels that the filters drop (synthetic only, which knows its occlusions).
+
+`--sdk DIR` imports the network from the `litematch_sdk` of another tree (e.g. a `git archive` of
+an older commit whose shipped checkpoints match its model code); the filters always come from
+this tree.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent.parent
+SETTINGS = {"none": {}, "lr 1 px": {"lr_check": 1.0}, "lr 2 px": {"lr_check": 2.0},
+            "conf >= 0.3": {"min_confidence": 0.3}, "conf >= 0.5": {"min_confidence": 0.5},
+            "speckle 100": {"speckle_size": 100}, "lr 1 + speckle 100": {"lr_check": 1.0, "speckle_size": 100},
+            "lr 1 + conf 0.3 + speckle 100": {"lr_check": 1.0, "min_confidence": 0.3, "speckle_size": 100}}
+
+
+def load_validity():
+    """This tree's validity module, by path (so --sdk can put another litematch_sdk first on sys.path)."""
+    spec = importlib.util.spec_from_file_location("_validity14", HERE / "litematch_sdk" / "validity.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module                 # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+def pairs(args: argparse.Namespace):
+    """(name, left, right, gt disparity, gt-valid mask, occluded mask or None)."""
+    from litematch_sdk.data.synthetic import heldout_set
+
+    for s in heldout_set(args.synthetic):
+        yield "synthetic", s.left, s.right, s.disp, s.valid, s.valid & ~s.noc
+    try:
+        from skimage.data import stereo_motorcycle
+    except ImportError:
+        print("note: no scikit-image, so no Middlebury pair (pip install scikit-image)", file=sys.stderr)
+        return
+    left, right, disp = stereo_motorcycle()
+    yield "middlebury", left, right, disp.astype(np.float32), np.isfinite(disp), None
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--model", default="base")
+    p.add_argument("--sdk", type=Path, help="import the network from this tree's litematch_sdk")
+    p.add_argument("--synthetic", type=int, default=16, help="held-out synthetic pairs")
+    p.add_argument("--json", type=Path)
+    args = p.parse_args()
+    validity = load_validity()
+    if args.sdk is not None:
+        sys.path.insert(0, str(args.sdk.resolve()))
+    from litematch_sdk import StereoMatcher
+
+    matcher = StereoMatcher(args.model, backend="torch")
+    sums: dict[str, dict[str, dict[str, float]]] = {}
+    for name, left, right, gt, gt_valid, occluded in pairs(args):
+        print(f"{name}: {left.shape[1]}x{left.shape[0]}", file=sys.stderr, flush=True)
+        res = matcher.predict(left, right)
+        d_right = matcher.predict(np.ascontiguousarray(right[:, ::-1]), np.ascontiguousarray(left[:, ::-1])).disparity[:, ::-1]
+        for label, kw in SETTINGS.items():
+            keep, _ = validity.ValidityOptions(**kw).apply(res.disparity, res.confidence, d_right)
+            m = keep & gt_valid
+            err = np.abs(res.disparity - gt)[m]
+            acc = sums.setdefault(name, {}).setdefault(label, dict.fromkeys(
+                ("pixels", "kept", "abs", "d1", "bad1", "occ", "occ_dropped"), 0.0))
+            acc["pixels"] += gt_valid.sum()
+            acc["kept"] += m.sum()
+            acc["abs"] += err.sum()
+            acc["d1"] += ((err > 3) & (err > 0.05 * np.abs(gt[m]))).sum()
+            acc["bad1"] += (err > 1).sum()
+            if occluded is not None:
+                acc["occ"] += occluded.sum()
+                acc["occ_dropped"] += (occluded & ~keep).sum()
+    table = {name: {label: {"kept_%": 100 * a["kept"] / a["pixels"], "epe": a["abs"] / max(a["kept"], 1),
+                            "d1_%": 100 * a["d1"] / max(a["kept"], 1), "bad1_%": 100 * a["bad1"] / max(a["kept"], 1),
+                            **({"occluded_caught_%": 100 * a["occ_dropped"] / a["occ"]} if a["occ"] else {})}
+                    for label, a in rows.items()} for name, rows in sums.items()}
+    for name, rows in table.items():
+        print(f"\n{name}\n| filter | kept % | EPE | D1 % | Bad-1 % | occluded caught % |\n|---|---|---|---|---|---|")
+        for label, r in rows.items():
+            occ = f"{r['occluded_caught_%']:.1f}" if "occluded_caught_%" in r else "–"
+            print(f"| {label} | {r['kept_%']:.1f} | {r['epe']:.2f} | {r['d1_%']:.1f} | {r['bad1_%']:.1f} | {occ} |")
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"model": args.model, "sdk": str(args.sdk), "results": table}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
