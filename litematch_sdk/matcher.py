@@ -333,8 +333,8 @@ class StereoMatcher:
         if rig is not None or options.active:
             from .trusted import predict_trusted
 
-            return predict_trusted(self, left, right, rig=rig, options=options, bgr=bgr, value_range=value_range, scale=scale,
-                                   max_side=max_side)
+            return predict_trusted(self, left, right, rig=rig, options=options, bgr=bgr, value_range=value_range,
+                                   scale=scale, max_side=max_side)
         self._warn_untrained()
         t0 = time.perf_counter()
         lt, rt, plan = self._inputs(left, right, scale, max_side, bgr, value_range)

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .io import load_image
+from .stereo_input import load_pair
 from .validity import ValidityOptions
 
 if TYPE_CHECKING:
@@ -37,8 +37,7 @@ def predict_trusted(matcher: "StereoMatcher", left: Any, right: Any, *, rig: "St
                     **predict_kw: Any) -> "StereoResult":
     """Rectify with `rig` (if given), predict, run the filters of `options`; `predict_kw` go to predict."""
     t0 = time.perf_counter()
-    load_kw = {"bgr": bgr} if value_range is None else {"bgr": bgr, "value_range": value_range}
-    l_img, r_img = load_image(left, **load_kw), load_image(right, **load_kw)
+    l_img, r_img = load_pair(left, right, bgr=bgr, value_range=value_range)
     geometry = None
     if rig is not None:
         if l_img.shape != r_img.shape:
