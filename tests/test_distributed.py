@@ -104,6 +104,17 @@ def test_missing_ray_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
         import_ray()
 
 
+def test_cli_refuses_random_weights_and_single_pairs_on_ray(tmp_path: Path) -> None:
+    """Refused before Ray starts: random weights would differ per actor; --ray runs batches."""
+    write_pair(tmp_path / "L" / "a.png", tmp_path / "R" / "a.png", seed=0)
+    run = lambda *a: CliRunner().invoke(main, ["infer", *a, "-o", str(tmp_path / "out"), "--ray", "local"])
+    res = run("--left-dir", str(tmp_path / "L"), "--right-dir", str(tmp_path / "R"), "--random-weights")
+    assert res.exit_code == 1 and "--random-weights cannot run on Ray" in res.stderr, res.output
+    res = run(str(tmp_path / "L" / "a.png"), str(tmp_path / "R" / "a.png"))
+    assert res.exit_code == 2 and "--ray runs batches" in res.output
+    assert not (tmp_path / "out").exists()
+
+
 @needs_ray
 def test_two_workers_write_what_predict_gives(first_run: tuple, data: dict) -> None:
     out, summary = first_run
