@@ -24,12 +24,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import onnx
-import torch
 
 from .config import MIN_SIDE, PAD_MULTIPLE, LiteMatchConfig
+from .extras import require
 from .io import atomic_path
 from .onnx_meta import DEFAULT_OPSET, INPUT_NAMES, OUTPUT_NAMES, build_metadata, op_histogram, write_metadata
+
+torch = require("torch", "ONNX export")
+onnx = require("onnx", "ONNX export")
 
 #: Spectral ops that must never reach the graph (slow on CPU, missing on CUDA EP and TensorRT).
 FORBIDDEN_OPS = frozenset({"DFT", "STFT"})
@@ -270,6 +272,7 @@ def _trace(model: torch.nn.Module, iters: int | None, example: tuple[torch.Tenso
     left, right = example
     if torch.equal(left, right):         # the exporter then silently builds a wrong graph (pytorch#139646)
         raise ValueError("the example left and right images must differ")
+    require("onnxscript", "ONNX export (torch.onnx's dynamo exporter)")
     with _quiet_exporter():
         program = torch.onnx.export(_InferGraph(model, iters).eval(), (left, right), dynamo=True,
                                     external_data=False, opset_version=opset, input_names=list(INPUT_NAMES),

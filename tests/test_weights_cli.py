@@ -32,13 +32,15 @@ def test_list_shows_entries_as_table_and_json(base_ckpt: Path) -> None:
     result = run("list")
     assert result.exit_code == 0, result.output
     lines = result.output.splitlines()
-    assert lines[0].split() == ["NAME", "ALIASES", "VARIANT", "PARAMS", "SIZE", "SHA256", "PRESENT", "METRICS"]
+    assert lines[0].split() == ["NAME", "ALIASES", "VARIANT", "PARAMS", "SIZE", "SHA256", "PRESENT", "GRAPH",
+                                "METRICS"]
     size = f"{entry['size_bytes'] / 1e6:.1f}"
-    assert lines[1].split() == ["mine", "-", "base", "0.16M", size, "MB", entry["sha256"][:12], "yes",
-                                "sceneflow:", "epe=1.25"]
-    assert lines[2].split() == ["tiny", "base", "base", "0.16M", size, "MB", entry["sha256"][:12], "no", "-"]
-    rows = json.loads(run("list", "--json").output)
     params = sum(p.numel() for p in tiny_model().parameters())
+    shown = f"{params / 1e6:.2f}M"
+    assert lines[1].split() == ["mine", "-", "base", shown, size, "MB", entry["sha256"][:12], "yes", "-",
+                                "sceneflow:", "epe=1.25"]
+    assert lines[2].split() == ["tiny", "base", "base", shown, size, "MB", entry["sha256"][:12], "no", "-", "-"]
+    rows = json.loads(run("list", "--json").output)
     assert [(r["name"], r["params"], r["present"]) for r in rows] == [("mine", params, True), ("tiny", params, False)]
 
 
@@ -47,13 +49,13 @@ def test_verify_reports_ok_missing_and_tampered(base_ckpt: Path) -> None:
     add_entry(base_ckpt.rename(base_ckpt.with_name("mine.pt")), name="mine", variant="base")
     result = run("verify")
     assert result.exit_code == 0 and "mine: ok" in result.output and "tiny: not present" in result.output
-    assert failed(run("verify", "tiny"), "1 of 1 checkpoint(s) failed verification")
+    assert failed(run("verify", "tiny"), "1 of 1 file(s) failed verification")
     cached = cache_path(find_entry("mine"))
     data = bytearray(cached.read_bytes())
     data[-7] ^= 0xFF
     cached.write_bytes(bytes(data))
     result = run("verify")
-    assert failed(result, "1 of 2 checkpoint(s) failed verification")
+    assert failed(result, "1 of 2 file(s) failed verification")
     assert f"mine: FAILED: checksum mismatch for {cached}" in result.output and sha256_file(cached) in result.output
     assert failed(run("verify", "nope"), "unknown checkpoint 'nope'; valid names: tiny, mine")
 
@@ -78,7 +80,7 @@ def test_fetch_prints_the_verified_path_or_explains(base_ckpt: Path, env: Simple
     monkeypatch.setenv("LITEMATCH_OFFLINE", "1")
     assert failed(run("fetch", "tiny"), f"put the file at {cache_path(entry)} (sha256 {entry['sha256']}")
     save_checkpoint(cache_path(entry), tiny_model("base", seed=1))       # the wrong file in the cache
-    assert failed(run("fetch", "tiny"), "checksum mismatch")
+    assert failed(run("fetch", "tiny"), "altered")                     # size or sha256 differs, by the file's size
     cache_path(entry).write_bytes(base_ckpt.read_bytes())
     result = run("fetch", "tiny")
     assert result.exit_code == 0 and result.output.strip() == str(cache_path(entry))

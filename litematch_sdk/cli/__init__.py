@@ -1,7 +1,9 @@
 """The `litematch` command line: one click group, one module per subcommand.
 
 Subcommands are imported only when used, so `litematch --version` and `litematch info
-FILE.onnx` start without importing torch.
+FILE.onnx` start without importing torch. A subcommand that needs an optional dependency the
+install lacks (torch on a light install) exits with the ``pip install "litematch-sdk[EXTRA]"``
+that adds it, not a traceback.
 """
 from __future__ import annotations
 
@@ -10,6 +12,7 @@ from importlib import import_module
 import click
 
 from .. import __version__
+from ..extras import MissingExtraError, is_missing, missing_extra
 
 #: command name -> module (each exposes a module-level `command`)
 SUBCOMMANDS = {
@@ -33,6 +36,17 @@ class LazyGroup(click.Group):
         if name not in SUBCOMMANDS:
             return None
         return import_module(f"{__name__}.{SUBCOMMANDS[name]}").command
+
+    def invoke(self, ctx: click.Context) -> object:
+        try:
+            return super().invoke(ctx)
+        except MissingExtraError as e:
+            raise click.ClickException(str(e)) from None
+        except ImportError as e:           # a module that imports torch directly (model, train)
+            if not is_missing(e):
+                raise
+            purpose = f"`litematch {ctx.invoked_subcommand}`"
+            raise click.ClickException(str(missing_extra(e.name or "torch", purpose))) from None
 
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})

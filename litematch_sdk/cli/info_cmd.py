@@ -5,6 +5,7 @@
 """
 from __future__ import annotations
 
+import importlib.util
 import json
 import textwrap
 from pathlib import Path
@@ -63,12 +64,17 @@ def _model_text(info: dict[str, Any]) -> list[str]:
     return lines
 
 
-def graph_info(path: Path) -> dict[str, Any]:
-    """Metadata, inputs/outputs, node count and op histogram of an ONNX file (imports onnx, not torch)."""
+#: onnxruntime's element type names -> numpy's, as `onnx_meta.graph_summary` reports them.
+_ORT_DTYPES = {"float": "float32", "double": "float64"}
+NO_OPS = "not listed: install onnx (it comes with litematch-sdk[torch]) to list them"
+
+
+def _onnx_summary(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Metadata and `graph_summary` of an ONNX file read with onnx."""
     import onnx
     from google.protobuf.message import DecodeError
 
-    from ..onnx_meta import graph_summary, missing_keys, read_metadata
+    from ..onnx_meta import graph_summary, read_metadata
 
     try:
         proto = onnx.load(str(path), load_external_data=False)
@@ -76,9 +82,41 @@ def graph_info(path: Path) -> dict[str, Any]:
         raise click.ClickException(f"cannot read {path} as an ONNX graph: {e}") from None
     if proto.ir_version == 0:                 # protobuf parses some garbage as an empty message
         raise click.ClickException(f"cannot read {path} as an ONNX graph: it has no IR version")
-    meta = read_metadata(proto)
+    return read_metadata(proto), graph_summary(proto)
+
+
+def _ort_summary(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Metadata, inputs and outputs read by onnxruntime, for an install without onnx (the light
+    install); the node count and op histogram are then None."""
+    from ..backends.ort_backend import import_onnxruntime
+    from ..onnx_meta import read_metadata
+
+    ort = import_onnxruntime()
+    opts = ort.SessionOptions()
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+    try:
+        session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    except Exception as e:                    # onnxruntime's load errors derive from Exception
+        raise click.ClickException(f"cannot read {path} as an ONNX graph: {str(e).splitlines()[0]}") from None
+
+    def io(v: Any) -> dict[str, Any]:
+        dtype = v.type.removeprefix("tensor(").removesuffix(")")
+        return {"name": v.name, "dtype": _ORT_DTYPES.get(dtype, dtype), "shape": list(v.shape)}
+
+    return read_metadata(session), {"inputs": [io(v) for v in session.get_inputs()],
+                                    "outputs": [io(v) for v in session.get_outputs()],
+                                    "node_count": None, "op_histogram": None}
+
+
+def graph_info(path: Path) -> dict[str, Any]:
+    """Metadata, inputs/outputs, node count and op histogram of an ONNX file (imports onnx, not
+    torch; without onnx, onnxruntime reads all but the nodes)."""
+    from ..onnx_meta import missing_keys
+
+    has_onnx = importlib.util.find_spec("onnx") is not None
+    meta, summary = _onnx_summary(path) if has_onnx else _ort_summary(path)
     return {"path": str(path), "size_bytes": path.stat().st_size, "metadata": meta,
-            "missing_metadata": missing_keys(meta), **graph_summary(proto)}
+            "missing_metadata": missing_keys(meta), **summary}
 
 
 def _graph_text(info: dict[str, Any]) -> list[str]:
@@ -92,6 +130,8 @@ def _graph_text(info: dict[str, Any]) -> list[str]:
     for kind in ("inputs", "outputs"):
         lines.append(f"{kind}:")
         lines += [f"  {v['name']:<12} {v['dtype']:<8} {v['shape']}" for v in info[kind]]
+    if info["op_histogram"] is None:
+        return lines + [f"nodes: {NO_OPS}"]
     ops = ", ".join(f"{op} {n}" for op, n in info["op_histogram"].items())
     lines.append(f"nodes: {info['node_count']}")
     lines += textwrap.wrap(ops, 100, initial_indent="ops:   ", subsequent_indent="       ")

@@ -1,4 +1,5 @@
-"""`litematch weights`: list, verify, fetch and register checkpoints of the weights manifest."""
+"""`litematch weights`: list, verify, fetch and register checkpoints of the weights manifest and
+their exported graphs. Everything but `add` and `add-graph` works without torch."""
 from __future__ import annotations
 
 import contextlib
@@ -8,12 +9,11 @@ from pathlib import Path
 from typing import Any
 
 import click
-import torch
 
 from ..config import VARIANTS, LiteMatchConfig
-from ..model import build_model
-from ..weights import (WeightsError, add_entry, find_entry, list_entries, local_path, metrics_from_eval, resolve,
-                       sha256_file, verify_file)
+from ..extras import is_missing
+from ..weights import (WeightsError, add_entry, add_graph, fetch_graph, find_entry, graph_file, list_entries,
+                       local_path, metrics_from_eval, resolve, sha256_file, verify_file)
 
 
 @contextlib.contextmanager
@@ -24,8 +24,17 @@ def _user_errors() -> Iterator[None]:
         raise click.ClickException(str(e)) from None
 
 
-def _params(config: dict[str, Any]) -> int:
-    """Parameter count of the model a config describes (built on the meta device, no memory)."""
+def _params(config: dict[str, Any]) -> int | None:
+    """Parameter count of the model a config describes (built on the meta device, no memory);
+    None without torch (a light install)."""
+    try:
+        import torch
+
+        from ..model import build_model
+    except ImportError as e:
+        if is_missing(e):
+            return None
+        raise
     with torch.device("meta"):
         model = build_model(config["variant"], config=LiteMatchConfig.from_dict(config))
     return sum(p.numel() for p in model.parameters())
@@ -50,13 +59,23 @@ def _read_report(path: Path) -> dict[str, Any]:
 
 def _row(entry: dict[str, Any]) -> dict[str, Any]:
     local = local_path(entry)
+    record = graph_file(entry)
+    graph = None if record is None else local_path(record)
     return {**entry, "params": _params(entry["config"]), "present": local is not None,
-            "local_path": None if local is None else str(local)}
+            "local_path": None if local is None else str(local), "graph_present": graph is not None,
+            "graph_local_path": None if graph is None else str(graph)}
+
+
+def _graph_text(row: dict[str, Any]) -> str:
+    """The GRAPH column: the graph's precision, "(absent)" when listed but not here, "-" when none."""
+    if row.get("graph") is None:
+        return "-"
+    return row["graph"]["precision"] + ("" if row["graph_present"] else " (absent)")
 
 
 @click.group("weights")
 def command() -> None:
-    """List, verify, fetch and register LiteMatch checkpoints."""
+    """List, verify, fetch and register LiteMatch checkpoints and their exported graphs."""
 
 
 @command.command("list")
@@ -71,10 +90,11 @@ def list_cmd(as_json: bool) -> None:
     if not rows:
         click.echo("no checkpoints registered; add one with `litematch weights add FILE --name N --variant V`")
         return
-    header = ("NAME", "ALIASES", "VARIANT", "PARAMS", "SIZE", "SHA256", "PRESENT", "METRICS")
-    table = [header] + [(r["name"], ",".join(r["aliases"]) or "-", r["variant"], f"{r['params'] / 1e6:.2f}M",
+    header = ("NAME", "ALIASES", "VARIANT", "PARAMS", "SIZE", "SHA256", "PRESENT", "GRAPH", "METRICS")
+    table = [header] + [(r["name"], ",".join(r["aliases"]) or "-", r["variant"],
+                         "-" if r["params"] is None else f"{r['params'] / 1e6:.2f}M",
                          f"{r['size_bytes'] / 1e6:.1f} MB", r["sha256"][:12], "yes" if r["present"] else "no",
-                         _metrics_text(r["metrics"])) for r in rows]
+                         _graph_text(r), _metrics_text(r["metrics"])) for r in rows]
     widths = [max(len(row[i]) for row in table) for i in range(len(header))]
     for row in table:
         click.echo("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip())
@@ -83,35 +103,42 @@ def list_cmd(as_json: bool) -> None:
 @command.command("verify")
 @click.argument("name", required=False)
 def verify_cmd(name: str | None) -> None:
-    """Check size and sha256 of local checkpoint files (all, or NAME); exit 1 on any mismatch.
+    """Check size and sha256 of local checkpoint and exported graph files (all, or NAME's); exit 1
+    on any mismatch.
 
-    Checkpoints not on this machine are reported and skipped, unless NAME asks for one.
+    Files not on this machine are reported and skipped, unless NAME asks for them.
     """
     with _user_errors():
         entries = [find_entry(name)] if name else list_entries()
+    files = [(e["name"], e) for e in entries]
+    files += [(f"{e['name']} graph", record) for e in entries if (record := graph_file(e)) is not None]
     bad = 0
-    for entry in entries:
-        local = local_path(entry)
+    for label, record in files:
+        local = local_path(record)
         if local is None:
             bad += bool(name)
-            click.echo(f"{entry['name']}: not present (get it with `litematch weights fetch {entry['name']}`)")
+            click.echo(f"{label}: not present (get it with `litematch weights fetch {record['name']}`)")
             continue
         try:
-            verify_file(local, entry)
-            click.echo(f"{entry['name']}: ok ({local})")
+            verify_file(local, record)
+            click.echo(f"{label}: ok ({local})")
         except WeightsError as e:
             bad += 1
-            click.echo(f"{entry['name']}: FAILED: {e}")
+            click.echo(f"{label}: FAILED: {e}")
     if bad:
-        raise click.ClickException(f"{bad} of {len(entries)} checkpoint(s) failed verification")
+        raise click.ClickException(f"{bad} of {len(files)} file(s) failed verification")
 
 
 @command.command("fetch")
 @click.argument("name")
 def fetch_cmd(name: str) -> None:
-    """Download NAME into the cache (if not already here) and print its verified path."""
+    """Download NAME's checkpoint, and its exported graph if it lists one, into the cache (unless
+    already here) and print their verified paths."""
     with _user_errors():
         click.echo(resolve(name))
+        entry = find_entry(name)
+        if entry.get("graph") is not None:
+            click.echo(fetch_graph(entry))
 
 
 @command.command("add")
@@ -144,3 +171,30 @@ def add_cmd(file: Path, name: str, variant: str, aliases: tuple[str, ...], urls:
         dest = add_entry(file, name=name, variant=variant, aliases=aliases, urls=urls, license=license_,
                          metrics=metrics, manifest_dir=manifest_dir, replace=force)
     click.echo(f"registered {name!r}: {dest}")
+
+
+@command.command("add-graph")
+@click.argument("name")
+@click.option("--manifest-dir", type=click.Path(file_okay=False, path_type=Path),
+              help="The manifest holding NAME (e.g. weights_manifest/ for a release); the graph goes to its "
+                   "files/. [default: the user manifest; the graph goes to the cache]")
+@click.option("--fp16", is_flag=True, help="Half precision inside, float32 inputs and outputs.")
+@click.option("--height", type=int, default=None, help="Height traced and verified at. [default: 256]")
+@click.option("--width", type=int, default=None, help="Width traced and verified at. [default: 512]")
+@click.option("--force", is_flag=True, help="Export again over a graph the entry already lists.")
+def add_graph_cmd(name: str, manifest_dir: Path | None, fp16: bool, height: int | None, width: int | None,
+                  force: bool) -> None:
+    """Export NAME's checkpoint to a verified ONNX graph and list it in NAME's manifest entry.
+
+    A light install (no torch) then runs NAME from that graph. The entry records the graph's size,
+    sha256, the checkpoint sha256 it came from and the `litematch export` command that regenerates
+    it. Needs torch.
+    """
+    if (height is None) != (width is None):
+        raise click.UsageError("give both --height and --width, or neither")
+    try:
+        path = add_graph(name, manifest_dir=manifest_dir, fp16=fp16, size=None if height is None else (height, width),
+                         replace=force, log=lambda msg: click.echo(msg, err=True))
+    except ValueError as e:                # WeightsError, and the export's argument and parity errors
+        raise click.ClickException(str(e)) from None
+    click.echo(f"wrote {path}; the entry of {name!r} lists it (`litematch weights verify {name}` checks it)")

@@ -1,4 +1,4 @@
-"""The LiteMatch checkpoint file: atomic save, safe read, key remapping and hashing.
+"""The LiteMatch checkpoint file (needs torch): atomic save, safe read and key remapping.
 
 A checkpoint is a ``torch.save`` of a plain dict that ``torch.load(..., weights_only=True)``
 reads without executing code::
@@ -10,26 +10,25 @@ reads without executing code::
 """
 from __future__ import annotations
 
-import hashlib
 import json
-import os
 import re
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-import torch
-import torch.nn as nn
-
 from .. import __version__
 from ..config import LiteMatchConfig
+from ..extras import require
 from ..io import atomic_write
-from ..model import LiteMatch
+from .files import FORMAT, ChecksumError, PathLike, UnsafeCheckpointError, WeightsError, sha256_file
 
-PathLike = str | os.PathLike
+torch = require("torch", "reading or writing LiteMatch checkpoints (.pt)")
 
-FORMAT = "litematch-checkpoint/1"
+from ..model import LiteMatch  # noqa: E402 (after the torch check, so a light install gets its message)
+
+__all__ = ["FOREIGN_KEY_MAPS", "FORMAT", "Checkpoint", "ChecksumError", "UnsafeCheckpointError", "WeightsError",
+           "read_checkpoint", "remap_state_dict", "save_checkpoint", "sha256_file"]
 
 #: Foreign parameter-name prefix -> this SDK's prefix, applied by `remap_state_dict` after the
 #: ``module.`` / ``model.`` wrapper prefixes are stripped; the longest matching prefix wins.
@@ -38,19 +37,6 @@ FORMAT = "litematch-checkpoint/1"
 FOREIGN_KEY_MAPS: dict[str, str] = {}
 
 _WRAPPER_PREFIXES = ("module.", "model.")
-_HASH_CHUNK = 1 << 20
-
-
-class WeightsError(ValueError):
-    """A checkpoint, manifest entry or download that cannot be used; the message says how to fix it."""
-
-
-class ChecksumError(WeightsError):
-    """A file whose size or sha256 differs from its manifest entry."""
-
-
-class UnsafeCheckpointError(WeightsError):
-    """A file that holds pickled code or objects beyond tensors and plain containers."""
 
 
 @dataclass(frozen=True)
@@ -63,16 +49,7 @@ class Checkpoint:
     path: Path
 
 
-def sha256_file(path: PathLike) -> str:
-    """Hex sha256 of a file, read in 1 MiB chunks."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        while chunk := f.read(_HASH_CHUNK):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
-def _unwrap(model: nn.Module) -> LiteMatch:
+def _unwrap(model: torch.nn.Module) -> LiteMatch:
     """The LiteMatch inside DataParallel/DistributedDataParallel (.module) or torch.compile (._orig_mod)."""
     while not isinstance(model, LiteMatch):
         inner = getattr(model, "module", None) or getattr(model, "_orig_mod", None)
@@ -90,7 +67,7 @@ def _json_like(meta: dict[str, Any]) -> dict[str, Any]:
                            f"None): {e}") from e
 
 
-def save_checkpoint(path: PathLike, model: nn.Module, *, meta: dict[str, Any] | None = None,
+def save_checkpoint(path: PathLike, model: torch.nn.Module, *, meta: dict[str, Any] | None = None,
                     half: bool = True) -> Path:
     """Atomically write `model` (its config and weights) as a LiteMatch checkpoint.
 

@@ -16,7 +16,7 @@ from typing import Any, BinaryIO
 
 import click
 
-from .checkpoint import ChecksumError, PathLike, WeightsError, sha256_file
+from .files import ChecksumError, PathLike, WeightsError, sha256_file
 from .manifest import cache_path, find_entry, local_path, shipped_dir
 
 ENV_OFFLINE = "LITEMATCH_OFFLINE"
@@ -27,6 +27,12 @@ _CHUNK = 1 << 16
 def offline() -> bool:
     """True when ``$LITEMATCH_OFFLINE`` is set to anything but '', '0', 'false' or 'no'."""
     return os.environ.get(ENV_OFFLINE, "").strip().lower() not in ("", "0", "false", "no")
+
+
+def _label(entry: dict[str, Any]) -> str:
+    """What a file record is, for messages: an entry's checkpoint, or the record's own ``label``
+    (`litematch_sdk.weights.graph` passes an entry's exported graph through these functions)."""
+    return entry.get("label") or f"checkpoint {entry['name']!r}"
 
 
 def _expected(entry: dict[str, Any]) -> str:
@@ -43,7 +49,7 @@ def verify_file(path: Path, entry: dict[str, Any]) -> None:
     """Raise `ChecksumError` unless `path` has the size and sha256 of `entry`."""
     size = path.stat().st_size
     if size != entry["size_bytes"]:
-        raise ChecksumError(f"{path} has {size} bytes but checkpoint {entry['name']!r} has "
+        raise ChecksumError(f"{path} has {size} bytes but {_label(entry)} has "
                             f"{entry['size_bytes']} (sha256 {entry['sha256']}): the file is truncated or "
                             f"altered; {_fix(path, entry)}")
     actual = sha256_file(path)
@@ -52,7 +58,8 @@ def verify_file(path: Path, entry: dict[str, Any]) -> None:
                             f"the file is corrupt or altered: {_fix(path, entry)}")
 
 
-def _is_path(source: PathLike) -> bool:
+def is_path(source: PathLike) -> bool:
+    """True when `source` must be a file path (not a str, or has a separator or a .pt/.pth suffix)."""
     text = os.fspath(source)
     return not isinstance(source, str) or os.sep in text or "/" in text or Path(text).suffix in (".pt", ".pth")
 
@@ -62,7 +69,7 @@ def resolve_entry(source: PathLike) -> tuple[Path, dict[str, Any] | None]:
     path = Path(source)
     if path.is_file():
         return path, None
-    if _is_path(source):
+    if is_path(source):
         raise WeightsError(f"checkpoint file not found: {path}; check the path, or pass a manifest name "
                            "(see `litematch weights list`)")
     entry = find_entry(os.fspath(source))
@@ -115,10 +122,10 @@ def download(entry: dict[str, Any]) -> Path:
     where = f"put the file at {dest} ({_expected(entry)})"
     if offline():
         urls = f" (it can be downloaded from {', '.join(entry['urls'])})" if entry["urls"] else ""
-        raise WeightsError(f"checkpoint {entry['name']!r} is not on this machine and {ENV_OFFLINE} forbids "
+        raise WeightsError(f"{_label(entry)} is not on this machine and {ENV_OFFLINE} forbids "
                            f"downloading it; {where}{urls}, or unset {ENV_OFFLINE}")
     if not entry["urls"]:
-        raise WeightsError(f"checkpoint {entry['name']!r} is not on this machine and its manifest entry "
+        raise WeightsError(f"{_label(entry)} is not on this machine and its manifest entry "
                            f"lists no download URL; {where}")
     failures = []
     for url in entry["urls"]:
@@ -127,5 +134,5 @@ def download(entry: dict[str, Any]) -> Path:
             return dest
         except (OSError, http.client.HTTPException, ChecksumError) as e:
             failures.append(f"{url}: {str(e) or type(e).__name__}")
-    raise WeightsError(f"could not download checkpoint {entry['name']!r}: {'; '.join(failures)}; check the "
+    raise WeightsError(f"could not download {_label(entry)}: {'; '.join(failures)}; check the "
                        f"network and retry, or {where}")

@@ -6,13 +6,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from ..config import VARIANTS, LiteMatchConfig, variant_config
-from ..model import LiteMatch, build_model
+from ..extras import require
 from .checkpoint import Checkpoint, PathLike, WeightsError, read_checkpoint, remap_state_dict, sha256_file
 from .fetch import resolve_entry
 from .manifest import find_entry
+
+torch = require("torch", "loading a LiteMatch model from a checkpoint")
+
+from ..model import LiteMatch, build_model  # noqa: E402 (after the torch check, so a light install gets its message)
 
 _MAX_KEYS = 10
 

@@ -21,7 +21,7 @@ from ..config import LiteMatchConfig
 from ..io import atomic_write
 from ..provenance import KEYS as PROVENANCE_KEYS
 from ..provenance import of_meta
-from .checkpoint import FORMAT, PathLike, WeightsError, read_checkpoint, sha256_file
+from .files import FORMAT, PathLike, WeightsError, sha256_file
 
 PACKAGE = "litematch_sdk.weights_manifest"
 SCHEMA_FILE = "schema.json"
@@ -136,12 +136,29 @@ def entry_errors(entry: Any, stem: str | None = None) -> list[str]:
         errs.append(f"$.name {entry['name']!r} must equal the JSON file's name {stem!r}")
     if (entry["default_iters"] is None) != (entry["variant"] == "base"):
         errs.append("$.default_iters must be null for the base variant and an integer for ir")
+    errs += _graph_errors(entry)
     try:
         variant = LiteMatchConfig.from_dict(entry["config"]).variant
     except (TypeError, ValueError) as e:
         return errs + [f"$.config: {e}"]
     if variant != entry["variant"]:
         errs.append(f"$.config is for variant {variant!r} but $.variant is {entry['variant']!r}")
+    return errs
+
+
+def _graph_errors(entry: dict[str, Any]) -> list[str]:
+    """A graph record must be of this entry's checkpoint, with its default iterations."""
+    graph = entry.get("graph")
+    if graph is None:
+        return []
+    errs = []
+    if graph["checkpoint_sha256"] != entry["sha256"]:
+        errs.append("$.graph.checkpoint_sha256 differs from $.sha256: the graph was exported from other weights; "
+                    f"export it again with `litematch weights add-graph {entry['name']} --force`")
+    if graph["iters"] != entry["default_iters"]:
+        errs.append(f"$.graph.iters {graph['iters']!r} must equal $.default_iters {entry['default_iters']!r}")
+    if graph["file"] == entry["file"]:
+        errs.append("$.graph.file must differ from $.file")
     return errs
 
 
@@ -205,6 +222,8 @@ def find_entry(name: str) -> dict[str, Any]:
 def _new_entry(src: Path, *, name: str, variant: str, aliases: Iterable[str], urls: Iterable[str],
                license: str, provenance: dict[str, Any] | None,
                metrics: dict[str, Any] | None) -> dict[str, Any]:
+    from .checkpoint import read_checkpoint
+
     ckpt = read_checkpoint(src)
     cfg = ckpt.config
     if cfg.variant != variant:
