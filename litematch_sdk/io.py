@@ -17,6 +17,7 @@ from typing import Any
 import cv2
 import numpy as np
 from PIL import Image
+from PIL.PngImagePlugin import PngInfo
 
 PathLike = str | os.PathLike
 
@@ -198,8 +199,12 @@ def load_image(src: PathLike | np.ndarray | Image.Image, *, bgr: bool = False,
     return to_rgb255(arr, guess_range(arr) if value_range is None else check_range(value_range))
 
 
-def save_image(path: PathLike, rgb: np.ndarray) -> Path:
-    """Atomically save a uint8 HxWx3 RGB (or HxW grey) image; the format follows the extension."""
+def save_image(path: PathLike, rgb: np.ndarray, *, text: dict[str, str] | None = None) -> Path:
+    """Atomically save a uint8 HxWx3 RGB (or HxW grey) image; the format follows the extension.
+
+    `text` (keyword -> value) goes into PNG text chunks (``Image.open(path).text``); other
+    formats have no such chunk and do not carry it.
+    """
     fmt = SAVE_FORMATS.get(Path(path).suffix.lower())
     if fmt is None:
         raise ImageError(f"cannot save {path}: unknown image extension; use one of {', '.join(SAVE_FORMATS)}")
@@ -208,6 +213,10 @@ def save_image(path: PathLike, rgb: np.ndarray) -> Path:
         raise ImageError(f"save_image needs a uint8 HxWx3 RGB or HxW grey array, got {rgb.dtype.name} "
                          f"of shape {rgb.shape}; convert with np.clip(x, 0, 255).astype(np.uint8)")
     options: dict[str, Any] = {"quality": 95} if fmt == "JPEG" else {}
+    if text and fmt == "PNG":
+        options["pnginfo"] = PngInfo()
+        for key, value in text.items():
+            options["pnginfo"].add_text(key, value)
     return atomic_write(path, lambda tmp: Image.fromarray(rgb).save(tmp, format=fmt, **options))
 
 

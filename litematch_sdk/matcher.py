@@ -35,14 +35,15 @@ import numpy as np
 
 from . import __version__
 from .backends import Backend, BackendError
-from .io import save_image, write_disparity
+from .io import load_image, save_image, write_disparity
 from .memory import MemoryLimitError, check_memory
 from .output_checks import screen_outputs
 from .pointcloud import PointCloud, disparity_to_depth, disparity_to_points
 from .preprocess import Plan, from_network, make_plan, to_network
 from .stereo_input import load_pair, peek_size
 from .validity import ValidityOptions
-from .viz import colorize
+from .disparity_range import DisparityRangeWarning, check_range, disparity_limit
+from .viz import ColorRange, Style, Tick, apply_range, color_range, panel, png_text, with_colorbar
 
 if TYPE_CHECKING:
     from .camera import Rectification, StereoRig
@@ -53,6 +54,8 @@ BACKENDS = ("auto", "torch", "onnxruntime")
 SAVE_KINDS = ("color", "raw", "confidence")
 RAW_SUFFIXES = (".pfm", ".npy")
 _LOG = logging.getLogger(__name__)
+#: The confidence colouring of `StereoResult.panel`.
+CONFIDENCE_RANGE = ColorRange(0.0, 1.0, "viridis", "", "confidence")
 UNTRAINED_WARNING = ("LiteMatch is running with UNTRAINED random weights: its disparity maps are meaningless. "
                      "Load a trained checkpoint (see `litematch weights list`) for real results.")
 
@@ -77,9 +80,67 @@ class StereoResult:
     image: np.ndarray | None = None
     rectification: "Rectification | None" = None
 
-    def colorize(self, cmap: str = "turbo", vmin: float | None = None, vmax: float | None = None) -> np.ndarray:
-        """The disparity as uint8 HxWx3 RGB; invalid pixels are black (see `litematch_sdk.viz.colorize`)."""
-        return colorize(self.disparity, cmap=cmap, vmin=vmin, vmax=vmax, valid=self.valid)
+    def colorize(self, cmap: str = "turbo", vmin: float | None = None, vmax: float | None = None, *,
+                 colorbar: bool = False, fx: float | None = None, baseline: float | None = None) -> np.ndarray:
+        """The disparity as uint8 HxWx3 RGB; invalid pixels are black (see `litematch_sdk.viz.colorize`).
+
+        The range used (`vmin`/`vmax`, robust percentiles where None, and `cmap`) is recorded in
+        ``metadata["color_range"]``. `colorbar` adds a labelled bar on the right: in pixels of
+        disparity, or in metres of depth (through `to_depth`) when `fx` and `baseline` are given.
+        """
+        rng = color_range(self.disparity, self.valid, vmin=vmin, vmax=vmax, cmap=cmap)
+        self.metadata["color_range"] = rng.as_dict()
+        img = apply_range(self.disparity, rng, self.valid)
+        if not colorbar:
+            return img
+        if fx is None and baseline is None:
+            return with_colorbar(img, rng)
+        return with_colorbar(img, rng, self._depth_ticks(rng, fx, baseline), title="m")
+
+    def _depth_ticks(self, rng: ColorRange, fx: float | None, baseline: float | None) -> list[Tick]:
+        """Round depths (2 significant digits) at their disparities in `rng`, for a bar in metres;
+        the depths come from `to_depth`, the one disparity-to-depth conversion."""
+        if fx is None or baseline is None:
+            raise ValueError("a colour bar in metres needs both fx (focal length, px) and baseline (m)")
+        lo, hi = sorted((rng.vmin, rng.vmax))
+        column = np.linspace(hi, max(lo, hi / 50, 1e-6), 512, dtype=np.float32)[None, :]   # decreasing
+        depth = StereoResult(column, column, column > 0).to_depth(fx, baseline)[0]           # increasing
+        ticks: dict[str, float] = {}
+        for d in np.linspace(column[0, 0], column[0, -1], 7):
+            z = float(np.interp(d, column[0, ::-1], depth[::-1]))
+            z = round(z, 1 - int(np.floor(np.log10(z))))
+            ticks.setdefault(f"{z:g}", float(np.interp(z, depth, column[0])))
+        return [(pos, label) for label, pos in ticks.items()]
+
+    def panel(self, left: ImageSource, cmap: str = "turbo", vmin: float | None = None, vmax: float | None = None,
+              *, fx: float | None = None, baseline: float | None = None) -> np.ndarray:
+        """A report figure (uint8 RGB): the left image, the disparity with its bar (px), the
+        confidence with its bar, and with `fx` and `baseline` the depth with its bar (m, near in
+        the warm colours); the ranges go into ``metadata["color_range"]`` / ``["depth_color_range"]``."""
+        left_rgb = load_image(left)
+        if left_rgb.shape[:2] != self.disparity.shape:
+            raise ValueError(f"the left image is {left_rgb.shape[1]}x{left_rgb.shape[0]} (WxH) but the disparity "
+                             f"{self.disparity.shape[1]}x{self.disparity.shape[0]}; pass this prediction's left image")
+        tiles = [("left", left_rgb), ("disparity (px)", self.colorize(cmap, vmin, vmax, colorbar=True)),
+                 ("confidence", with_colorbar(apply_range(self.confidence, CONFIDENCE_RANGE), CONFIDENCE_RANGE))]
+        if fx is not None or baseline is not None:
+            if fx is None or baseline is None:
+                raise ValueError("the depth tile needs both fx (focal length, px) and baseline (m)")
+            depth = self.to_depth(fx, baseline)
+            near_far = color_range(depth, cmap=cmap)
+            rng = ColorRange(near_far.vmax, near_far.vmin, cmap, "m", "depth")       # near gets the warm end
+            self.metadata["depth_color_range"] = rng.as_dict()
+            tiles.append(("depth (m)", with_colorbar(apply_range(depth, rng), rng)))
+        return panel(tiles, columns=2 if len(tiles) == 4 else 3)
+
+    def render(self, style: Style, left: ImageSource | None = None) -> np.ndarray:
+        """The picture `style` asks for: the panel (needs `left`) or the coloured disparity."""
+        if style.panel:
+            if left is None:
+                raise ValueError("the panel shows the left image: pass left=")
+            return self.panel(left, style.cmap, style.vmin, style.vmax, fx=style.fx, baseline=style.baseline)
+        return self.colorize(style.cmap, style.vmin, style.vmax, colorbar=style.colorbar, fx=style.fx,
+                             baseline=style.baseline)
 
     def _geometry(self, rig: "StereoRig | None") -> "Rectification":
         if rig is not None:
@@ -134,7 +195,8 @@ class StereoResult:
         if kind is None:
             kind = "raw" if Path(path).suffix.lower() in RAW_SUFFIXES else "color"
         if kind == "color":
-            return save_image(path, self.colorize(cmap))
+            img = self.colorize(cmap)
+            return save_image(path, img, text=png_text(self.metadata["color_range"]))
         if kind == "raw":
             return write_disparity(path, self.disparity, self.valid)
         if kind == "confidence":
@@ -286,6 +348,7 @@ class StereoMatcher:
         self._facts = dict(facts)
         self._warned = not self.info["random_init"]
         self._lock = threading.Lock()
+        self._range_warned = False
 
     @property
     def info(self) -> dict[str, Any]:
@@ -297,6 +360,21 @@ class StereoMatcher:
     def __repr__(self) -> str:
         i = self.info
         return f"StereoMatcher(model={i['model']!r}, backend={i['backend']!r}, device={i['device']!r})"
+
+    def _range_checked(self, result: StereoResult, plan: Plan) -> StereoResult:
+        """Record the share of valid pixels at the network's range limit in the metadata, and warn
+        once per matcher when it is noticeable (see `litematch_sdk.disparity_range`)."""
+        max_disp, disp_bins = disparity_limit(self.backend)
+        check = check_range(result.disparity, result.valid, max_disp=max_disp, disp_bins=disp_bins,
+                            scale=plan.scale)
+        result.metadata["disparity_range"] = check.as_dict()
+        message = check.warning()
+        with self._lock:
+            if message is None or self._range_warned:
+                return result
+            self._range_warned = True
+        warnings.warn(message, DisparityRangeWarning, stacklevel=3)
+        return result
 
     def _warn_untrained(self) -> None:
         with self._lock:
@@ -348,7 +426,7 @@ class StereoMatcher:
         meta = {**self.info, "input_size": plan.input_size, "network_size": plan.net_size,
                 "padded_size": plan.padded_size, "scale": plan.scale, **flags,
                 "latency_ms": {k: v * 1e3 for k, v in latency.items()}}
-        return StereoResult(disparity=d, confidence=c, valid=valid, metadata=meta)
+        return self._range_checked(StereoResult(disparity=d, confidence=c, valid=valid, metadata=meta), plan)
 
     def _check_memory(self, plan: Plan) -> None:
         b = self.backend

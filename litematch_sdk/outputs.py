@@ -10,10 +10,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from .io import load_image, save_image
+from .io import save_image
 from .matcher import StereoResult
 from .output_plan import write_together
-from .viz import side_by_side
+from .viz import Style, png_text
 
 
 @dataclass(frozen=True)
@@ -49,16 +49,15 @@ def batch_targets(out_dir: Path, name: str, raw: str | None, confidence: str | N
                    confidence and out_dir / f"{name}_conf{confidence}")
 
 
-def write_outputs(result: StereoResult, left: Path, targets: Targets, cmap: str, panel: bool) -> list[Path]:
-    """Render everything first, then write the files together (`output_plan.write_together`:
-    temporaries renamed only once all were written); returns the paths."""
-    colored = result.colorize(cmap)
-    if panel:
-        colored = side_by_side(load_image(left), colored)
+def write_outputs(result: StereoResult, left: Path, targets: Targets, style: Style) -> list[Path]:
+    """Render everything first (the picture `style` asks for), then write the files together
+    (`output_plan.write_together`: temporaries renamed only once all were written), a PNG with its
+    colour range in a text chunk; returns the paths."""
+    colored = result.render(style, left)
     writes: list[tuple[Path, Callable[[Path], object]]] = []
     if targets.raw is not None:
         writes.append((targets.raw, lambda tmp: result.save(tmp, kind="raw")))
     if targets.confidence is not None:
         writes.append((targets.confidence, lambda tmp: result.save(tmp, kind="confidence")))
-    writes.append((targets.color, lambda tmp: save_image(tmp, colored)))
+    writes.append((targets.color, lambda tmp: save_image(tmp, colored, text=png_text(result.metadata["color_range"]))))
     return write_together(writes)        # all or nothing: a failed write leaves the previous set

@@ -54,8 +54,9 @@ def test_one_pair_writes_colour_raw_confidence_and_panel(home: Path) -> None:
     assert res.stdout.splitlines() == ["wrote out/disp.pfm", "wrote out/conf.png", "wrote out/disp.png"]
     assert "UNTRAINED random weights" in res.stderr
     panel = cv2.imread("out/disp.png", cv2.IMREAD_UNCHANGED)
-    assert panel.shape == (61, 2 * 93, 3) and panel.dtype == np.uint8
-    np.testing.assert_array_equal(panel[:, :93], cv2.imread("l.png"))
+    strip = panel.shape[0] - 61                   # the panel: left, disparity and confidence under titles
+    assert 0 < strip < 61 and panel.shape[1] > 3 * 93 and panel.dtype == np.uint8
+    np.testing.assert_array_equal(panel[strip:, :93], cv2.imread("l.png"))
     disp, valid = read_disparity("out/disp.pfm")
     assert disp.shape == (61, 93) and valid.any()
     assert cv2.imread("out/conf.png", cv2.IMREAD_UNCHANGED).shape == (61, 93)

@@ -4,7 +4,13 @@ import cv2
 import numpy as np
 import pytest
 
-from litematch_sdk.viz import colorize, side_by_side
+import json
+
+from PIL import Image
+
+from litematch_sdk.io import save_image
+from litematch_sdk.viz import (PNG_TEXT_KEY, ColorRange, apply_range, color_range, colorbar, colorize, default_ticks,
+                               nice_ticks, panel, png_text, with_colorbar)
 
 
 def _cv2_rgb(level: int, cmap: int) -> list[int]:
@@ -50,11 +56,79 @@ def test_colorize_errors() -> None:
         colorize(np.ones((2, 2)), valid=np.ones((3, 3), bool))
 
 
-def test_side_by_side() -> None:
-    left = np.full((4, 5, 3), 10.4, np.float32)
-    colored = np.full((4, 6, 3), 200, np.uint8)
-    panel = side_by_side(left, colored)
-    assert panel.dtype == np.uint8 and panel.shape == (4, 11, 3)
-    assert np.all(panel[:, :5] == 10) and np.all(panel[:, 5:] == 200)
-    with pytest.raises(ValueError, match="height 4 differs from disparity height 3"):
-        side_by_side(left, colored[:3])
+def test_color_range_is_robust_or_fixed_and_checked() -> None:
+    values = np.concatenate([np.arange(101, dtype=np.float32), [np.nan, 1e6]])
+    valid = np.ones(values.shape, bool)
+    valid[-1] = False                                       # the outlier is masked out
+    assert color_range(values, valid) == ColorRange(1.0, 99.0, "turbo", "px", "disparity")
+    assert color_range(values, valid, vmax=50.0).vmax == 50.0 and color_range(values, valid, vmax=50.0).vmin == 1.0
+    assert color_range(np.full(4, np.nan)) == ColorRange(0.0, 1.0)
+    with pytest.raises(ValueError, match="vmin and vmax are both 3"):
+        color_range(values, vmin=3, vmax=3)
+    with pytest.raises(ValueError, match="vmax must be a finite number"):
+        color_range(values, vmax=float("inf"))
+    with pytest.raises(ValueError, match="unknown colour map 'nope'"):
+        color_range(values, cmap="nope")
+
+
+def test_reversed_range_runs_the_colour_map_backwards() -> None:
+    d = np.array([[2.0, 10.0]])
+    fwd, back = apply_range(d, ColorRange(2.0, 10.0)), apply_range(d, ColorRange(10.0, 2.0))
+    assert back[0, 0].tolist() == fwd[0, 1].tolist() == _cv2_rgb(255, cv2.COLORMAP_TURBO)
+    assert back[0, 1].tolist() == fwd[0, 0].tolist() == _cv2_rgb(0, cv2.COLORMAP_TURBO)
+
+
+@pytest.mark.parametrize("lo, hi, count, want", [
+    (4.55, 48.2, 6, [10, 20, 30, 40]),
+    (0.0, 1.0, 6, [0.0, 0.2, 0.4, 0.6, 0.8, 1.0]),
+    (97.0, 99.0, 2, [97.0, 99.0]),                       # no two round values fit: the ends
+    (3.0, 3.0, 4, [3.0]),
+])
+def test_nice_ticks(lo: float, hi: float, count: int, want: list[float]) -> None:
+    assert nice_ticks(lo, hi, count) == pytest.approx(want)
+
+
+def test_default_ticks_decimals_follow_the_spacing() -> None:
+    assert [t for _, t in default_ticks(ColorRange(0.0, 1.0), 6)] == ["0.0", "0.2", "0.4", "0.6", "0.8", "1.0"]
+    assert [t for _, t in default_ticks(ColorRange(4.5, 48.2), 6)] == ["10", "20", "30", "40"]
+
+
+def test_colorbar_runs_from_vmax_at_the_top_to_vmin_at_the_bottom() -> None:
+    rng = ColorRange(0.0, 100.0)
+    bar = colorbar(rng, 200)
+    assert bar.dtype == np.uint8 and bar.shape[0] == 200 and 30 < bar.shape[1] < 120
+    column = bar[:, 4 + 2]                                  # inside the bar, left of its border
+    coloured = np.nonzero(np.ptp(column.astype(int), axis=1) > 40)[0]       # not white, black or grey text
+    assert coloured[-1] - coloured[0] > 150
+    top, bottom = column[coloured[0]], column[coloured[-1]]
+    assert np.abs(top.astype(int) - _cv2_rgb(255, cv2.COLORMAP_TURBO)).max() <= 12
+    assert np.abs(bottom.astype(int) - _cv2_rgb(0, cv2.COLORMAP_TURBO)).max() <= 12
+    assert (bar[:, -20:] < 128).any()                       # labels are drawn to the right
+    with pytest.raises(ValueError, match="at least"):
+        colorbar(rng, 12)
+
+
+def test_with_colorbar_keeps_the_image_and_adds_the_bar() -> None:
+    img = np.full((64, 128, 3), 7, np.uint8)
+    out = with_colorbar(img, ColorRange(0.0, 5.0))
+    assert out.shape[0] == 64 and out.shape[1] > 128 and np.all(out[:, :128] == 7)
+
+
+def test_panel_lays_tiles_in_columns_under_titles() -> None:
+    a, b, c = (np.full((40, w, 3), v, np.uint8) for w, v in ((60, 10), (80, 20), (70, 30)))
+    out = panel([("a", a), ("b", b), ("c", c)], columns=2)
+    strip = (out.shape[0] - 8) // 2 - 40                   # two rows of title strip + tile, 8 px apart
+    assert out.shape[1] == 70 + 8 + 80 and strip > 5        # column widths: max(a, c) = 70 and b = 80
+    assert np.all(out[strip:strip + 40, :60] == 10) and np.all(out[strip:strip + 40, 78:158] == 20)
+    assert np.all(out[strip:strip + 40, 60:78] == 255)      # a is padded to its column, then the gap
+    assert np.all(out[-40:, :70] == 30) and np.all(out[-40:, 78:] == 255)
+    with pytest.raises(ValueError, match="at least one tile"):
+        panel([], columns=2)
+
+
+def test_png_text_round_trips_the_colour_range(tmp_path) -> None:
+    rng = ColorRange(1.5, 42.0, "inferno")
+    path = save_image(tmp_path / "c.png", np.zeros((4, 4, 3), np.uint8), text=png_text(rng.as_dict()))
+    assert json.loads(Image.open(path).text[PNG_TEXT_KEY]) == rng.as_dict()
+    jpg = save_image(tmp_path / "c.jpg", np.zeros((4, 4, 3), np.uint8), text=png_text(rng.as_dict()))
+    assert jpg.is_file()                                    # no text chunk in a JPEG, and no error

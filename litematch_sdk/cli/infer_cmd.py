@@ -31,7 +31,7 @@ from ..output_plan import check_output_dir, check_targets
 from .infer_metric import MetricOutputs, metric_options
 from ..outputs import Targets, batch_suffix, batch_targets, write_outputs
 from ..pairing import Pair, check_names, dir_pairs, glob_pairs, read_manifest
-from ..viz import COLORMAPS
+from ..viz import COLORMAPS, Style
 
 USER_ERRORS = (ValueError, OSError)          # the SDK's input and weights errors are ValueErrors
 
@@ -106,7 +106,7 @@ def _labelled(targets: Targets, labels: tuple[str, str, str]) -> list[tuple[Path
 
 
 def _run_batch(matcher: StereoMatcher, pairs: list[Pair], failures: list[str], out_dir: Path,
-               raw: str | None, conf: str | None, predict_kw: dict[str, Any], cmap: str, panel: bool) -> None:
+               raw: str | None, conf: str | None, predict_kw: dict[str, Any], style: Style) -> None:
     for msg in failures:
         click.echo(f"failed: {msg}", err=True)
     total, done = len(pairs) + len(failures), 0
@@ -115,7 +115,7 @@ def _run_batch(matcher: StereoMatcher, pairs: list[Pair], failures: list[str], o
             left, right = pair.left, pair.right
             try:
                 write_outputs(matcher.predict(left, right, **predict_kw), left,
-                              batch_targets(out_dir, pair.name, raw, conf), cmap, panel)
+                              batch_targets(out_dir, pair.name, raw, conf), style)
                 done += 1
             except (*USER_ERRORS, MemoryError) as e:
                 why = e if not isinstance(e, MemoryError) else "out of memory: run it smaller with --max-side"
@@ -137,6 +137,20 @@ def _mode(left: Path | None, right: Path | None, dirs: tuple[Any, Any], globs: t
     return full[0]
 
 
+def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, panel: bool, fx: float | None,
+           baseline: float | None) -> Style:
+    """The picture options, checked: a known colour map, two different bounds, fx with baseline."""
+    if cmap.lower() not in COLORMAPS:
+        raise click.ClickException(f"unknown colour map {cmap!r}; choose one of {', '.join(sorted(COLORMAPS))}")
+    if vmin is not None and vmax is not None and vmin >= vmax:
+        raise click.UsageError(f"--vmin {vmin:g} must be below --vmax {vmax:g}")
+    if (fx is None) != (baseline is None):
+        raise click.UsageError("give --fx and --baseline together (focal length in px, baseline in m)")
+    if fx is not None and not (colorbar or panel):
+        raise click.UsageError("--fx/--baseline label the colour bar and the panel's depth: add --colorbar or --panel")
+    return Style(cmap, vmin, vmax, colorbar, panel, fx, baseline)
+
+
 @click.command("infer")
 @click.argument("left", required=False, type=click.Path(dir_okay=False, path_type=Path))
 @click.argument("right", required=False, type=click.Path(dir_okay=False, path_type=Path))
@@ -156,7 +170,24 @@ def _mode(left: Path | None, right: Path | None, dirs: tuple[Any, Any], globs: t
 @click.option("--max-side", type=click.IntRange(min=1), default=None,
               help="Shrink the pair so its longest side is at most this many pixels.")
 @click.option("--random-weights", is_flag=True, help="Use an UNTRAINED random model (testing only).")
-@click.option("--panel", is_flag=True, help="Write the left image and the coloured disparity side by side.")
+@click.option("--panel", is_flag=True,
+              help="Write a report panel: left image, disparity and confidence with colour bars (+ depth with --fx).")
+@click.option("--colorbar", is_flag=True, help="Add a labelled colour bar (px; metres with --fx and --baseline).")
+@click.option("--vmin", type=float, default=None, help="Disparity (px) of the first colour. [default: 1st percentile]")
+@click.option("--vmax", type=float, default=None, help="Disparity (px) of the last colour. [default: 99th percentile]")
+@click.option("--fx", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Focal length in pixels: label the colour bar in metres (with --baseline).")
+@click.option("--baseline", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Camera baseline in metres (with --fx).")
+@click.option("--video", is_flag=True,
+              help="LEFT RIGHT are videos (or LEFT one side-by-side video with --sbs); -o is a .mp4/.avi/.mkv video.")
+@click.option("--camera", is_flag=True,
+              help="LEFT RIGHT are OpenCV camera indices (or LEFT one side-by-side camera with --sbs); Ctrl-C stops.")
+@click.option("--sbs", is_flag=True, help="With --video/--camera: one side-by-side (left | right) source.")
+@click.option("--every", type=click.IntRange(min=1), default=1, show_default=True,
+              help="With --video/--camera: predict every N-th frame.")
+@click.option("--raw-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="With --video/--camera: also write each frame's raw disparity as DIR/frame_<index>.npy.")
 @click.option("--left-dir", type=click.Path(file_okay=False, path_type=Path), default=None)
 @click.option("--right-dir", type=click.Path(file_okay=False, path_type=Path), default=None)
 @click.option("--left-glob", default=None,
@@ -176,14 +207,28 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
             scale: float | None, max_side: int | None, random_weights: bool, panel: bool,
             left_dir: Path | None, right_dir: Path | None, left_glob: str | None, right_glob: str | None,
             manifest: Path | None, ray_address: str | None, workers: int, cpus_per_worker: int,
+            colorbar: bool, vmin: float | None, vmax: float | None, fx: float | None, baseline: float | None,
+            video: bool, camera: bool, sbs: bool, every: int, raw_dir: Path | None,
             **metric_kw: Any) -> None:
     """Predict disparity for LEFT RIGHT, or for a batch of pairs (--left-dir/--right-dir, globs or
     --manifest), on this machine or, with --ray, on a Ray cluster (resumable: done pairs are skipped)."""
+    style = _style(cmap, vmin, vmax, colorbar, panel, fx, baseline)
+    if (video or camera) and any(v not in (None, ()) for v in metric_kw.values()):
+        raise click.UsageError("--calib, --depth, --ply and the filters apply to image pairs, not --video/--camera")
+    if video or camera:
+        from .infer_video import run_video
+
+        return run_video(left, right, output, camera=camera, sbs=sbs, every=every, raw_dir=raw_dir, style=style,
+                         predict_kw={"scale": scale, "max_side": max_side}, user_errors=USER_ERRORS,
+                         matcher_kw={"model": model or variant or "base", "backend": backend, "device": device,
+                                     "variant": variant, "iters": iters, "random_init": random_weights})
+    if sbs or every != 1 or raw_dir is not None:
+        raise click.UsageError("--sbs, --every and --raw-dir apply to --video and --camera")
     mode = _mode(left, right, (left_dir, right_dir), (left_glob, right_glob), manifest)
+    if ray_address is not None and style != Style(cmap=cmap, panel=panel):
+        raise click.UsageError("--ray batches take --cmap and --panel, not --colorbar/--vmin/--vmax/--fx/--baseline")
     if ray_address is not None and mode == "pair":
         raise click.UsageError("--ray runs batches: give --left-dir/--right-dir, globs or --manifest")
-    if cmap.lower() not in COLORMAPS:
-        raise click.ClickException(f"unknown colour map {cmap!r}; choose one of {', '.join(sorted(COLORMAPS))}")
     if scale is not None and max_side is not None:
         raise click.UsageError("give either --scale or --max-side, not both")
     if mode == "pair":
@@ -218,8 +263,8 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
                                     iters=iters, random_init=random_weights)
             matcher = metric.wrap(matcher, *(() if mode == "pair" else (output, pairs)))
             if mode != "pair":
-                return _run_batch(matcher, pairs, orphans, output, *suffixes, predict_kw, cmap, panel)
-            for path in write_outputs(matcher.predict(left, right, **predict_kw), left, targets, cmap, panel):
+                return _run_batch(matcher, pairs, orphans, output, *suffixes, predict_kw, style)
+            for path in write_outputs(matcher.predict(left, right, **predict_kw), left, targets, style):
                 click.echo(f"wrote {path}")
         except USER_ERRORS as e:
             raise click.ClickException(str(e)) from None

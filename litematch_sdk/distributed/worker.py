@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..outputs import Targets, batch_targets, write_outputs
+from ..viz import Style
 
 #: The columns of a result row, in the order of a results.jsonl line.
 RESULT_COLUMNS = ("name", "left", "right", "status", "error", "latency_ms", "model_ms", "backend",
@@ -86,7 +87,8 @@ class PairPredictor:
         try:
             result = self.matcher.predict(left, right, scale=self.batch.scale, max_side=self.batch.max_side)
             model_ms = float(result.metadata["latency_ms"]["model"])
-            written = write_outputs(result, Path(left), self.batch.targets(name), self.batch.cmap, self.batch.panel)
+            written = write_outputs(result, Path(left), self.batch.targets(name),
+                                    Style(cmap=self.batch.cmap, panel=self.batch.panel))
         except Exception as e:          # a bad pair (or a bug on one pair) is reported, never fatal to the job
             status, error = "failed", f"{type(e).__name__}: {e}"
         return {"name": name, "left": left, "right": right, "status": status, "error": error,

@@ -1,0 +1,74 @@
+"""`litematch infer --video` / `--camera`: the command-line side of `litematch_sdk.video`.
+
+    litematch infer --video left.mp4 right.mp4 -o out.mp4 [--every N] [--raw-dir DIR]
+    litematch infer --video sbs.mp4 --sbs -o out.mkv        # one side-by-side video (.mkv: lossless)
+    litematch infer --camera 0 1 -o live.mp4                # two OpenCV cameras; Ctrl-C stops cleanly
+
+Exit codes: 0 when the source ended, 130 when Ctrl-C stopped it (the video is complete up to
+the last frame), 1 on an error (nothing is left under the output name).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from ..viz import Style
+
+#: Exit code of a run that Ctrl-C stopped (128 + SIGINT), after a clean close of the video.
+INTERRUPTED_EXIT = 130
+
+
+def _camera_index(value: Path | None, what: str) -> int | None:
+    if value is None:
+        return None
+    try:
+        return int(str(value))
+    except ValueError:
+        raise click.UsageError(f"--camera takes OpenCV capture indices such as 0 1; {what} is {str(value)!r}") from None
+
+
+def _check_paths(sources: list[Path], output: Path, raw_dir: Path | None) -> None:
+    resolved = {p.resolve() for p in sources}
+    if output.resolve() in resolved:
+        raise click.ClickException(f"-o {output} is an input video; write the result to another file")
+    if raw_dir is not None and raw_dir.exists() and not raw_dir.is_dir():
+        raise click.ClickException(f"--raw-dir {raw_dir} is a file, not a directory; give a directory")
+
+
+def run_video(left: Path | None, right: Path | None, output: Path, *, camera: bool, sbs: bool, every: int,
+              raw_dir: Path | None, style: Style, predict_kw: dict[str, Any], matcher_kw: dict[str, Any],
+              user_errors: tuple[type[Exception], ...]) -> None:
+    """Open the source, run `litematch_sdk.video.run` into `output`, report and set the exit code."""
+    from .. import video
+    from ..matcher import StereoMatcher
+
+    kind = "--camera" if camera else "--video"
+    if left is None or (right is None) != sbs:
+        raise click.UsageError(f"{kind} takes LEFT RIGHT, or one side-by-side source with --sbs")
+    try:
+        video.video_codec(output)                         # refuses an unknown extension before any work
+        if camera:
+            source = video.open_cameras(_camera_index(left, "LEFT"), _camera_index(right, "RIGHT"), sbs=sbs)
+        else:
+            _check_paths([p for p in (left, right) if p is not None], output, raw_dir)
+            source = video.open_videos(left, right, sbs=sbs)
+        try:
+            matcher = StereoMatcher(**matcher_kw)
+            with video.stop_on_interrupt() as stop, video.VideoSink(output, source.output_fps(every)) as sink:
+                summary = video.run(matcher, source, sink, style=style, every=every, raw_dir=raw_dir,
+                                    predict_kw=predict_kw, stop=stop)
+                if summary.frames == 0:
+                    raise video.VideoError(f"no frame could be read from {', '.join(source.names)}; check that "
+                                           "the video is not empty or the camera delivers frames")
+        finally:
+            source.close()
+    except user_errors as e:
+        raise click.ClickException(str(e)) from None
+    rng = summary.color_range
+    click.echo(f"wrote {summary.frames} frames to {output} ({summary.frames_per_second:.2f} frames/s); colour "
+               f"range {rng['vmin']:.4g}..{rng['vmax']:.4g} px ({rng['cmap']}): pass --vmin/--vmax to reuse it")
+    if summary.interrupted:
+        click.echo(f"stopped by Ctrl-C after {summary.frames} frames; {output} is complete up to there", err=True)
+        raise SystemExit(INTERRUPTED_EXIT)

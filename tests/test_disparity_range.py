@@ -1,0 +1,105 @@
+"""The disparity-range warning: measured share of valid pixels in the network's top bins."""
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from litematch_sdk import StereoMatcher
+from litematch_sdk.config import LiteMatchConfig
+from litematch_sdk.data.synthetic import render_pair
+from litematch_sdk.disparity_range import TOP_BINS, WARN_SHARE, DisparityRangeWarning, check_range, disparity_limit
+from litematch_sdk.io import read_disparity
+
+SAMPLE_GT = Path(__file__).resolve().parents[1] / "examples" / "data" / "disp_gt.pfm"
+CFG = LiteMatchConfig()
+LIMIT = {"max_disp": CFG.max_disp, "disp_bins": CFG.disp_bins}
+
+
+def test_share_and_threshold_against_hand_counts() -> None:
+    assert (CFG.max_disp, CFG.disp_bins) == (192, 48)       # what the numbers below assume
+    d = np.full((10, 10), 50.0, np.float32)
+    d[0, :3] = [176.0, 180.0, 250.0]                       # three at or above 192 - 4 bins * 4 px = 176
+    d[0, 3] = 175.9
+    valid = np.ones(d.shape, bool)
+    valid[9] = False                                         # 90 valid pixels
+    check = check_range(d, valid, **LIMIT)
+    assert check.threshold_px == 176.0 and check.limit_px == 192.0
+    assert check.top_bin_share == pytest.approx(3 / 90)
+    assert "3.3% of the valid pixels have disparity >= 176 px" in check.warning()
+    assert "--scale 0.5" in check.warning()
+    half = check_range(d * 2, valid, **LIMIT, scale=0.5)    # the same scene predicted at half size
+    assert half.threshold_px == 352.0 and half.top_bin_share == pytest.approx(3 / 90)
+    assert check_range(d, np.zeros_like(valid), **LIMIT).top_bin_share == 0.0
+
+
+def test_fires_on_synthetic_pairs_up_to_300px_and_not_on_the_bundled_sample() -> None:
+    fired, beyond = [], []
+    for seed in range(8):
+        s = render_pair(seed, 96, 384, max_disp=300.0, photometric=False)
+        valid = s.disp > 0
+        check = check_range(s.disp, valid, **LIMIT)
+        out_of_range = float(np.mean(s.disp[valid] > CFG.max_disp))
+        beyond.append(out_of_range)
+        fired.append(check.warning() is not None)
+        if out_of_range >= 0.05:                           # 5 % of the scene beyond 192 px: must fire
+            assert fired[-1], (seed, out_of_range, check)
+        if s.disp[valid].max() < CFG.max_disp - TOP_BINS * 4:
+            assert not fired[-1], (seed, check)
+        assert check.limit_px == 192.0
+        # The fix the warning names: at half size the same pair is inside the range.
+        assert check_range(s.disp, valid, **LIMIT, scale=0.5).top_bin_share < WARN_SHARE or out_of_range > 0.3
+    assert sum(fired) >= 2 and max(beyond) >= 0.05           # the seeds include scenes beyond the range
+    disp, valid = read_disparity(SAMPLE_GT)
+    sample = check_range(disp, valid, **LIMIT)
+    assert sample.top_bin_share == 0.0 and sample.warning() is None
+
+
+class ConstantBackend:
+    """A backend whose network-resolution disparity is one value everywhere."""
+
+    pad_multiple, min_side, fixed_size = 32, 32, None
+
+    def __init__(self, value: float, meta: dict[str, Any] | None = None):
+        self.value = value
+        if meta is not None:
+            self.meta = meta
+
+    def run(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        shape = (1, 1, *left.shape[2:])
+        return np.full(shape, self.value, np.float32), np.full(shape, 0.5, np.float32)
+
+    def describe(self) -> dict[str, Any]:
+        return {"backend": "constant", "device": "cpu"}
+
+
+def test_matcher_warns_once_and_records_the_share() -> None:
+    img = np.zeros((64, 512, 3), np.uint8)
+    matcher = StereoMatcher.from_backend(ConstantBackend(185.0))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        first = matcher.predict(img, img)
+        second = matcher.predict(img, img)
+    ours = [w for w in caught if issubclass(w.category, DisparityRangeWarning)]
+    assert len(ours) == 1 and "100.0% of the valid pixels" in str(ours[0].message)
+    for r in (first, second):
+        assert r.metadata["disparity_range"] == {"top_bin_share": 1.0, "threshold_px": 176.0, "limit_px": 192.0,
+                                                 "scale": 1.0}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DisparityRangeWarning)  # 100 network px at half size: 200 input px
+        half = StereoMatcher.from_backend(ConstantBackend(100.0)).predict(img, img, scale=0.5)
+    assert half.metadata["disparity_range"]["top_bin_share"] == 0.0
+    assert half.metadata["disparity_range"]["threshold_px"] == 352.0
+
+
+def test_the_limit_comes_from_the_graph_or_the_model_config() -> None:
+    assert disparity_limit(ConstantBackend(1.0, meta={"max_disp": 256, "disp_bins": 64})) == (256, 64)
+    assert disparity_limit(ConstantBackend(1.0)) == (CFG.max_disp, CFG.disp_bins)
+
+    class Torchish(ConstantBackend):
+        model = type("Net", (), {"cfg": LiteMatchConfig(max_disp=128)})()
+
+    assert disparity_limit(Torchish(1.0)) == (128, 32)

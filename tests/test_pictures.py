@@ -1,0 +1,122 @@
+"""Pictures of a result: colour bars (px and metres), the recorded colour range, the report panel,
+through `StereoResult` and `litematch infer` (--colorbar, --vmin/--vmax, --panel, --fx/--baseline)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner, Result
+from PIL import Image
+
+from litematch_sdk.cli import main
+from litematch_sdk.io import load_image, read_disparity
+from litematch_sdk.matcher import StereoResult
+from litematch_sdk.viz import PNG_TEXT_KEY, ColorRange, Style, apply_range, colorbar
+
+SAMPLE = Path(__file__).resolve().parents[1] / "examples" / "data"
+
+
+@pytest.fixture(scope="module")
+def sample() -> StereoResult:
+    disp, valid = read_disparity(SAMPLE / "disp_gt.pfm")
+    return StereoResult(disp, np.clip(disp / 60, 0, 1).astype(np.float32), valid, {})
+
+
+def test_colorize_records_the_range_it_used(sample: StereoResult) -> None:
+    img = sample.colorize("inferno", vmax=50.0)
+    lo = float(np.percentile(sample.disparity[sample.valid], 1))
+    assert sample.metadata["color_range"] == {"vmin": pytest.approx(lo), "vmax": 50.0, "cmap": "inferno",
+                                              "unit": "px", "quantity": "disparity"}
+    np.testing.assert_array_equal(img, apply_range(sample.disparity, ColorRange(lo, 50.0, "inferno"), sample.valid))
+
+
+def test_colorbar_in_pixels_and_in_metres(sample: StereoResult) -> None:
+    h, w = sample.disparity.shape
+    plain = sample.colorize(vmin=10, vmax=40)
+    px = sample.colorize(vmin=10, vmax=40, colorbar=True)
+    m = sample.colorize(vmin=10, vmax=40, colorbar=True, fx=700.0, baseline=0.5)
+    assert px.shape[0] == m.shape[0] == h and px.shape[1] > w and m.shape[1] > w
+    np.testing.assert_array_equal(px[:, :w], plain)
+    np.testing.assert_array_equal(m[:, :w], plain)                         # only the labels change
+    np.testing.assert_array_equal(px[:, w:], colorbar(ColorRange(10, 40), h))
+    assert not np.array_equal(px[:, w:w + 60], m[:, w:w + 60])
+    with pytest.raises(ValueError, match="needs both fx"):
+        sample.colorize(colorbar=True, fx=700.0)
+
+
+def test_metre_ticks_are_round_depths_at_their_disparities(sample: StereoResult) -> None:
+    # fx * baseline = 350: disparities 40 .. 10 px are depths 8.75 .. 35 m; 7 evenly spaced
+    # disparities 40, 35, ..., 10 are 8.75, 10, 11.7, 14, 17.5, 23.3, 35 m, rounded to 2 digits.
+    ticks = sample._depth_ticks(ColorRange(10.0, 40.0), 700.0, 0.5)
+    assert [t for _, t in ticks] == ["8.8", "10", "12", "14", "18", "23", "35"]
+    np.testing.assert_allclose([d for d, _ in ticks], [350 / z for z in (8.8, 10, 12, 14, 18, 23, 35)], rtol=1e-3)
+
+
+def test_panel_with_and_without_depth(sample: StereoResult) -> None:
+    h, w = sample.disparity.shape
+    three = sample.panel(SAMPLE / "left.png")
+    assert three.shape[0] < 1.3 * h and three.shape[1] > 3 * w                # one row of three tiles
+    four = sample.panel(SAMPLE / "left.png", fx=700.0, baseline=0.5)
+    assert 2 * h < four.shape[0] < 2.6 * h and 2 * w < four.shape[1] < 2.6 * w    # two by two
+    left = load_image(SAMPLE / "left.png").astype(np.uint8)
+    strip = strip_guess(four, h)
+    assert np.array_equal(four[strip:strip + h, :w], left)
+    depth_range = sample.metadata["depth_color_range"]
+    assert depth_range["unit"] == "m" and depth_range["vmin"] > depth_range["vmax"]   # near gets the warm end
+    with pytest.raises(ValueError, match="the left image is 32x32"):
+        sample.panel(np.zeros((32, 32, 3), np.uint8))
+    assert np.array_equal(sample.render(Style(panel=True), SAMPLE / "left.png"), three)
+
+
+def strip_guess(panel: np.ndarray, h: int) -> int:
+    """Height of a panel row's title strip: rows are strip + h tall, 8 px apart."""
+    return (panel.shape[0] - 8) // 2 - h
+
+
+# --------------------------------------------------------------------------- the CLI
+
+@pytest.fixture
+def home(isolated_home: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """An empty working folder holding a small random pair l.png / r.png (see `isolated_home`)."""
+    monkeypatch.chdir(tmp_path)
+    img = np.random.default_rng(0).integers(0, 255, (64, 96, 3), dtype=np.uint8)
+    cv2.imwrite("l.png", img)
+    cv2.imwrite("r.png", np.roll(img, -3, axis=1))
+    return tmp_path
+
+
+def infer(*args: str) -> Result:
+    return CliRunner().invoke(main, ["infer", "l.png", "r.png", *args, "--random-weights", "--backend", "torch"])
+
+
+def test_cli_colorbar_fixed_range_in_the_png_text(home: Path) -> None:
+    res = infer("-o", "d.png", "--raw", "d.npy", "--colorbar", "--vmin", "2", "--vmax", "30", "--cmap", "magma")
+    assert res.exit_code == 0, res.output
+    png = Image.open("d.png")
+    assert json.loads(png.text[PNG_TEXT_KEY]) == {"vmin": 2.0, "vmax": 30.0, "cmap": "magma", "unit": "px",
+                                                  "quantity": "disparity"}
+    assert png.size[1] == 64 and png.size[0] > 96
+    disp = np.load("d.npy")
+    want = StereoResult(disp, disp, np.isfinite(disp)).colorize("magma", 2.0, 30.0, colorbar=True)
+    np.testing.assert_array_equal(np.asarray(png.convert("RGB")), want)
+
+
+def test_cli_panel_with_metres(home: Path) -> None:
+    res = infer("-o", "p.png", "--panel", "--fx", "500", "--baseline", "0.1")
+    assert res.exit_code == 0, res.output
+    panel = np.asarray(Image.open("p.png").convert("RGB"))
+    assert panel.shape[0] > 2 * 64 and panel.shape[1] > 2 * 96                  # two rows: depth is there
+    assert json.loads(Image.open("p.png").text[PNG_TEXT_KEY])["unit"] == "px"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--vmin", "5", "--vmax", "5"], "--vmin 5 must be below --vmax 5"),
+    (["--fx", "700"], "give --fx and --baseline together"),
+    (["--fx", "700", "--baseline", "0.5"], "add --colorbar or --panel"),
+])
+def test_cli_picture_option_errors(home: Path, args: list[str], message: str) -> None:
+    res = infer("-o", "d.png", *args)
+    assert res.exit_code == 2 and message in res.output and not (home / "d.png").exists()
