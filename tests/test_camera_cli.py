@@ -83,6 +83,7 @@ def test_infer_batch_names_depth_and_ply_after_each_pair(work: Path) -> None:
     (["--calib", "bad.txt"], 1, "bad.txt: this Middlebury/ETH3D calibration has no 'baseline'"),
     (["--calib", "small.txt", "--depth", "d.png"], 1, "the images are 96x64 (WxH) but the calibration small.txt is for 48x32"),
     (["--lr-check", "0"], 2, "--lr-check"),
+    (["--calib-unit", "mm"], 2, "--calib-unit need --calib"),
 ])
 def test_infer_camera_option_errors(work: Path, args: list[str], code: int, message: str) -> None:
     Path("bad.txt").write_text("cam0=[80 0 47.5; 0 80 31.5; 0 0 1]\ncam1=[80 0 49.5; 0 80 31.5; 0 0 1]\n")
@@ -112,6 +113,9 @@ def test_rectify_writes_the_pair_the_overlay_and_the_rectification(work: Path) -
     np.testing.assert_array_equal(overlay[9, :W], got_l[9])
     back = StereoRig.from_file("rect/rectified.yaml")
     np.testing.assert_allclose(back.rectification().Q, g.Q, rtol=1e-12)
+    res = run("rectify", "l.png", "r.png", "--calib", "rig.yaml", "-o", "rect_mm", "--calib-unit", "mm")
+    assert res.exit_code == 0 and f"baseline {g.baseline:.6g} mm" in res.stdout, res.output
+    assert StereoRig.from_file("rect_mm/rectified.yaml").unit == "mm"
 
 
 def test_camera_rig_example_goes_from_raw_frames_and_yaml_to_a_cloud(work: Path) -> None:

@@ -19,13 +19,15 @@ from typing import Any
 import click
 
 from ..camera import FORMATS, CalibrationError, StereoRig
-from ..pointcloud import DEPTH_EXTENSIONS, write_depth
+from ..pointcloud import DEPTH_EXTENSIONS, METRES_PER_UNIT, write_depth
 
 _OPTIONS = [
     click.option("--calib", multiple=True, type=click.Path(dir_okay=False, path_type=Path),
                  help=f"Calibration of the raw pair, rectified first (give twice for ROS left + right): {FORMATS}."),
     click.option("--calib-cameras", default=None, metavar="A,B",
                  help="The camera pair of a KITTI (02,03) or Kalibr (cam0,cam1) calibration."),
+    click.option("--calib-unit", type=click.Choice(sorted(METRES_PER_UNIT)), default=None,
+                 help="Length unit of the calibration's translation (OpenCV files do not say; metres assumed)."),
     click.option("--depth", default=None,
                  help="Write metric depth (needs --calib): .npy/.pfm float32 in the calibration's unit, or .png "
                       "16-bit millimetres (0 = invalid). Batch: an extension."),
@@ -73,13 +75,14 @@ class MetricOutputs:
 
     @classmethod
     def from_options(cls, *, batch: bool, ray: bool, inputs: list[Path], calib: tuple[Path, ...],
-                     calib_cameras: str | None, depth: str | None, ply: str | None, lr_check: float | None,
-                     min_confidence: float | None, speckle_size: int | None, min_depth: float | None,
-                     max_depth: float | None) -> "MetricOutputs":
+                     calib_cameras: str | None, calib_unit: str | None, depth: str | None, ply: str | None,
+                     lr_check: float | None, min_confidence: float | None, speckle_size: int | None,
+                     min_depth: float | None, max_depth: float | None) -> "MetricOutputs":
         filters = {k: v for k, v in (("lr_check", lr_check), ("min_confidence", min_confidence),
                                      ("speckle_size", speckle_size)) if v is not None}
         needs_rig = [o for o, v in (("--depth", depth), ("--ply", ply), ("--min-depth", min_depth),
-                                    ("--max-depth", max_depth), ("--calib-cameras", calib_cameras)) if v is not None]
+                                    ("--max-depth", max_depth), ("--calib-cameras", calib_cameras),
+                                    ("--calib-unit", calib_unit)) if v is not None]
         if not calib:
             if needs_rig:
                 raise click.UsageError(f"{', '.join(needs_rig)} need --calib: the calibration gives the focal "
@@ -102,7 +105,7 @@ class MetricOutputs:
                 if not batch and Path(value).resolve() in {p.resolve() for p in inputs}:
                     raise click.ClickException(f"{option} {value} is one of the input images; choose another name")
         try:
-            rig = StereoRig.from_file(*calib, cameras=cameras)
+            rig = StereoRig.from_file(*calib, cameras=cameras, unit=calib_unit)
         except CalibrationError as e:
             raise click.ClickException(str(e)) from None
         return cls(rig, depth, ply, (min_depth, max_depth), filters)

@@ -17,6 +17,7 @@ import numpy as np
 from ..camera import FORMATS, CalibrationError, StereoRig, write_opencv
 from ..camera.overlay import epipolar_overlay
 from ..io import load_image, save_image
+from ..pointcloud import METRES_PER_UNIT
 
 
 @click.command("rectify")
@@ -25,20 +26,22 @@ from ..io import load_image, save_image
 @click.option("--calib", multiple=True, required=True, type=click.Path(dir_okay=False, path_type=Path),
               help=f"Calibration (give twice for ROS left + right): {FORMATS}.")
 @click.option("--calib-cameras", default=None, metavar="A,B", help="Camera pair of a KITTI or Kalibr file.")
+@click.option("--calib-unit", type=click.Choice(sorted(METRES_PER_UNIT)), default=None,
+              help="Length unit of the calibration's translation (OpenCV files do not say; metres assumed).")
 @click.option("-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Output directory.")
 @click.option("--alpha", type=click.FloatRange(0, 1), default=0.0, show_default=True,
               help="0 keeps only valid pixels (no black borders), 1 keeps every source pixel.")
 @click.option("--step", type=click.IntRange(min=2), default=32, show_default=True,
               help="Rows between the epipolar lines of epipolar.png.")
-def command(left: Path, right: Path, calib: tuple[Path, ...], calib_cameras: str | None, output: Path,
-            alpha: float, step: int) -> None:
+def command(left: Path, right: Path, calib: tuple[Path, ...], calib_cameras: str | None, calib_unit: str | None,
+            output: Path, alpha: float, step: int) -> None:
     """Rectify LEFT RIGHT with --calib and write the rectified pair and an epipolar-line overlay."""
     if len(calib) > 2:
         raise click.UsageError("give --calib once, or twice for a left and a right ROS camera_info file")
     cameras = None if calib_cameras is None else tuple(c.strip() for c in calib_cameras.split(","))
     try:
-        rig = StereoRig.from_file(*calib, cameras=cameras)
+        rig = StereoRig.from_file(*calib, cameras=cameras, unit=calib_unit)
         l_img, r_img = load_image(left), load_image(right)
         if l_img.shape != r_img.shape:
             raise CalibrationError(f"{left} is {l_img.shape[1]}x{l_img.shape[0]} but {right} is "
