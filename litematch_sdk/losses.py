@@ -1,8 +1,10 @@
 """Training objectives of section 3.2 and 3.4: the CVC loss and the two stage losses."""
 from __future__ import annotations
 
-import torch
-import torch.nn.functional as F
+from .extras import require
+
+torch = require("torch", "the training losses module")
+F = torch.nn.functional
 
 #: Stabilisation of P~ = clamp(P, eps, 1 - eps) in the CVC loss (the paper leaves eps open).
 CVC_EPS = 1e-6

@@ -4,11 +4,14 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import torch
 
 from .. import config
-from ..model import LiteMatch
+from ..extras import require
 from . import BackendError
+
+torch = require("torch", "the torch backend (backend='torch')")
+
+from ..model import LiteMatch  # noqa: E402 (after the torch check, so a light install gets its message)
 
 
 def torch_device(device: str | torch.device) -> torch.device:

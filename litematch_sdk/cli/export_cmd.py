@@ -12,6 +12,7 @@ from typing import Any
 import click
 
 from ..config import VARIANTS
+from ..extras import require
 from ..onnx_meta import DEFAULT_OPSET
 
 RANDOM_WARNING = ("WARNING: exporting a RANDOMLY INITIALISED model (--random-weights). Its disparities are "
@@ -104,7 +105,11 @@ def _summary(report: Any) -> list[str]:
 def command(variant: str | None, iters: int | None, weights: str | None, random_weights: bool, output: Path | None,
             opset: int, dynamic: bool, height: int | None, width: int | None, batch: int | None,
             dynamic_batch: bool, fp16: bool, verify: bool) -> None:
-    """Export LiteMatch to a single-file ONNX graph (no DFT op, metadata included), verified by default."""
+    """Export LiteMatch to a single-file ONNX graph (no DFT op, metadata included), verified by default.
+
+    Needs torch (pip install "litematch-sdk[torch]").
+    """
+    require("torch", "`litematch export`")
     _check_options(variant, iters, weights, random_weights, not dynamic, height, width, batch, dynamic_batch)
     if random_weights:
         click.secho(RANDOM_WARNING, fg="red", bold=True, err=True)

@@ -83,9 +83,12 @@ def export_command(name: str, *, fp16: bool = False, size: tuple[int, int] | Non
 
 
 def _entry_file(name: str, directory: Path) -> tuple[Path, dict[str, Any]]:
-    """The JSON file of `directory` whose entry has the name or alias `name`, and the entry."""
-    for path in sorted(directory.glob("*.json")):
-        if path.name != SCHEMA_FILE and name in _names(entry := _read_entry(path)):
+    """The JSON file of `directory` whose entry has the name or alias `name`, and the entry
+    (``<name>.json`` first, so other entries are read only to resolve an alias)."""
+    exact = directory / f"{name}.json"
+    paths = [exact] if exact.is_file() else sorted(p for p in directory.glob("*.json") if p.name != SCHEMA_FILE)
+    for path in paths:
+        if name in _names(entry := _read_entry(path)):
             return path, entry
     raise WeightsError(f"no entry named {name!r} in {directory}; register the checkpoint first "
                        "(`litematch weights add FILE --name N --variant V`), or pass --manifest-dir of the "
