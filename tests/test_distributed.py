@@ -23,8 +23,8 @@ from click.testing import CliRunner
 
 from litematch_sdk import StereoMatcher
 from litematch_sdk.cli import main
-from litematch_sdk.distributed import (BatchSpec, MatcherSpec, RayMissingError, import_ray, infer_pairs,
-                                       plan_pairs)
+from litematch_sdk.distributed import (BatchSpec, DistributedError, MatcherSpec, RayMissingError, import_ray,
+                                       infer_pairs, plan_pairs)
 from litematch_sdk.io import read_disparity
 from litematch_sdk.model import build_model
 from litematch_sdk.pairing import Pair
@@ -182,6 +182,14 @@ def test_cli_reports_a_corrupt_pair_finishes_the_rest_and_exits_1(ray_session: N
     status = {r["name"]: (r["status"], r["error"]) for r in lines(tmp_path / "out" / "results.jsonl")}
     assert status["a"] == status["c"] == ("ok", None)
     assert status["broken"][0] == "failed" and "ImageError" in status["broken"][1]
+
+
+@needs_ray
+def test_a_model_no_worker_can_load_stops_the_job_with_its_error(ray_session: None, data: dict,
+                                                                  tmp_path: Path) -> None:
+    with pytest.raises(DistributedError, match=r"the Ray job stopped after 0 of 4 pairs: .*nope\.pt.*rerun to resume"):
+        infer_pairs(data["pairs"], BatchSpec(tmp_path / "out"), MatcherSpec(str(tmp_path / "nope.pt"), backend="torch"))
+    assert not list((tmp_path / "out").glob("*.png"))
 
 
 @needs_ray
