@@ -5,8 +5,9 @@
     python examples/folder_or_video.py --video sbs.mp4 --out-video disp.mp4        # mp4v, the input's fps
 
 Each video frame is split in the middle into left | right halves (an odd last column is
-dropped). --out writes OUT/<name>.png per pair (frames: frame_000000.png, ...); --out-video
-writes one video (10 fps for folders). Both may be given.
+dropped); frames are decoded on a thread (`litematch_sdk.video`). --out writes OUT/<name>.png per
+pair (frames: frame_000000.png, ...); --out-video writes one video (10 fps for folders). Both may
+be given. `litematch infer --video` does the video case with colour bars, cameras and Ctrl-C.
 """
 from __future__ import annotations
 
@@ -17,11 +18,9 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
-import cv2
-import numpy as np
-
 from litematch_sdk import StereoMatcher, StereoResult
-from litematch_sdk.io import atomic_path, save_image
+from litematch_sdk import video as stereo_video
+from litematch_sdk.io import save_image
 from litematch_sdk.matcher import BACKENDS
 
 Named = Iterator[tuple[str, StereoResult]]
@@ -59,40 +58,31 @@ def folder(matcher: StereoMatcher, left_dir: Path, right_dir: Path, limit: int |
     return zip((Path(n).stem for n in names), results)
 
 
-def video(matcher: StereoMatcher, cap: cv2.VideoCapture, limit: int | None) -> Named:
-    """Predictions for a side-by-side video's frames (a frame counter on stderr)."""
-    for i in itertools.count() if limit is None else range(limit):
-        ok, frame = cap.read()
-        if not ok:
-            if i == 0:
-                raise ValueError("no frame could be read from the video; check that it is not empty or corrupt")
-            break
-        print(f"\rframe {i + 1}", end="", file=sys.stderr, flush=True)
-        half = frame.shape[1] // 2
-        yield f"frame_{i:06d}", matcher.predict(frame[:, :half], frame[:, half:2 * half], bgr=True)
-    print(file=sys.stderr)
+def video(matcher: StereoMatcher, source: stereo_video.FrameSource, limit: int | None) -> Named:
+    """Predictions for a side-by-side video's frames, decoded ahead on a thread (a frame counter on stderr)."""
+    frames = stereo_video.Prefetcher(source)
+    try:
+        for frame in itertools.islice(frames, limit):
+            print(f"\rframe {frame.index + 1}", end="", file=sys.stderr, flush=True)
+            yield f"frame_{frame.index:06d}", matcher.predict(frame.left, frame.right, bgr=True)
+    finally:
+        frames.close()
+        source.close()
+        print(file=sys.stderr)
 
 
 def write(results: Named, out: Path | None, out_video: Path | None, fps: float) -> int:
     """Save each coloured disparity as OUT/<name>.png and/or a frame of `out_video`; returns the count."""
-    n, writer, size = 0, None, None
-    with atomic_path(out_video) if out_video else contextlib.nullcontext() as tmp:
+    n = 0
+    with stereo_video.VideoSink(out_video, fps) if out_video else contextlib.nullcontext() as sink:
         for n, (name, result) in enumerate(results, 1):
             rgb = result.colorize()
             if out is not None:
                 save_image(out / f"{name}.png", rgb)
-            if tmp is None:
-                continue
-            if writer is None:
-                size = rgb.shape[1::-1]
-                writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
-                if not writer.isOpened():
-                    raise OSError(f"OpenCV cannot write an mp4v video to {out_video}; give it a .mp4 name")
-            if rgb.shape[1::-1] != size:
-                raise ValueError(f"{name} is not {size[0]}x{size[1]} like the first pair; one video needs one size")
-            writer.write(np.ascontiguousarray(rgb[:, :, ::-1]))     # OpenCV wants BGR
-        if writer is not None:
-            writer.release()
+            if sink is not None:
+                sink.write(rgb)
+    if n == 0:
+        raise ValueError("no frame could be read from the video; check that it is not empty or corrupt")
     return n
 
 
@@ -100,10 +90,8 @@ def main() -> None:
     args = parse_args()
     matcher = StereoMatcher(args.model, backend=args.backend, random_init=args.random_weights)
     if args.video is not None:
-        cap = cv2.VideoCapture(str(args.video))
-        if not cap.isOpened():
-            raise ValueError(f"OpenCV cannot open the video {args.video}; check the path and the file's format")
-        fps, results = cap.get(cv2.CAP_PROP_FPS) or DEFAULT_FPS, video(matcher, cap, args.max_frames)
+        source = stereo_video.open_videos(args.video, sbs=True)
+        fps, results = source.output_fps(), video(matcher, source, args.max_frames)
     else:
         fps, results = DEFAULT_FPS, folder(matcher, args.left_dir, args.right_dir, args.max_frames)
     n = write(results, args.out, args.out_video, fps)

@@ -226,3 +226,15 @@ def test_sink_is_atomic(home: Path) -> None:
             sink.write(frame[:31])
         sink.write(frame)
     assert len(read_video(home / "b.mkv")) == 2
+
+
+def test_warnings_are_cli_lines(home: Path) -> None:
+    pairs = scene()
+    write_video(home / "l.mkv", [l for l, _ in pairs])
+    write_video(home / "r.mkv", [r for _, r in pairs])
+    res = infer("--video", "l.mkv", "r.mkv", "-o", "o.mkv", "--every", "3", "--scale", "0.5", "--random-weights",
+                "--backend", "torch")
+    assert res.exit_code == 0, res.output
+    assert "warning: LiteMatch is running with UNTRAINED random weights" in res.stderr
+    assert "matcher.predict(" not in res.stderr                # no Python warning source lines
+    assert len(read_video(home / "o.mkv")) == 2

@@ -218,10 +218,11 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
     if video or camera:
         from .infer_video import run_video
 
-        return run_video(left, right, output, camera=camera, sbs=sbs, every=every, raw_dir=raw_dir, style=style,
-                         predict_kw={"scale": scale, "max_side": max_side}, user_errors=USER_ERRORS,
-                         matcher_kw={"model": model or variant or "base", "backend": backend, "device": device,
-                                     "variant": variant, "iters": iters, "random_init": random_weights})
+        with _messages_to_stderr():
+            return run_video(left, right, output, camera=camera, sbs=sbs, every=every, raw_dir=raw_dir, style=style,
+                             predict_kw={"scale": scale, "max_side": max_side}, user_errors=USER_ERRORS,
+                             matcher_kw={"model": model or variant or "base", "backend": backend, "device": device,
+                                         "variant": variant, "iters": iters, "random_init": random_weights})
     if sbs or every != 1 or raw_dir is not None:
         raise click.UsageError("--sbs, --every and --raw-dir apply to --video and --camera")
     mode = _mode(left, right, (left_dir, right_dir), (left_glob, right_glob), manifest)
