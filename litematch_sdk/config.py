@@ -23,6 +23,15 @@ MIN_SIDE = 32
 DISPARITY_CONVENTION = "positive pixels at input resolution; x_right = x_left - disparity"
 
 VARIANTS = ("base", "ir")
+#: IR iterations run (the graph unrolls them, training backpropagates through them): 4 by default
+#: (supplement Table S3: converged at 4), up to the 32 that Table S3 reports.
+MAX_IR_ITERS = 32
+#: Largest channel width and maximum disparity a config may ask for: far above the paper's
+#: (96 channels, 192 px), low enough that a typo cannot ask for terabytes.
+MAX_WIDTH = 4096
+MAX_MAX_DISP = 1024
+#: The encoders' two stride-2 stems fix the cost volume at 1/4 resolution (section 3.1).
+DOWNSAMPLE = 4
 
 
 @dataclass(frozen=True)
@@ -66,6 +75,11 @@ class LiteMatchConfig:
     ir_corr_levels: int = 2
     ir_iters: int = 4
 
+    def __post_init__(self) -> None:
+        errors = config_errors(self)
+        if errors:
+            raise ValueError(f"invalid LiteMatch config: {'; '.join(errors)}")
+
     @property
     def disp_bins(self) -> int:
         """Number of disparity hypotheses in the 1/4-resolution cost volume."""
@@ -84,6 +98,54 @@ class LiteMatchConfig:
         return cls(**kw)
 
 
+def check_iters(iters: Any) -> int:
+    """`iters` as an IR iteration count in 1..`MAX_IR_ITERS`, or a ValueError saying so."""
+    if isinstance(iters, bool) or not isinstance(iters, int) or not 1 <= iters <= MAX_IR_ITERS:
+        raise ValueError(f"iters must be >= 1 and at most {MAX_IR_ITERS}, a whole number (default 4; supplement "
+                         f"Table S3 goes to {MAX_IR_ITERS}), got {iters!r}")
+    return iters
+
+
+def _field_error(name: str, value: Any, kind: Any) -> str | None:
+    """What is wrong with one field's value given its annotation (int, float, str, tuple[int, ...])."""
+    limit = MAX_WIDTH if name.endswith(("_dim", "_dims", "_hidden")) else None
+    if kind == "str":
+        return None if isinstance(value, str) else f"{name} must be a string, got {value!r}"
+    if kind == "float":
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < float("inf")
+        return None if ok else f"{name} must be a positive number, got {value!r}"
+    items, length = (value, kind.count("int")) if kind.startswith("tuple") else ((value,), None)
+    if length is not None and not (isinstance(value, tuple) and len(value) == length):
+        return f"{name} must be a list of {length} whole numbers, got {value!r}"
+    what = "a whole number" if length is None else "whole numbers"
+    for v in items:
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            return f"{name} must be {what} >= 1, got {value!r}"
+        if limit is not None and v > limit:
+            return f"{name} must be {what} of at most {limit} channels, got {value!r}"
+    return None
+
+
+def config_errors(cfg: "LiteMatchConfig") -> list[str]:
+    """Every problem of `cfg`, each naming its field (empty when the config is valid)."""
+    errors = [e for f in dataclasses.fields(cfg) if (e := _field_error(f.name, getattr(cfg, f.name), f.type))]
+    if errors:
+        return errors
+    if cfg.variant not in VARIANTS:
+        errors.append(f"variant must be one of {', '.join(VARIANTS)}, got {cfg.variant!r}")
+    if cfg.downsample != DOWNSAMPLE:
+        errors.append(f"downsample must be {DOWNSAMPLE} (the encoders reach 1/4 resolution), got {cfg.downsample}")
+    if cfg.max_disp % DOWNSAMPLE or cfg.max_disp > MAX_MAX_DISP:
+        errors.append(f"max_disp must be a multiple of {DOWNSAMPLE} up to {MAX_MAX_DISP} px, got {cfg.max_disp}")
+    if cfg.feat_dim % cfg.e1_heads:
+        errors.append(f"e1_heads ({cfg.e1_heads}) must divide feat_dim ({cfg.feat_dim})")
+    if any(d % h for d, h in zip(cfg.refine_dims, cfg.refine_heads)):
+        errors.append(f"each of refine_heads {cfg.refine_heads} must divide its refine_dims {cfg.refine_dims}")
+    if cfg.ir_iters > MAX_IR_ITERS:
+        errors.append(f"ir_iters must be at most {MAX_IR_ITERS}, got {cfg.ir_iters}")
+    return errors
+
+
 def variant_config(variant: str, iters: int | None = None) -> LiteMatchConfig:
     """The paper's configuration of a variant: ``base`` (3.36M) or ``ir`` (9.58M)."""
     if variant not in VARIANTS:
@@ -92,7 +154,5 @@ def variant_config(variant: str, iters: int | None = None) -> LiteMatchConfig:
     if iters is not None:
         if variant != "ir":
             raise ValueError("iters applies only to the 'ir' variant; the base model is single-pass")
-        if iters < 1:
-            raise ValueError(f"iters must be >= 1, got {iters}")
-        cfg = dataclasses.replace(cfg, ir_iters=int(iters))
+        cfg = dataclasses.replace(cfg, ir_iters=check_iters(iters))
     return cfg

@@ -430,8 +430,7 @@ class StereoMatcher:
 
     def _check_memory(self, plan: Plan) -> None:
         b = self.backend
-        check_memory(plan.input_size, plan.padded_size, self.info["variant"] or "ir",
-                     multiple=b.pad_multiple, min_side=b.min_side)
+        check_memory(plan.input_size, plan.padded_size, multiple=b.pad_multiple, min_side=b.min_side)
 
     def _inputs(self, left: ImageSource, right: ImageSource, scale: float | None, max_side: int | None,
                 bgr: bool, value_range: tuple[float, float] | None) -> tuple[np.ndarray, np.ndarray, Plan]:

@@ -6,8 +6,11 @@ memory this machine has free (``MemAvailable``, and a cgroup limit when one is s
 ``$LITEMATCH_MEMORY_LIMIT_MB`` overrides it), so a 16000x16000 image or ``scale=50`` is refused
 with the largest size that fits instead of ending in an out-of-memory crash.
 
-The constants are fitted to ``litematch bench`` peaks (peak RSS over one run minus the RSS after
-setup, one thread, random weights) on this project's machine; see `ESTIMATE_SOURCE`.
+The constants bound ``litematch bench`` peaks from above: peak RSS over one run minus the RSS
+after setup (weights and runtime), one thread, random weights, measured on this project's 2-core
+machine for both variants on torch and onnxruntime at 128x256 to 768x1536 (`ESTIMATE_SOURCE`). The
+worst per-pixel cost was onnxruntime's, 1,683 (base) and 1,735 (IR) MB per megapixel at 512x1024;
+larger sizes cost less per pixel (1,138 at 768x1536), so the estimate errs on the safe side there.
 """
 from __future__ import annotations
 
@@ -19,16 +22,16 @@ from pathlib import Path
 Size = tuple[int, int]          # (height, width)
 MB = 2 ** 20
 
-#: Network working memory, MB per padded megapixel, per variant (the worst of torch and onnxruntime).
-NETWORK_MB_PER_MPX = {"base": 1500.0, "ir": 1500.0}
+#: Network working memory, MB per padded megapixel (the worst of both variants and backends).
+NETWORK_MB_PER_MPX = 1750.0
 #: Fixed working memory of one run beyond the per-pixel part (MB).
 NETWORK_MB_FIXED = 40.0
-#: Decoding one view and bringing it to float32 RGB: bytes per input pixel (decoded buffer,
-#: the float32 copy and the transient copies of range conversion).
+#: Decoding one view and bringing it to the network: bytes per input pixel (tracemalloc peak of
+#: `stereo_input.load_pair`: 21-24 per view; the resized, padded network copy adds up to 12).
 INPUT_BYTES_PER_PIXEL = 40
 #: Where the constants come from (also quoted in README's "Limits" section).
-ESTIMATE_SOURCE = ("litematch bench --variant base|ir --backend all --sizes 128x256,256x512,512x1024 "
-                   "--warmup 0 --runs 1 --threads 1")
+ESTIMATE_SOURCE = ("litematch bench --variant base|ir --backend all --sizes 128x256,256x512,512x1024,768x1536 "
+                   "--warmup 0 --runs 1 --threads 1 --json peaks.json")
 LIMIT_ENV = "LITEMATCH_MEMORY_LIMIT_MB"
 
 
@@ -36,10 +39,9 @@ class MemoryLimitError(ValueError):
     """A prediction whose estimated memory exceeds what is free; the message gives the size that fits."""
 
 
-def network_mb(padded: Size, variant: str) -> float:
-    """Estimated working memory (MB) of the network at a padded size."""
-    mpx = padded[0] * padded[1] / 1e6
-    return NETWORK_MB_FIXED + NETWORK_MB_PER_MPX.get(variant, max(NETWORK_MB_PER_MPX.values())) * mpx
+def network_mb(padded: Size) -> float:
+    """Estimated working memory (MB) of the network at a padded size, either variant."""
+    return NETWORK_MB_FIXED + NETWORK_MB_PER_MPX * padded[0] * padded[1] / 1e6
 
 
 def input_mb(size: Size) -> float:
@@ -98,7 +100,7 @@ def _fmt(size: Size) -> str:
     return f"{size[1]}x{size[0]}"
 
 
-def largest_fitting_side(input_size: Size, variant: str, free: float, multiple: int) -> int:
+def largest_fitting_side(input_size: Size, free: float, multiple: int) -> int:
     """The largest ``max_side`` at which a pair of `input_size` fits in `free` MB (0 if none)."""
     side = max(input_size)
     budget = free - input_mb(input_size)
@@ -106,7 +108,7 @@ def largest_fitting_side(input_size: Size, variant: str, free: float, multiple: 
     def fits(s: int) -> bool:
         f = s / side
         padded = tuple(math.ceil(max(1, round(d * f)) / multiple) * multiple for d in input_size)
-        return network_mb(padded, variant) <= budget  # type: ignore[arg-type]
+        return network_mb(padded) <= budget  # type: ignore[arg-type]
 
     lo, hi = 0, 16 * side
     while lo < hi:                   # the largest s with fits(s); fits is monotone in s
@@ -115,9 +117,9 @@ def largest_fitting_side(input_size: Size, variant: str, free: float, multiple: 
     return lo
 
 
-def check_memory(input_size: Size, padded: Size, variant: str, *, multiple: int, min_side: int) -> Need:
+def check_memory(input_size: Size, padded: Size, *, multiple: int, min_side: int) -> Need:
     """The estimated need of a prediction; `MemoryLimitError` when it exceeds `free_mb`."""
-    need = Need(inputs=input_mb(input_size), network=network_mb(padded, variant))
+    need = Need(inputs=input_mb(input_size), network=network_mb(padded))
     free = free_mb()
     if free is None or need.total <= free:
         return need
@@ -127,7 +129,7 @@ def check_memory(input_size: Size, padded: Size, variant: str, *, multiple: int,
     if need.inputs >= free:
         raise MemoryLimitError(f"{what}: even decoding the images does not fit; shrink the image files first "
                                f"(e.g. with OpenCV's cv2.resize) or free memory")
-    side = largest_fitting_side(input_size, variant, free, multiple)
+    side = largest_fitting_side(input_size, free, multiple)
     if side < min_side:
         raise MemoryLimitError(f"{what}; no network size of at least {min_side} px fits: free memory first")
     raise MemoryLimitError(f"{what}; the largest size that fits is a longest side of {side} px: pass "

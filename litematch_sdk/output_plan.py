@@ -17,9 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from .io import temp_path
-
-#: Extensions of the files an input folder is protected for (images a pair could be read from).
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
+from .pairing import IMAGE_SUFFIXES
 
 
 class OutputError(ValueError):

@@ -3,40 +3,26 @@ are checked before the model runs, are written all together, and batch pairs mat
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
-import torch
 from click.testing import CliRunner, Result
 
 from litematch_sdk.cli import main
 from litematch_sdk.output_plan import OutputError, check_targets, check_writable, write_together
 from litematch_sdk.stems import LEFT_MARKERS, RIGHT_MARKERS, glob_root, match_stems, stem_key
+from test_infer_cli import write_pair
 
 ROOT = os.geteuid() == 0 if hasattr(os, "geteuid") else False
 
 
 @pytest.fixture(autouse=True)
-def home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
-    (tmp_path / "manifest").mkdir()
-    monkeypatch.setenv("LITEMATCH_MANIFEST_DIR", str(tmp_path / "manifest"))
-    monkeypatch.setenv("LITEMATCH_HOME", str(tmp_path / "home"))
+def home(isolated_home: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """`isolated_home` (empty manifest and cache, one torch thread), working in tmp_path."""
     monkeypatch.chdir(tmp_path)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield tmp_path
-    torch.set_num_threads(threads)
-
-
-def write_pair(left: Path, right: Path, seed: int = 0, h: int = 40, w: int = 64) -> None:
-    img = np.random.default_rng(seed).integers(0, 255, (h, w, 3), dtype=np.uint8)
-    for path, im in ((left, img), (right, np.roll(img, -3, axis=1))):
-        path.parent.mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(path), im)
-
+    return tmp_path
 
 def infer(*args: str) -> Result:
     return CliRunner().invoke(main, ["infer", *args, "--random-weights", "--backend", "torch"])
@@ -206,7 +192,7 @@ def test_glob_batches_pair_by_stem_and_report_the_unmatched(home: Path) -> None:
     assert sorted(p.name for p in (home / "OUT").iterdir()) == ["a.png", "a_disp.npy", "c.png", "c_disp.npy"]
     # c's outputs come from left/c with right/c (a shifted copy), not from right/d
     disp = np.load(home / "OUT" / "c_disp.npy")
-    assert disp.shape == (40, 64)
+    assert disp.shape == (61, 93)
 
 
 @pytest.mark.parametrize("left, right, key", [

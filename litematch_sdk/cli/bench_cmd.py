@@ -45,6 +45,17 @@ def format_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     return "\n".join(lines)
 
 
+def check_output_file(path: str | None, option: str) -> None:
+    """Refuse an output file that cannot be written, before the work that fills it."""
+    from ..output_plan import check_writable
+
+    if path is not None:
+        try:
+            check_writable(Path(path), option)
+        except ValueError as e:
+            raise click.ClickException(str(e)) from None
+
+
 def write_json(path: str, data: Any) -> None:
     """Atomically write `data` as indented JSON (non-JSON values such as paths as strings)."""
     from ..io import atomic_write
@@ -99,6 +110,8 @@ def command(variant: str, iters: int | None, backend: str, size: tuple[int, int]
         raise click.ClickException("pass either --size or --sizes, not both")
     if plot is not None:
         _require_matplotlib()
+    check_output_file(json_out, "--json")
+    check_output_file(plot, "--plot")
     cfg = BenchConfig(variant=variant, iters=iters, backends=BACKENDS if backend == "all" else (backend,),
                       sizes=sizes or (size or DEFAULT_SIZE,), warmup=warmup, runs=runs, threads=threads,
                       device=device, baseline_sgbm=baseline == "sgbm")

@@ -10,7 +10,7 @@ import click
 
 from ..evaluate import EvalReport, evaluate
 from ..metrics import DEFAULT_AGGREGATE
-from .bench_cmd import SizeParam, format_table, write_json
+from .bench_cmd import SizeParam, check_output_file, format_table, write_json
 
 DATASETS = ("synthetic", "sceneflow", "kitti2012", "kitti2015", "middlebury", "eth3d", "drivingstereo")
 SYNTHETIC_DEFAULTS = {"size": (256, 512), "pairs": 16}
@@ -103,6 +103,7 @@ def command(ctx: click.Context, dataset: str, root: str | None, model: str, back
             limit: int | None, size: tuple[int, int] | None, pairs: int | None, baseline: str | None,
             random_weights: bool, json_out: str | None) -> None:
     """Evaluate a LiteMatch model (and optionally SGBM) on a dataset: EPE, D1, Bad-X and ms/pair."""
+    check_output_file(json_out, "--json")
     samples = _samples(dataset, root, size, pairs)
     matcher = _matcher(model, backend, iters, random_weights)
     methods = {"model": (f"LiteMatch {matcher.info['model']}" + (" (random weights)" if random_weights else ""),

@@ -24,7 +24,7 @@ from typing import Any
 
 import click
 
-from ..config import VARIANTS
+from ..config import MAX_IR_ITERS, VARIANTS
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
 from ..matcher import BACKENDS, StereoMatcher
 from ..output_plan import check_output_dir, check_targets
@@ -159,7 +159,8 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
 @click.option("--model", default=None,
               help="Manifest name or alias, checkpoint (.pt) or exported graph (.onnx). [default: --variant]")
 @click.option("--variant", type=click.Choice(VARIANTS), default=None, help="Model variant. [default: base]")
-@click.option("--iters", type=click.IntRange(min=1), default=None, help="IR iterations (ir variant only).")
+@click.option("--iters", type=click.IntRange(1, MAX_IR_ITERS), default=None,
+              help=f"IR iterations (ir variant only; 1 to {MAX_IR_ITERS}, default 4).")
 @click.option("--backend", type=click.Choice(BACKENDS), default="auto", show_default=True)
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 @click.option("--cmap", default="turbo", show_default=True, help="Colour map of the disparity image.")

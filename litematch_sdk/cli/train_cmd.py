@@ -11,9 +11,31 @@ def _crop(value: str) -> tuple[int, int]:
         h, w = (int(v) for v in value.lower().split("x"))
     except ValueError:
         raise click.BadParameter(f"expected HxW such as 128x256, got {value!r}") from None
-    if h % config.PAD_MULTIPLE or w % config.PAD_MULTIPLE:
-        raise click.BadParameter(f"crop sides must be multiples of {config.PAD_MULTIPLE}, got {value}")
+    if min(h, w) < config.MIN_SIDE or h % config.PAD_MULTIPLE or w % config.PAD_MULTIPLE:
+        raise click.BadParameter(f"crop sides must be multiples of {config.PAD_MULTIPLE} of at least "
+                                 f"{config.MIN_SIDE} px, such as 128x256; got {value}")
     return h, w
+
+
+def _check_resume(path: str | None) -> None:
+    """Read a --resume file safely up front, so pickled code or a damaged file is a clear message."""
+    if path is None:
+        return
+    from pathlib import Path
+
+    from ..weights.checkpoint import safe_torch_load
+
+    if not Path(path).is_file():
+        raise click.ClickException(f"--resume {path}: file not found; give the trainer_state.pt of an earlier run")
+    try:
+        state = safe_torch_load(Path(path), "a trainer state")
+    except ValueError as e:
+        raise click.ClickException(str(e)) from None
+    if not isinstance(state, dict) or not {"model", "opt", "step"} <= set(state):
+        raise click.ClickException(f"--resume {path} is not a trainer state (it lacks model, opt and step); give "
+                                   "the trainer_state.pt that `litematch train` writes next to last.pt")
+
+
 
 
 @click.command("train")
@@ -30,7 +52,7 @@ def _crop(value: str) -> tuple[int, int]:
 @click.option("--out", "out_dir", default="runs/train", show_default=True, help="Output folder for checkpoints.")
 @click.option("--init", "init", default=None, help="Checkpoint to start from (required for stage 2).")
 @click.option("--resume", default=None, help="A trainer_state.pt to continue an interrupted run.")
-@click.option("--iters", type=click.IntRange(1), default=None, help="IR iterations during training.")
+@click.option("--iters", type=click.IntRange(1, config.MAX_IR_ITERS), default=None, help="IR iterations during training.")
 @click.option("--device", default="cpu", show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--val-every", type=click.IntRange(1), default=250, show_default=True)
@@ -56,6 +78,7 @@ def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, ini
 
         if not torch.cuda.is_available():
             raise click.ClickException("--device cuda asked for, but torch sees no CUDA device; use --device cpu")
+    _check_resume(resume)
     cfg = TrainConfig(stage=stage, variant=variant, data=data, textures=textures, steps=steps, batch=batch, crop=_crop(crop), lr=lr,
                       out=out_dir, init=init, resume=resume, device=device, seed=seed, iters=iters,
                       val_every=val_every, ckpt_every=val_every, threads=threads, minutes=minutes,

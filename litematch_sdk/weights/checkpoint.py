@@ -11,7 +11,9 @@ reads without executing code::
 from __future__ import annotations
 
 import json
+import pickletools
 import re
+import zipfile
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -83,18 +85,51 @@ def save_checkpoint(path: PathLike, model: torch.nn.Module, *, meta: dict[str, A
     return atomic_write(path, lambda tmp: torch.save(payload, tmp))
 
 
-def _torch_load(path: Path) -> Any:
+#: Globals a torch checkpoint's pickle legitimately imports (tensor rebuilding, ordered dicts).
+_SAFE_GLOBAL_PREFIXES = ("torch.", "collections.OrderedDict")
+
+
+def _pickle_globals(path: Path) -> list[str]:
+    """The globals (``module.name``) a pickle file, or a torch zip's ``data.pkl``, would import,
+    beyond torch's own; read with `pickletools`, so nothing in the file runs."""
+    found: list[str] = []
+    try:
+        if zipfile.is_zipfile(path):
+            with zipfile.ZipFile(path) as z:
+                name = next((n for n in z.namelist() if n.endswith("data.pkl")), None)
+                data = z.read(name) if name else b""
+        else:
+            data = path.read_bytes()
+        strings: list[str] = []
+        for op, arg, _ in pickletools.genops(data):
+            if op.name in ("GLOBAL", "INST"):
+                found.append(str(arg).replace(" ", "."))
+            elif op.name == "STACK_GLOBAL" and len(strings) >= 2:
+                found.append(f"{strings[-2]}.{strings[-1]}")
+            if isinstance(arg, str):
+                strings.append(arg)
+    except Exception:                       # a damaged pickle: report what was found before the damage
+        pass
+    return sorted({g for g in found if not g.startswith(_SAFE_GLOBAL_PREFIXES)})
+
+
+def safe_torch_load(path: Path, what: str = "a LiteMatch checkpoint") -> Any:
+    """``torch.load(weights_only=True)`` with errors that say what is wrong: pickled code or objects
+    (`UnsafeCheckpointError`; nothing of it ran) or a truncated or foreign file (`WeightsError`)."""
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:                  # torch raises many types for a damaged file
-        found = re.search(r"GLOBAL (\S+)", str(e))     # the weights-only unpickler met a callable or class
-        if found:
+        named = re.search(r"GLOBAL (\S+)", str(e))     # the weights-only unpickler met a callable or class
+        names = _pickle_globals(path) if "Weights only load failed" in str(e) else []
+        if names or named:
             raise UnsafeCheckpointError(
-                f"refusing to load {path}: it contains pickled Python objects or code (it references "
-                f"{found[1]}), but a LiteMatch checkpoint holds only tensors and plain containers; do not "
-                "load it unless you trust its source, and re-save the weights with save_checkpoint") from None
-        raise WeightsError(f"cannot read {path}: the file is truncated or corrupt, or not a LiteMatch "
-                           f"checkpoint ({type(e).__name__}: {str(e)[:200]}); delete it and fetch or "
+                f"refusing to load {path}: it contains pickled Python objects or code (it imports "
+                f"{', '.join(names or [named[1]])}), but "
+                f"{what} holds only tensors and plain containers. It was not loaded and none of its code "
+                "ran; do not load it unless you trust its source, and re-save the weights with "
+                "save_checkpoint") from None
+        raise WeightsError(f"cannot read {path}: the file is truncated or corrupt, or not {what} "
+                           f"({type(e).__name__}: {str(e)[:200]}); delete it and fetch or "
                            "save it again") from None
 
 
@@ -134,7 +169,7 @@ def read_checkpoint(path: PathLike) -> Checkpoint:
     p = Path(path)
     if not p.is_file():
         raise WeightsError(f"checkpoint file not found: {p}; check the path")
-    return _parse(_torch_load(p), p)
+    return _parse(safe_torch_load(p), p)
 
 
 def _strip_wrappers(sd: dict[str, Any]) -> dict[str, Any]:

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..config import VARIANTS, LiteMatchConfig, variant_config
+from ..config import VARIANTS, LiteMatchConfig, check_iters, variant_config
 from ..extras import require
 from .checkpoint import Checkpoint, PathLike, WeightsError, read_checkpoint, remap_state_dict, sha256_file
 from .fetch import resolve_entry
@@ -42,9 +42,10 @@ def _with_iters(cfg: LiteMatchConfig, iters: int | None) -> LiteMatchConfig:
     if cfg.variant != "ir":
         raise WeightsError(f"iters={iters} applies only to the 'ir' variant; this model is {cfg.variant!r} "
                            "(single pass): drop iters or load an IR checkpoint")
-    if iters < 1:
-        raise WeightsError(f"iters must be >= 1, got {iters}")
-    return dataclasses.replace(cfg, ir_iters=int(iters))
+    try:
+        return dataclasses.replace(cfg, ir_iters=check_iters(iters))
+    except ValueError as e:
+        raise WeightsError(str(e)) from None
 
 
 def _check_variant(cfg: LiteMatchConfig, variant: str | None, source: PathLike) -> None:
@@ -71,6 +72,16 @@ def _load_strict(model: LiteMatch, sd: dict[str, torch.Tensor], path: Path) -> N
                            f"{'; '.join(parts)}; it was written by another model version: re-save it with "
                            "save_checkpoint from the matching SDK or add a FOREIGN_KEY_MAPS rule")
     model.load_state_dict(sd, strict=True)
+
+
+def _check_finite(sd: dict[str, torch.Tensor], path: Path) -> None:
+    """Refuse weights holding NaN or inf: they give all-invalid (black) maps, not an error."""
+    bad = [f"{k} ({int((~torch.isfinite(v)).sum())} of {v.numel()})" for k, v in sd.items()
+           if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise WeightsError(f"refusing to load {path}: {_keys('non-finite (NaN or inf)', bad)}; the "
+                           "file is damaged or its training diverged: use another checkpoint (an earlier one of "
+                           "the run, or `litematch weights list`)")
 
 
 def _random_config(source: str) -> tuple[LiteMatchConfig, dict[str, Any] | None]:
@@ -113,7 +124,9 @@ def load_model(source: PathLike, *, variant: str | None = None, iters: int | Non
     cfg = _with_iters(cfg, default_iters if iters is None else iters)
     model = build_model(cfg.variant, config=cfg)
     if ckpt is not None:
-        _load_strict(model, remap_state_dict(ckpt.state_dict), ckpt.path)
+        state = remap_state_dict(ckpt.state_dict)
+        _check_finite(state, ckpt.path)
+        _load_strict(model, state, ckpt.path)
     info = WeightsInfo(name=entry["name"] if entry is not None else str(source), variant=cfg.variant,
                        iters=cfg.ir_iters if cfg.variant == "ir" else None,
                        path=None if ckpt is None else ckpt.path, sha256=sha, random_init=random_init, entry=entry)
