@@ -1,10 +1,13 @@
-"""Latency benchmark of the LiteMatch network on the torch and onnxruntime backends (and SGBM).
+"""Latency benchmark of the LiteMatch network on the torch, onnxruntime and OpenVINO backends (and SGBM).
 
 Method, so each number can be read without the code:
 
-- The models are randomly initialised: latency does not depend on the weights' values. Both
-  backends run the deployment form `LiteMatch.infer` (disparity and confidence), as
-  `StereoMatcher` does; onnxruntime runs it exported by `export_onnx(dynamic=True)`.
+- The models are randomly initialised: latency does not depend on the weights' values. Every
+  backend runs the deployment form `LiteMatch.infer` (disparity and confidence), as
+  `StereoMatcher` does; onnxruntime and OpenVINO run the one graph `export_onnx(dynamic=True)`
+  wrote. Each row names its compute precision: OpenVINO is measured in bf16 (where the CPU has
+  it natively) and f32 unless one precision is asked for; ``setup_ms`` is the backend's start
+  (OpenVINO: compiling, without a blob cache).
 - The input is one rendered synthetic pair (`render_pair(0, H, W)`); H and W must be multiples
   of 32 because the network itself is timed (no padding or resizing).
 - Each (backend, size) is measured in a fresh ``python -m litematch_sdk.bench`` process, so
@@ -37,10 +40,12 @@ import numpy as np
 
 from .config import PAD_MULTIPLE
 
-BACKENDS = ("torch", "onnxruntime")
+BACKENDS = ("torch", "onnxruntime", "openvino")
+#: Backends needing an exported graph.
+GRAPH_BACKENDS = ("onnxruntime", "openvino")
 SGBM = "opencv-sgbm"
 DEVICES = ("cpu", "cuda")
-ROW_KEYS = ("backend", "variant", "iters", "size", "median_ms", "p90_ms", "fps", "peak_mem_mb")
+ROW_KEYS = ("backend", "precision", "variant", "iters", "size", "median_ms", "p90_ms", "fps", "peak_mem_mb")
 WEIGHTS_NOTE = "random init (timing only: latency does not depend on weight values)"
 MATMUL_N = 2048
 
@@ -92,10 +97,20 @@ def machine_info(device: str) -> dict[str, Any]:
 
     info = {"cpu": _cpu_name(), "cpu_count": os.cpu_count(), "platform": platform.platform(),
             "python": platform.python_version(), "torch": torch.__version__, "onnxruntime": onnxruntime.__version__,
-            "opencv": cv2.__version__, "loadavg_1min": os.getloadavg()[0]}
+            "openvino": _openvino_version(), "opencv": cv2.__version__, "loadavg_1min": os.getloadavg()[0]}
     if device == "cuda":
         info["gpu"] = torch.cuda.get_device_name()
     return info
+
+
+def _openvino_version() -> str | None:
+    from .backends.openvino_backend import has_openvino
+
+    if not has_openvino():
+        return None
+    import openvino
+
+    return openvino.__version__
 
 
 def check_device(device: str, backends: Sequence[str]) -> None:
@@ -109,6 +124,8 @@ def check_device(device: str, backends: Sequence[str]) -> None:
     if not torch.cuda.is_available():
         raise BenchError("--device cuda: CUDA is not available (this torch build is CPU-only or no GPU is visible); "
                          "use --device cpu or install a CUDA build of torch")
+    if "openvino" in backends:
+        raise BenchError("--device cuda: the openvino backend runs on the CPU; benchmark it with --device cpu")
     if "onnxruntime" in backends:
         import onnxruntime
 
@@ -159,6 +176,7 @@ class Measurement:
     """What one fresh process measures: `artifact` is the state dict (torch) or .onnx file."""
 
     backend: str
+    precision: str | None            # None for SGBM (integer arithmetic)
     variant: str
     iters: int | None
     size: Size
@@ -178,7 +196,7 @@ def _torch_runner(m: Measurement, left: np.ndarray, right: np.ndarray) -> Callab
 
     model = build_model(m.variant, m.iters)
     model.load_state_dict(torch.load(m.artifact, weights_only=True))
-    backend = TorchBackend(model, m.device, m.threads)
+    backend = TorchBackend(model, m.device, m.threads, m.precision)
     return lambda: backend.run(left, right)     # returns numpy, so CUDA work has finished
 
 
@@ -187,6 +205,14 @@ def _ort_runner(m: Measurement, left: np.ndarray, right: np.ndarray) -> Callable
     from .backends.ort_backend import OrtBackend
 
     backend = OrtBackend(Path(m.artifact), "cuda" if m.device == "cuda" else "cpu", m.threads, True)
+    return lambda: backend.run(left, right)
+
+
+def _openvino_runner(m: Measurement, left: np.ndarray, right: np.ndarray) -> Callable[[], Any]:
+    """The serving path's OpenVINO backend, compiled afresh (no blob cache) in `m.precision`."""
+    from .backends.openvino_backend import OpenVinoBackend
+
+    backend = OpenVinoBackend(Path(m.artifact), m.precision, m.threads, cache_dir=None)
     return lambda: backend.run(left, right)
 
 
@@ -206,7 +232,7 @@ def _runner(m: Measurement) -> Callable[[], Any]:
     if m.backend == SGBM:
         return _sgbm_runner(m, pair.left, pair.right)
     left, right = (np.ascontiguousarray(a.transpose(2, 0, 1)[None], dtype=np.float32) for a in (pair.left, pair.right))
-    make = _torch_runner if m.backend == "torch" else _ort_runner
+    make = {"torch": _torch_runner, "onnxruntime": _ort_runner, "openvino": _openvino_runner}[m.backend]
     return make(m, left, right)
 
 
@@ -230,7 +256,9 @@ def _reset_peak_rss() -> bool:
 
 def measure(m: Measurement) -> dict[str, Any]:
     """Set up `m`'s backend, reset the RSS peak, run warmup + timed runs; times in ms and memory."""
+    t0 = time.perf_counter()
     run = _runner(m)
+    setup_ms = (time.perf_counter() - t0) * 1000.0
     setup_mb = _rss_mb("VmRSS")
     reset = _reset_peak_rss()
     for _ in range(m.warmup):
@@ -240,7 +268,7 @@ def measure(m: Measurement) -> dict[str, Any]:
         t0 = time.perf_counter()
         run()
         times.append((time.perf_counter() - t0) * 1000.0)
-    out = {"times_ms": times, "peak_mem_mb": _rss_mb("VmHWM"), "setup_rss_mb": setup_mb,
+    out = {"times_ms": times, "peak_mem_mb": _rss_mb("VmHWM"), "setup_rss_mb": setup_mb, "setup_ms": setup_ms,
            "peak_mem_method": "VmHWM over warmup+runs (reset after setup)" if reset
            else "whole-process peak RSS (setup included)"}
     if m.device == "cuda" and m.backend == "torch":
@@ -258,7 +286,7 @@ def _child_main(spec_path: str, out_path: str) -> None:
 
 def measure_in_subprocess(m: Measurement, workdir: Path) -> dict[str, Any]:
     """`measure` in a fresh interpreter (same Python), so its memory peak is its own."""
-    tag = f"{m.backend}-{format_size(m.size)}"
+    tag = f"{m.backend}-{m.precision}-{format_size(m.size)}"
     spec, out = workdir / f"{tag}.spec.json", workdir / f"{tag}.out.json"
     spec.write_text(json.dumps(asdict(m)))
     env = {**os.environ, "OMP_NUM_THREADS": str(m.threads)}
@@ -285,6 +313,7 @@ class BenchConfig:
     threads: int | None = None
     device: str = "cpu"
     baseline_sgbm: bool = False
+    precision: str = "auto"
 
 
 def _check_config(cfg: BenchConfig) -> None:
@@ -306,8 +335,37 @@ def _check_config(cfg: BenchConfig) -> None:
     check_device(cfg.device, cfg.backends)
 
 
+def targets(cfg: BenchConfig, log: Callable[[str], None] = lambda _: None) -> list[tuple[str, str]]:
+    """The (backend, precision) rows `cfg` asks for. Precision "auto" gives torch and onnxruntime
+    in f32 and OpenVINO in bf16 (where native) and f32; OpenVINO missing is skipped when more
+    than one backend was asked for, and an error when it alone was."""
+    from .backends import PRECISIONS, BackendError
+    from .backends.openvino_backend import has_openvino, import_openvino, native_bf16
+
+    if cfg.precision not in PRECISIONS:
+        raise BenchError(f"unknown precision {cfg.precision!r}; use one of {', '.join(PRECISIONS)}")
+    rows = []
+    for backend in cfg.backends:
+        if backend == "openvino":
+            if not has_openvino() and len(cfg.backends) > 1:
+                log("openvino is not installed: no openvino rows (pip install 'litematch-sdk[openvino]')")
+                continue
+            try:
+                core = import_openvino().Core()
+            except BackendError as e:
+                raise BenchError(str(e)) from None
+            auto = (["bf16"] if native_bf16(core) else []) + ["f32"]
+            rows += [(backend, p) for p in (auto if cfg.precision == "auto" else [cfg.precision])]
+        elif cfg.precision in ("auto", "f32") or backend == "torch":
+            rows.append((backend, "f32" if cfg.precision == "auto" else cfg.precision))
+        else:
+            raise BenchError(f"--precision {cfg.precision}: onnxruntime runs the f32 graph only; use --backend "
+                             "openvino or torch")
+    return rows
+
+
 def _artifacts(cfg: BenchConfig, workdir: Path, log: Callable[[str], None]) -> dict[str, str]:
-    """One random-init model, saved as a state dict (torch) and exported (onnxruntime)."""
+    """One random-init model, saved as a state dict (torch) and exported once (onnxruntime, OpenVINO)."""
     import torch
 
     from .model import build_model
@@ -317,13 +375,14 @@ def _artifacts(cfg: BenchConfig, workdir: Path, log: Callable[[str], None]) -> d
     if "torch" in cfg.backends:
         paths["torch"] = str(workdir / "model.pt")
         torch.save(model.state_dict(), paths["torch"])
-    if "onnxruntime" in cfg.backends:
+    if set(GRAPH_BACKENDS) & set(cfg.backends):
         from .export import ExportError, export_onnx
 
-        paths["onnxruntime"] = str(workdir / "model.onnx")
+        graph = str(workdir / "model.onnx")
+        paths.update(dict.fromkeys(GRAPH_BACKENDS, graph))
         log("exporting the model to ONNX (once, dynamic shapes) ...")
         try:
-            export_onnx(model, paths["onnxruntime"], dynamic=True, verify=False)
+            export_onnx(model, graph, dynamic=True, verify=False)
         except (ExportError, ValueError) as e:
             raise BenchError(f"exporting the {cfg.variant} model to ONNX failed ({e}); "
                              "benchmark --backend torch instead") from e
@@ -338,7 +397,7 @@ def _row(m: Measurement, result: dict[str, Any], macs: int | None, gmac_per_s: f
     """One JSON row; `macs` is None for SGBM, whose model and MAC keys are then None."""
     times = result["times_ms"]
     median = float(np.median(times))
-    row = {"backend": m.backend, "variant": m.variant, "iters": m.iters, "size": format_size(m.size),
+    row = {"backend": m.backend, "precision": m.precision, "variant": m.variant, "iters": m.iters, "size": format_size(m.size),
            "pixels": m.size[0] * m.size[1], "median_ms": median, "p90_ms": float(np.percentile(times, 90)),
            "fps": 1000.0 / median, "peak_mem_mb": result["peak_mem_mb"], **dict.fromkeys(_MAC_KEYS),
            "matmul_gmac_per_s": gmac_per_s, "threads": m.threads, "device": m.device, "warmup": m.warmup,
@@ -362,16 +421,16 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = lambda _: None) -> 
     machine = machine_info(cfg.device)
     gmac_per_s = matmul_gmac_per_s(threads, cfg.device)
     log(f"matmul floor: {gmac_per_s:.1f} GMAC/s ({MATMUL_N}x{MATMUL_N} float32, {threads} threads, {cfg.device})")
-    backends = (*cfg.backends, SGBM) if cfg.baseline_sgbm else cfg.backends
+    rows_wanted = targets(cfg, log) + ([(SGBM, None)] if cfg.baseline_sgbm else [])
     rows = []
     with tempfile.TemporaryDirectory(prefix="litematch-bench-") as tmp:
         paths = _artifacts(cfg, Path(tmp), log)
         for size in cfg.sizes:
             macs = count_macs(cfg.variant, cfg.iters, size)
-            for backend in backends:
-                m = Measurement(backend, cfg.variant, cfg.iters, size, cfg.warmup, cfg.runs, threads,
+            for backend, precision in rows_wanted:
+                m = Measurement(backend, precision, cfg.variant, cfg.iters, size, cfg.warmup, cfg.runs, threads,
                                 "cpu" if backend == SGBM else cfg.device, paths.get(backend))
-                log(f"measuring {backend} at {format_size(size)} ...")
+                log(f"measuring {backend} ({precision}) at {format_size(size)} ...")
                 result = measure_in_subprocess(m, Path(tmp))
                 rows.append(_row(m, result, None if backend == SGBM else macs, gmac_per_s, machine))
     add_speed_ratios(rows)
@@ -389,9 +448,9 @@ def latency_exponent(pixels: Sequence[float], ms: Sequence[float]) -> float:
 
 
 def add_latency_exponents(rows: list[dict[str, Any]]) -> None:
-    """Set ``latency_exponent`` on every row of a backend measured at two or more sizes."""
-    for backend in {r["backend"] for r in rows}:
-        mine = [r for r in rows if r["backend"] == backend]
+    """Set ``latency_exponent`` on every row of a (backend, precision) measured at two or more sizes."""
+    for key in {(r["backend"], r["precision"]) for r in rows}:
+        mine = [r for r in rows if (r["backend"], r["precision"]) == key]
         if len({r["pixels"] for r in mine}) >= 2:
             k = latency_exponent([r["pixels"] for r in mine], [r["median_ms"] for r in mine])
             for r in mine:
@@ -399,11 +458,13 @@ def add_latency_exponents(rows: list[dict[str, Any]]) -> None:
 
 
 def add_speed_ratios(rows: list[dict[str, Any]]) -> None:
-    """Set ``speed_vs_torch`` (torch median / this median) on onnxruntime rows with a torch twin."""
-    torch_ms = {r["size"]: r["median_ms"] for r in rows if r["backend"] == "torch"}
-    for r in rows:
-        if r["backend"] == "onnxruntime" and r["size"] in torch_ms:
-            r["speed_vs_torch"] = torch_ms[r["size"]] / r["median_ms"]
+    """Set ``speed_vs_torch`` and ``speed_vs_onnxruntime`` (the f32 twin's median / this median, same
+    size, same run) on every other network row."""
+    for ref in ("torch", "onnxruntime"):
+        ref_ms = {r["size"]: r["median_ms"] for r in rows if (r["backend"], r["precision"]) == (ref, "f32")}
+        for r in rows:
+            if r["backend"] not in (ref, SGBM) and r["size"] in ref_ms:
+                r[f"speed_vs_{ref}"] = ref_ms[r["size"]] / r["median_ms"]
 
 
 def plot_latency(rows: list[dict[str, Any]], path: str | os.PathLike) -> Path:
@@ -416,10 +477,12 @@ def plot_latency(rows: list[dict[str, Any]], path: str | os.PathLike) -> Path:
     from .io import atomic_write
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    for backend in sorted({r["backend"] for r in rows}):
-        mine = sorted((r for r in rows if r["backend"] == backend), key=lambda r: r["pixels"])
+    for backend, precision in sorted({(r["backend"], r["precision"]) for r in rows}):
+        mine = sorted((r for r in rows if (r["backend"], r["precision"]) == (backend, precision)),
+                      key=lambda r: r["pixels"])
         k = mine[0].get("latency_exponent")
-        label = backend if k is None else f"{backend} (ms ~ pixels^{k:.2f})"
+        name = f"{backend} {precision}"
+        label = name if k is None else f"{name} (ms ~ pixels^{k:.2f})"
         ax.loglog([r["pixels"] for r in mine], [r["median_ms"] for r in mine], "o-", label=label)
     ax.set_xlabel("pixels per image")
     ax.set_ylabel("median latency (ms)")

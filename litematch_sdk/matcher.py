@@ -1,14 +1,18 @@
-"""`StereoMatcher`: one ``predict()`` over the PyTorch and onnxruntime backends.
+"""`StereoMatcher`: one ``predict()`` over the PyTorch, onnxruntime and OpenVINO backends.
 
     from litematch_sdk import StereoMatcher
     matcher = StereoMatcher("base")                       # manifest name, .pt checkpoint or .onnx graph
     result = matcher.predict("left.png", "right.png")
     result.save("disparity.png")                          # coloured; .pfm / .npy write the raw values
 
-Backend "auto" runs onnxruntime when a graph is available: the model was given as ``.onnx``,
-or its trained weights were exported once into ``<home>/onnx/<key>.onnx`` (``<home>`` as in
-`litematch_sdk.weights.home_dir`: ``$LITEMATCH_HOME``, else ``~/.cache/litematch``). Otherwise,
-and always for random-init weights (never cached), it runs torch.
+Backend "auto" (`auto_backend`) runs, on CPU, OpenVINO if installed, else onnxruntime, else
+torch; on CUDA, onnxruntime with its CUDA/TensorRT providers, else torch. The graph is the
+``.onnx`` given, or the one exported once from trained weights into ``<home>/onnx/<key>.onnx``
+(``<home>`` as in `litematch_sdk.cache.home_dir`: ``$LITEMATCH_HOME``, else
+``~/.cache/litematch``), used only after it proves it belongs to the checkpoint. Random-init
+weights (never cached) run on torch. A manifest name whose entry lists an exported graph
+(`litematch_sdk.weights.graph`, shipped for the released checkpoints) runs that graph, checked
+against the entry, with no export step and without torch: what a light install runs.
 
 Input rules: left and right must have the same size, and each side must be at least the
 model's minimum side (`litematch_sdk.config.MIN_SIDE`, 32 px) both before and after the
@@ -17,7 +21,6 @@ replication) to the model's pad multiple and the outputs are cropped back exactl
 """
 from __future__ import annotations
 
-import hashlib
 import importlib.util
 import logging
 import os
@@ -33,16 +36,17 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from . import __version__
-from .backends import Backend, BackendError
+from .backends import PRECISIONS, Backend, BackendError
+from .cache import onnx_cache_dir, onnx_cache_key  # noqa: F401  (public here since the first release)
 from .io import load_image, save_image, write_disparity
 from .memory import MemoryLimitError, check_memory
 from .output_checks import screen_outputs
 from .pointcloud import PointCloud, disparity_to_depth, disparity_to_points
 from .preprocess import Plan, from_network, make_plan, to_network
 from .stereo_input import load_pair, peek_size
-from .validity import ValidityOptions
 from .disparity_range import DisparityRangeWarning, check_range, disparity_limit
+from .extras import require
+from .validity import ValidityOptions
 from .viz import ColorRange, Style, Tick, apply_range, color_range, panel, png_text, with_colorbar
 
 if TYPE_CHECKING:
@@ -50,9 +54,11 @@ if TYPE_CHECKING:
 
 PathLike = str | os.PathLike
 ImageSource = Any            # a path, a numpy array or a PIL image: see litematch_sdk.io.load_image
-BACKENDS = ("auto", "torch", "onnxruntime")
+BACKENDS = ("auto", "torch", "onnxruntime", "openvino")
 SAVE_KINDS = ("color", "raw", "confidence")
 RAW_SUFFIXES = (".pfm", ".npy")
+#: The `predict` options a batched `predict_batch` honours (with their defaults); any other runs pairs one by one.
+BATCHABLE_OPTIONS = {"scale": None, "max_side": None, "bgr": False, "value_range": None}
 _LOG = logging.getLogger(__name__)
 #: The confidence colouring of `StereoResult.panel`.
 CONFIDENCE_RANGE = ColorRange(0.0, 1.0, "viridis", "", "confidence")
@@ -210,16 +216,40 @@ def _is_onnx(model: Any) -> bool:
     return isinstance(model, (str, os.PathLike)) and Path(model).suffix.lower() == ".onnx"
 
 
-def onnx_cache_dir() -> Path:
-    """Where exported graphs of trained weights are cached: ``<home>/onnx``."""
-    from .weights import home_dir
-
-    return home_dir() / "onnx"
+def _has(module: str) -> bool:
+    return importlib.util.find_spec(module) is not None
 
 
-def onnx_cache_key(weights_sha256: str, variant: str, iters: int | None) -> str:
-    """sha256 of weights sha256 + variant + iters + SDK version."""
-    return hashlib.sha256(f"{weights_sha256}|{variant}|{iters}|{__version__}".encode()).hexdigest()
+def _gpu_providers() -> list[str]:
+    """onnxruntime's TensorRT and CUDA providers present in this build (TensorRT first)."""
+    if not _has("onnxruntime"):
+        return []
+    import onnxruntime
+
+    available = onnxruntime.get_available_providers()
+    return [p for p in ("TensorrtExecutionProvider", "CUDAExecutionProvider") if p in available]
+
+
+def auto_backend(device: str, *, graph: bool, random_init: bool, precision: str = "auto",
+                 providers: Any = None) -> str:
+    """The backend ``backend="auto"`` runs (the README's table).
+
+    CPU: OpenVINO if installed, else onnxruntime, else torch. CUDA: onnxruntime when it has the
+    CUDA or TensorRT provider, else torch. Random weights run on torch (they are never exported
+    to the cache), and so do bf16/f16 when only onnxruntime would be left; a given ``.onnx``
+    `graph` runs on OpenVINO or onnxruntime only; asking for onnxruntime `providers` picks it.
+    """
+    if providers is not None and (graph or not random_init):
+        return "onnxruntime"
+    if str(device).split(":")[0] == "cuda":
+        return "onnxruntime" if graph or (_gpu_providers() and not random_init) else "torch"
+    if random_init and not graph:
+        return "torch"
+    if _has("openvino"):
+        return "openvino"
+    if graph or (_has("onnxruntime") and precision in ("auto", "f32")):
+        return "onnxruntime"
+    return "torch"
 
 
 def _default_providers(providers: str | Sequence[str] | None, device: str) -> str | Sequence[str]:
@@ -228,32 +258,7 @@ def _default_providers(providers: str | Sequence[str] | None, device: str) -> st
     kind = str(device).split(":")[0]
     if kind not in ("cpu", "cuda"):
         raise BackendError(f"device {device!r} is not supported; use 'cpu' or 'cuda'")
-    return kind
-
-
-def _export(net: Any, path: Path, info: Any) -> None:
-    from .export import export_onnx
-
-    _LOG.info("exporting %s to ONNX at %s (once; this can take a few minutes)", info.name, path)
-    export_onnx(net, path, dynamic=True, weights_sha256=info.sha256, iters=info.iters,
-                random_init=info.random_init)
-
-
-def _graph_for(net: Any, info: Any, workdir: Path) -> Path:
-    """The exported graph of `net`: cached for trained weights, a file in `workdir` for random ones."""
-    if info.random_init:
-        path = workdir / "random_init.onnx"
-    else:
-        path = onnx_cache_dir() / f"{onnx_cache_key(info.sha256, info.variant, info.iters)}.onnx"
-        if path.is_file():
-            return path
-        path.parent.mkdir(parents=True, exist_ok=True)
-    _export(net, path, info)        # export_onnx writes atomically
-    return path
-
-
-def _has_onnxruntime() -> bool:
-    return importlib.util.find_spec("onnxruntime") is not None
+    return (_gpu_providers() or "cuda") if kind == "cuda" else kind
 
 
 def _weights_facts(info: Any) -> dict[str, Any]:
@@ -261,49 +266,159 @@ def _weights_facts(info: Any) -> dict[str, Any]:
             "weights_sha256": info.sha256, "random_init": info.random_init}
 
 
-def _open_onnx(model: PathLike, *, backend: str, variant: str | None, iters: int | None, random_init: bool,
-               ort_args: tuple[Any, ...]) -> tuple[Backend, dict[str, Any]]:
+def _graph_backend(kind: str, graph: Path, device: str, precision: str, threads: int | None,
+                   providers: str | Sequence[str] | None, strict: bool) -> Backend:
+    """An OpenVINO or onnxruntime backend over `graph`."""
+    if kind == "openvino":
+        from .backends.openvino_backend import OpenVinoBackend
+
+        if str(device).split(":")[0] != "cpu":
+            raise BackendError(f"the openvino backend runs on the CPU, not {device!r}; use device='cpu', or "
+                               "backend='onnxruntime' / 'torch' for CUDA")
+        return OpenVinoBackend(graph, precision, threads)
     from .backends.ort_backend import OrtBackend
 
+    return OrtBackend(graph, _default_providers(providers, device), threads, strict, precision)
+
+
+def _open_onnx(model: PathLike, *, backend: str, variant: str | None, iters: int | None, random_init: bool,
+               precision: str, graph_args: dict[str, Any]) -> tuple[Backend, dict[str, Any]]:
     if backend == "torch":
-        raise BackendError(f"{model} is an exported ONNX graph, which only onnxruntime runs; use "
-                           "backend='auto' or 'onnxruntime', or pass the checkpoint (.pt) to use torch")
+        raise BackendError(f"{model} is an exported ONNX graph, which only onnxruntime runs (or openvino); use "
+                           "backend='auto', 'onnxruntime' or 'openvino', or pass the checkpoint (.pt) to use torch")
     if random_init:
         raise BackendError(f"random_init does not apply to {model}: an ONNX graph carries its own weights")
-    ort = OrtBackend(model, *ort_args)
+    kind = (auto_backend(graph_args["device"], graph=True, random_init=False, providers=graph_args["providers"])
+            if backend == "auto" else backend)
+    impl = _graph_backend(kind, Path(model), precision=precision, **graph_args)
     for key, want in (("variant", variant), ("iters", iters)):
-        if want is not None and ort.meta.get(key) != want:
-            raise BackendError(f"{model} was exported with {key}={ort.meta.get(key)!r}, not {want!r}; "
+        if want is not None and impl.meta.get(key) != want:
+            raise BackendError(f"{model} was exported with {key}={impl.meta.get(key)!r}, not {want!r}; "
                                f"re-export the checkpoint with that {key}, or drop {key}")
-    return ort, {"model": str(model), "weights_path": None}
+    return impl, {"model": str(model), "weights_path": None}
 
 
-def _open_checkpoint(model: PathLike, *, backend: str, device: str, variant: str | None, iters: int | None,
-                     random_init: bool, threads: int | None,
-                     ort_args: tuple[Any, ...]) -> tuple[Backend, dict[str, Any]]:
-    from .backends.ort_backend import OrtBackend, import_onnxruntime
-    from .backends.torch_backend import TorchBackend, torch_device
+def _export_random(net: Any, workdir: Path, info: Any) -> Path:
+    from .export import export_onnx
+
+    path = workdir / "random_init.onnx"
+    _LOG.info("exporting the random-init %s model to ONNX (this can take a few minutes)", info.variant)
+    export_onnx(net, path, dynamic=True, weights_sha256=None, iters=info.iters, random_init=True)
+    return path
+
+
+def _graph_of(net: Any, info: Any, workdir: Path) -> Path:
+    """The exported graph of `net`: verified from the cache for trained weights, in `workdir` for random ones."""
+    if info.random_init:
+        return _export_random(net, workdir, info)
+    from .export import cached_graph
+
+    return cached_graph(net, weights_sha256=info.sha256, variant=info.variant, iters=info.iters)
+
+
+def _preflight(backend: str, device: str) -> None:
+    """Fail before loading weights when the asked-for backend cannot run at all."""
+    if backend == "onnxruntime":
+        from .backends.ort_backend import import_onnxruntime
+
+        import_onnxruntime()
+    elif backend == "openvino":
+        from .backends.openvino_backend import import_openvino
+
+        import_openvino()
+    elif backend == "torch":
+        from .backends.torch_backend import torch_device
+
+        torch_device(device)
+
+
+def _shipped_graph(model: PathLike, *, backend: str, iters: int | None, random_init: bool, precision: str,
+                   graph_args: dict[str, Any]) -> dict[str, Any] | None:
+    """The manifest entry of `model` when its exported graph (listed in the entry) is to run instead
+    of its checkpoint: not for backend='torch', random weights or another IR iteration count, and
+    under "auto" only where auto would not pick torch anyway, unless torch is not installed."""
+    from .weights import graph_entry
+
+    if backend == "torch" or random_init:
+        return None
+    entry = graph_entry(model)
+    if entry is None or iters not in (None, entry["graph"]["iters"]):
+        return None
+    if backend == "auto" and _has("torch") and auto_backend(graph_args["device"], graph=False, random_init=False,
+                                                            precision=precision,
+                                                            providers=graph_args["providers"]) == "torch":
+        return None
+    return entry
+
+
+def _open_shipped_graph(entry: dict[str, Any], *, backend: str, variant: str | None, precision: str,
+                        graph_args: dict[str, Any]) -> tuple[Backend, dict[str, Any]]:
+    """Run `entry`'s exported graph, verified against the manifest (size, sha256) and its metadata
+    against the entry's checkpoint."""
+    from .weights import check_graph_metadata, fetch_graph
+
+    path = fetch_graph(entry)
+    impl, _ = _open_onnx(path, backend=backend, variant=variant, iters=None, random_init=False, precision=precision,
+                         graph_args=graph_args)
+    check_graph_metadata(impl.meta, entry, path)
+    return impl, {"model": entry["name"], "weights_path": None, "weights_sha256": entry["sha256"],
+                  "random_init": False}
+
+
+def _torch_purpose(model: PathLike, backend: str, iters: int | None, random_init: bool) -> str:
+    """What needs torch when a checkpoint runs without its exported graph (for the missing-torch error)."""
+    if backend == "torch":
+        return "backend='torch'"
+    if random_init:
+        return "random_init=True (an untrained model is built in torch)"
+    if iters is not None:
+        return (f"running {model!r} with iters={iters} (an exported graph has its iteration count fixed; "
+                "`litematch weights list --json` shows the shipped graph's)")
+    return (f"running the checkpoint {model!r} (its manifest entry lists no exported graph; pass an exported "
+            ".onnx graph to run without torch)")
+
+
+def _open_checkpoint(model: PathLike, *, backend: str, variant: str | None, iters: int | None, random_init: bool,
+                     precision: str, graph_args: dict[str, Any]) -> tuple[Backend, dict[str, Any]]:
+    shipped = _shipped_graph(model, backend=backend, iters=iters, random_init=random_init, precision=precision,
+                             graph_args=graph_args)
+    if shipped is not None:
+        return _open_shipped_graph(shipped, backend=backend, variant=variant, precision=precision,
+                                   graph_args=graph_args)
+    require("torch", _torch_purpose(model, backend, iters, random_init))
+    from .backends import GraphLoadError
+    from .backends.torch_backend import TorchBackend
     from .weights import load_model
 
-    if backend == "onnxruntime":
-        import_onnxruntime()
-    elif backend == "torch":
-        torch_device(device)
+    device, threads = graph_args["device"], graph_args["threads"]
+    _preflight(backend, device)
+    kind = (auto_backend(device, graph=False, random_init=random_init, precision=precision,
+                         providers=graph_args["providers"]) if backend == "auto" else backend)
     net, info = load_model(model, variant=variant, iters=iters, random_init=random_init)
     facts = _weights_facts(info)
-    if backend == "torch" or (backend == "auto" and (info.random_init or not _has_onnxruntime())):
-        return TorchBackend(net, device, threads), facts
+    if kind == "torch":
+        return TorchBackend(net, device, threads, precision), facts
     with tempfile.TemporaryDirectory(prefix="litematch-") as workdir:
         try:
-            graph = _graph_for(net, info, Path(workdir))
+            graph = _graph_of(net, info, Path(workdir))
         except Exception as e:       # exporting can fail in many torch/onnx ways; auto falls back to torch
-            if backend == "onnxruntime":
+            if backend != "auto":
                 raise BackendError(f"exporting {info.name} to ONNX failed ({type(e).__name__}: {e}); "
                                    "use backend='torch'") from e
             warnings.warn(f"could not export {info.name} to ONNX ({type(e).__name__}: {e}); "
                           "using the torch backend", stacklevel=3)
-            return TorchBackend(net, device, threads), facts
-        return OrtBackend(graph, *ort_args), facts      # the session holds the graph; workdir may go
+            return TorchBackend(net, device, threads, precision), facts
+        try:
+            return _graph_backend(kind, graph, precision=precision, **graph_args), facts
+        except GraphLoadError as e:  # verified yet unreadable to the runtime: rebuild it once
+            if info.random_init:
+                raise
+            from .cache import discard, record_path, warn_discarded
+
+            warn_discarded("ONNX graph", graph, str(e), "exporting the checkpoint again")
+            discard(graph, record_path(graph))
+            graph = _graph_of(net, info, Path(workdir))
+            return _graph_backend(kind, graph, precision=precision, **graph_args), facts
 
 
 # --------------------------------------------------------------------------- the matcher
@@ -321,19 +436,20 @@ class StereoMatcher:
     """
 
     def __init__(self, model: PathLike = "base", *, backend: str = "auto", device: str = "cpu",
-                 variant: str | None = None, iters: int | None = None,
+                 variant: str | None = None, iters: int | None = None, precision: str = "auto",
                  providers: str | Sequence[str] | None = None, threads: int | None = None,
                  strict_providers: bool = False, random_init: bool = False):
+        from .backends import check_precision
+
         if backend not in BACKENDS:
             raise BackendError(f"unknown backend {backend!r}; use one of {', '.join(BACKENDS)}")
-        ort_args = (_default_providers(providers, device) if backend != "torch" else None,
-                    threads, strict_providers)
+        check_precision(precision, PRECISIONS, "StereoMatcher")
         common = {"backend": backend, "variant": variant, "iters": iters, "random_init": random_init,
-                  "ort_args": ort_args}
-        if _is_onnx(model):
-            impl, facts = _open_onnx(model, **common)
-        else:
-            impl, facts = _open_checkpoint(model, device=device, threads=threads, **common)
+                  "precision": precision,
+                  "graph_args": {"device": device, "threads": threads, "providers": providers,
+                                 "strict": strict_providers}}
+        opener = _open_onnx if _is_onnx(model) else _open_checkpoint
+        impl, facts = opener(model, **common)
         self._setup(impl, facts)
 
     @classmethod
@@ -418,13 +534,19 @@ class StereoMatcher:
         lt, rt, plan = self._inputs(left, right, scale, max_side, bgr, value_range)
         t1 = time.perf_counter()
         disp, conf = self.backend.run(lt, rt)
-        t2 = time.perf_counter()
+        return self._finish(disp, conf, plan, t0, t1, time.perf_counter())
+
+    def _finish(self, disp: np.ndarray, conf: np.ndarray, plan: Plan, t0: float, t1: float, t2: float,
+                batch: int = 1) -> StereoResult:
+        """One pair's (1,1,h,w) network outputs as a result at the input size; `t0`..`t2` are when
+        its input preparation started and ended and when the model finished (a run of `batch` pairs)."""
         d, c, valid, flags = screen_outputs(from_network(disp, plan, disparity=True),
                                             from_network(conf, plan, disparity=False))
         t3 = time.perf_counter()
-        latency = {"preprocess": t1 - t0, "model": t2 - t1, "postprocess": t3 - t2, "total": t3 - t0}
+        latency = {"preprocess": t1 - t0, "model": (t2 - t1) / batch, "postprocess": t3 - t2}
+        latency["total"] = sum(latency.values())
         meta = {**self.info, "input_size": plan.input_size, "network_size": plan.net_size,
-                "padded_size": plan.padded_size, "scale": plan.scale, **flags,
+                "padded_size": plan.padded_size, "scale": plan.scale, "batch": batch, **flags,
                 "latency_ms": {k: v * 1e3 for k, v in latency.items()}}
         return self._range_checked(StereoResult(disparity=d, confidence=c, valid=valid, metadata=meta), plan)
 
@@ -451,14 +573,58 @@ class StereoMatcher:
         return to_network(l_img, plan), to_network(r_img, plan), plan
 
     def predict_batch(self, pairs: Iterable[tuple[ImageSource, ImageSource]], *, progress: bool = False,
-                      **kw: Any) -> Iterator[StereoResult]:
-        """Predict each (left, right) pair in turn, lazily; `kw` goes to `predict`.
+                      batch_size: int = 1, **kw: Any) -> Iterator[StereoResult]:
+        """Predict each (left, right) pair, streaming: a pair is read only when its turn comes, and
+        results come in input order. `kw` goes to `predict`; with `progress` a bar is drawn on stderr.
 
-        With `progress`, a progress bar is drawn on stderr.
+        `batch_size` N > 1 runs up to N consecutive pairs of one network size in one forward pass
+        where the backend takes a batch (torch; a graph exported with ``--dynamic-batch``) and no
+        `rig` or validity option is given; otherwise pairs run one by one. On a CPU this gains
+        little (see the README's benchmark section).
         """
         import click
 
-        items = list(pairs)
-        with click.progressbar(items, label="stereo", file=sys.stderr, hidden=not progress) as bar:
+        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+            raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}")
+        if getattr(self.backend, "max_batch", 1) is not None or set(kw) - set(BATCHABLE_OPTIONS):
+            batch_size = 1                   # a graph of fixed batch, or per-pair extra passes
+        pending: list[_Prepared] = []
+        with click.progressbar(pairs, label="stereo", file=sys.stderr, hidden=not progress) as bar:
             for left, right in bar:
-                yield self.predict(left, right, **kw)
+                if batch_size == 1:
+                    yield self.predict(left, right, **kw)
+                    continue
+                self._warn_untrained()
+                t0 = time.perf_counter()
+                lt, rt, plan = self._inputs(left, right, **{**BATCHABLE_OPTIONS, **kw})
+                item = _Prepared(lt, rt, plan, t0, time.perf_counter())
+                if pending and pending[0].left.shape != lt.shape:
+                    yield from self._run_batch(pending)
+                    pending = []
+                pending.append(item)
+                if len(pending) == batch_size:
+                    yield from self._run_batch(pending)
+                    pending = []
+            yield from self._run_batch(pending)
+
+    def _run_batch(self, items: list[_Prepared]) -> Iterator[StereoResult]:
+        """One forward pass over `items` (network inputs of one size), then each pair's result."""
+        if not items:
+            return
+        t1 = time.perf_counter()
+        disp, conf = self.backend.run(np.concatenate([i.left for i in items]),
+                                      np.concatenate([i.right for i in items]))
+        model = time.perf_counter() - t1
+        for k, i in enumerate(items):
+            yield self._finish(disp[k:k + 1], conf[k:k + 1], i.plan, i.t0, i.t1, i.t1 + model, batch=len(items))
+
+
+@dataclass(frozen=True, eq=False)
+class _Prepared:
+    """One pair's network inputs in a batch being gathered; `t0`, `t1` bound its preparation."""
+
+    left: np.ndarray
+    right: np.ndarray
+    plan: Plan
+    t0: float
+    t1: float

@@ -18,7 +18,7 @@ from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 from . import __version__
-from .config import (DISPARITY_CONVENTION, INPUT_COLOR_ORDER, INPUT_RANGE, MIN_SIDE, PAD_MULTIPLE,
+from .config import (DISPARITY_CONVENTION, INPUT_COLOR_ORDER, INPUT_RANGE, MIN_SIDE, PAD_MULTIPLE, VARIANTS,
                      LiteMatchConfig)
 
 if TYPE_CHECKING:
@@ -120,6 +120,53 @@ def read_metadata(source: str | os.PathLike | onnx.ModelProto | Any) -> dict[str
 def missing_keys(metadata: Mapping[str, Any]) -> list[str]:
     """The LiteMatch keys absent from `metadata` (empty for a graph `litematch export` wrote)."""
     return [k for k in METADATA_KEYS if k not in metadata]
+
+
+def _is_int(value: Any, lowest: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= lowest
+
+
+def metadata_errors(metadata: Mapping[str, Any]) -> list[str]:
+    """What is wrong with the values of a LiteMatch graph's metadata (empty when it is sound).
+
+    Checked: the keys are all there; `variant` is known and `iters` fits it; `pad_multiple` is a
+    positive power of two (the network halves its input several times) and `min_side` a positive
+    integer; a static graph names its `height` and `width`, multiples of `pad_multiple`; `batch`,
+    `dynamic`, `random_init`, `precision` and `weights_sha256` have their types.
+    """
+    missing = missing_keys(metadata)
+    if missing:
+        return [f"it lacks {', '.join(missing)}"]
+    m, errors = metadata, []
+    if m["variant"] not in VARIANTS:
+        errors.append(f"variant={m['variant']!r} is not one of {', '.join(VARIANTS)}")
+    elif m["variant"] == "ir" and not _is_int(m["iters"], 1):
+        errors.append(f"iters={m['iters']!r} (an ir graph needs an iteration count >= 1)")
+    elif m["variant"] == "base" and m["iters"] is not None:
+        errors.append(f"iters={m['iters']!r} (a base graph has none)")
+    pad = m["pad_multiple"]
+    pad_ok = _is_int(pad, 1) and not pad & (pad - 1)
+    if not pad_ok:
+        errors.append(f"pad_multiple={pad!r} (must be a positive power of two; this SDK exports {PAD_MULTIPLE})")
+    if not _is_int(m["min_side"], 1):
+        errors.append(f"min_side={m['min_side']!r} (must be a positive integer)")
+    if not isinstance(m["dynamic"], bool):
+        errors.append(f"dynamic={m['dynamic']!r} (must be true or false)")
+    elif not m["dynamic"]:
+        for key in ("height", "width"):
+            v = m[key]
+            if not _is_int(v, 1) or (pad_ok and v % pad):
+                errors.append(f"{key}={v!r} (a static graph needs a positive {key}, a multiple of pad_multiple)")
+    if m["batch"] is not None and not _is_int(m["batch"], 1):
+        errors.append(f"batch={m['batch']!r} (must be a positive integer, or null for a dynamic batch)")
+    if not isinstance(m["random_init"], bool):
+        errors.append(f"random_init={m['random_init']!r} (must be true or false)")
+    if m["precision"] not in PRECISIONS:
+        errors.append(f"precision={m['precision']!r} (must be one of {', '.join(PRECISIONS)})")
+    sha = m["weights_sha256"]
+    if sha is not None and not (isinstance(sha, str) and len(sha) == 64 and set(sha) <= set("0123456789abcdef")):
+        errors.append(f"weights_sha256={sha!r} (must be 64 hex digits or null)")
+    return errors
 
 
 def op_histogram(model: onnx.ModelProto) -> dict[str, int]:

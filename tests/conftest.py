@@ -22,3 +22,35 @@ def isolated_home(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.
     torch.set_num_threads(1)
     yield root / "home"
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="session")
+def tiny_ckpt(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A ~0.16M-parameter random-init base LiteMatch (`test_backends.TINY`) saved as a float32 checkpoint."""
+    from test_backends import TINY
+
+    from litematch_sdk.config import LiteMatchConfig
+    from litematch_sdk.model import build_model
+    from litematch_sdk.weights import save_checkpoint
+
+    torch.manual_seed(0)
+    model = build_model("base", config=LiteMatchConfig(variant="base", **TINY))
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, half=False)
+
+
+@pytest.fixture(scope="session")
+def tiny_graph(tiny_ckpt: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """`tiny_ckpt` exported once per test session (dynamic, smallest trace size; the backend tests
+    check its parity), shared because one export takes tens of seconds on a 2-core machine."""
+    from litematch_sdk.export import export_onnx
+    from litematch_sdk.weights import load_model
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    model, info = load_model(tiny_ckpt)
+    path = tmp_path_factory.mktemp("onnx") / "tiny.onnx"
+    try:
+        export_onnx(model, path, height=64, width=64, verify=False, weights_sha256=info.sha256)
+    finally:
+        torch.set_num_threads(threads)
+    return path

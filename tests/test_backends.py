@@ -1,4 +1,5 @@
-"""The torch and onnxruntime backends, provider fallback, the ONNX cache and torch/onnxruntime parity.
+"""The torch and onnxruntime backends, provider fallback, the ONNX cache and torch/onnxruntime parity
+(OpenVINO has its own module, tests/test_openvino_backend.py).
 
 Most onnxruntime tests use a hand-built "echo" graph (disparity = left red channel, confidence =
 right green / 255) carrying real LiteMatch metadata; one tiny LiteMatch is exported for parity.
@@ -28,7 +29,7 @@ from litematch_sdk.config import LiteMatchConfig
 from litematch_sdk.matcher import onnx_cache_dir, onnx_cache_key
 from litematch_sdk.model import build_model
 from litematch_sdk.onnx_meta import build_metadata, write_metadata
-from litematch_sdk.weights import save_checkpoint, sha256_file
+from litematch_sdk.weights import sha256_file
 
 pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),
               pytest.mark.usefixtures("isolated_home")]
@@ -85,7 +86,7 @@ def test_provider_aliases() -> None:
 
 
 def test_onnx_model_runs_on_onnxruntime_with_graph_metadata(echo: Path) -> None:
-    m = StereoMatcher(echo)
+    m = StereoMatcher(echo, backend="onnxruntime")
     left, right = rgb(61, 93, 1), rgb(61, 93, 2)
     res = m.predict(left, right)
     np.testing.assert_array_equal(res.disparity, left[:, :, 0].astype(np.float32))
@@ -157,22 +158,17 @@ def test_onnx_errors(tmp_path: Path, echo: Path) -> None:
         StereoMatcher(echo, iters=3)
 
 
-def test_package_import_is_light_and_onnxruntime_path_needs_no_torch(echo: Path) -> None:
+@pytest.mark.parametrize("backend", ["onnxruntime", "openvino"])
+def test_package_import_is_light_and_graph_paths_need_no_torch(echo: Path, backend: str) -> None:
     code = ("import sys, numpy as np, litematch_sdk; assert 'cv2' not in sys.modules, 'heavy import'; "
             "from litematch_sdk import StereoMatcher; "
-            f"r = StereoMatcher({str(echo)!r}).predict(np.ones((64, 96, 3)), np.ones((64, 96, 3))); "
-            "assert r.metadata['backend'] == 'onnxruntime'; assert 'torch' not in sys.modules, 'torch imported'")
+            f"m = StereoMatcher({str(echo)!r}, backend={backend!r}); "
+            "r = m.predict(np.ones((64, 96, 3)), np.ones((64, 96, 3))); "
+            f"assert r.metadata['backend'] == {backend!r}; assert 'torch' not in sys.modules, 'torch imported'")
     subprocess.run([sys.executable, "-c", code], check=True, env={**os.environ, "PYTHONWARNINGS": "ignore"})
 
 
 # --------------------------------------------------------------------------- backend selection and cache
-
-@pytest.fixture(scope="module")
-def tiny_ckpt(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    torch.manual_seed(0)
-    model = build_model("base", config=LiteMatchConfig(variant="base", **TINY))
-    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, half=False)
-
 
 @pytest.fixture
 def fake_export(monkeypatch: pytest.MonkeyPatch) -> list[dict]:
@@ -181,7 +177,8 @@ def fake_export(monkeypatch: pytest.MonkeyPatch) -> list[dict]:
 
     def export(model: Any, path: Any, **kw: Any) -> None:
         calls.append({"path": Path(path), **kw})
-        echo_graph(Path(path))
+        echo_graph(Path(path), weights_sha256=kw["weights_sha256"], random_init=kw["random_init"],
+                   variant=model.cfg.variant, iters=kw["iters"])
 
     monkeypatch.setattr("litematch_sdk.export.export_onnx", export)
     return calls
@@ -191,10 +188,10 @@ def test_auto_exports_trained_weights_once_into_the_cache(tiny_ckpt: Path, fake_
     sha = sha256_file(tiny_ckpt)
     first = StereoMatcher(tiny_ckpt)
     cached = onnx_cache_dir() / f"{onnx_cache_key(sha, 'base', None)}.onnx"
-    assert first.info["backend"] == "onnxruntime" and first.info["graph"] == str(cached)
+    assert first.info["backend"] == "openvino" and first.info["graph"] == str(cached)
     assert [c["path"] for c in fake_export] == [cached] and cached.is_file()
     assert fake_export[0]["dynamic"] is True and fake_export[0]["weights_sha256"] == sha
-    second = StereoMatcher(tiny_ckpt)
+    second = StereoMatcher(tiny_ckpt, backend="onnxruntime")
     assert second.info["backend"] == "onnxruntime" and len(fake_export) == 1
     assert second.info["weights_sha256"] == sha and second.info["random_init"] is False
 
@@ -214,10 +211,12 @@ def test_random_weights_are_never_cached(fake_export: list[dict]) -> None:
         m.predict(rgb(64, 96), rgb(64, 96))
 
 
-def test_auto_uses_torch_when_onnxruntime_is_missing(tiny_ckpt: Path, fake_export: list[dict],
-                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+def test_auto_uses_onnxruntime_then_torch_when_openvino_is_missing(tiny_ckpt: Path, fake_export: list[dict],
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "openvino", None)
+    assert StereoMatcher(tiny_ckpt).info["backend"] == "onnxruntime" and len(fake_export) == 1
     monkeypatch.setitem(sys.modules, "onnxruntime", None)
-    assert StereoMatcher(tiny_ckpt).info["backend"] == "torch" and fake_export == []
+    assert StereoMatcher(tiny_ckpt).info["backend"] == "torch" and len(fake_export) == 1
 
 
 @pytest.mark.skipif(HAS_CUDA_EP, reason="needs an onnxruntime build without the CUDA provider")
@@ -243,43 +242,29 @@ def test_torch_backend_threads_and_description() -> None:
     with pytest.raises(BackendError, match="threads must be >= 1"):
         TorchBackend(net, "cpu", threads=0)
     assert TorchBackend(net, "cpu").describe() == {"backend": "torch", "device": "cpu", "providers": None,
-                                                   "threads": 1, "variant": "base", "iters": None}
+                                                   "precision": "f32", "threads": 1, "variant": "base",
+                                                   "iters": None}
 
 
 # --------------------------------------------------------------------------- real export: parity
 
-@pytest.fixture(scope="module")
-def exported(tiny_ckpt: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The tiny checkpoint exported once (dynamic, smallest trace size, verified by the tests below)."""
-    from litematch_sdk.export import export_onnx
-    from litematch_sdk.weights import load_model
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    model, info = load_model(tiny_ckpt)
-    path = tmp_path_factory.mktemp("onnx") / "tiny.onnx"
-    try:
-        export_onnx(model, path, height=64, width=64, verify=False, weights_sha256=info.sha256)
-    finally:
-        torch.set_num_threads(threads)
-    return path
-
-
 @pytest.mark.parametrize("size", [(64, 96), (61, 93), (97, 130)])
-def test_torch_and_onnxruntime_agree(tiny_ckpt: Path, exported: Path, size: tuple[int, int]) -> None:
+def test_torch_and_onnxruntime_agree(tiny_ckpt: Path, tiny_graph: Path, size: tuple[int, int]) -> None:
     left = rgb(*size, 3)
     right = np.roll(left, -4, axis=1)
     a = StereoMatcher(tiny_ckpt, backend="torch").predict(left, right)
-    b = StereoMatcher(exported).predict(left, right)
+    b = StereoMatcher(tiny_graph, backend="onnxruntime").predict(left, right)
     assert b.metadata["backend"] == "onnxruntime" and b.metadata["weights_sha256"] == sha256_file(tiny_ckpt)
     assert np.abs(a.disparity - b.disparity).max() <= 1e-3
     assert np.abs(a.confidence - b.confidence).max() <= 1e-3
 
 
-@pytest.mark.parametrize("backend", ["torch", "onnxruntime"])
-def test_eight_threads_match_sequential(exported: Path, backend: str) -> None:
-    """One matcher, 8 threads x 2 predictions: torch results are identical, onnxruntime's within 1e-5 px."""
-    m = StereoMatcher("base", backend="torch", random_init=True) if backend == "torch" else StereoMatcher(exported)
+@pytest.mark.parametrize("backend", ["torch", "onnxruntime", "openvino"])
+def test_eight_threads_match_sequential(tiny_graph: Path, backend: str) -> None:
+    """One matcher, 8 threads x 2 predictions: torch results are identical, onnxruntime's and OpenVINO's
+    (an infer request per thread) within 1e-5 px."""
+    m = (StereoMatcher("base", backend="torch", random_init=True) if backend == "torch"
+         else StereoMatcher(tiny_graph, backend=backend, precision="f32"))
     pairs = [(rgb(64, 96, 2 * i), rgb(64, 96, 2 * i + 1)) for i in range(16)]
     expected = [m.predict(l, r).disparity for l, r in pairs]
     got: dict[int, np.ndarray] = {}

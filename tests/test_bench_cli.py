@@ -63,3 +63,45 @@ def test_bench_plot_without_matplotlib_names_the_install(monkeypatch: pytest.Mon
     res = CliRunner().invoke(main, ["bench", "--backend", "torch", "--plot", str(tmp_path / "p.png")])
     assert res.exit_code == 1 and "pip install matplotlib" in res.output
     assert not (tmp_path / "p.png").exists()
+
+
+# --------------------------------------------------------------------------- OpenVINO rows and precision (issue 12)
+
+def test_all_backends_give_openvino_rows_in_bf16_and_f32(monkeypatch: pytest.MonkeyPatch) -> None:
+    from litematch_sdk.bench import BACKENDS, BenchConfig, BenchError, targets
+
+    monkeypatch.setattr("litematch_sdk.backends.openvino_backend.native_bf16", lambda core: True)
+    assert targets(BenchConfig(backends=BACKENDS)) == [("torch", "f32"), ("onnxruntime", "f32"),
+                                                       ("openvino", "bf16"), ("openvino", "f32")]
+    monkeypatch.setattr("litematch_sdk.backends.openvino_backend.native_bf16", lambda core: False)
+    assert targets(BenchConfig(backends=("openvino",))) == [("openvino", "f32")]
+    assert targets(BenchConfig(backends=("torch", "openvino"), precision="bf16")) == [("torch", "bf16"),
+                                                                                      ("openvino", "bf16")]
+    with pytest.raises(BenchError, match="onnxruntime runs the f32 graph only"):
+        targets(BenchConfig(backends=("onnxruntime",), precision="bf16"))
+    monkeypatch.setitem(sys.modules, "openvino", None)
+    notes: list[str] = []
+    assert targets(BenchConfig(backends=BACKENDS), notes.append) == [("torch", "f32"), ("onnxruntime", "f32")]
+    assert "pip install 'litematch-sdk[openvino]'" in notes[0]
+    with pytest.raises(BenchError, match=r"litematch-sdk\[openvino\]"):
+        targets(BenchConfig(backends=("openvino",)))
+
+
+def test_an_openvino_measurement_times_the_graph(tiny_graph: Path) -> None:
+    from litematch_sdk.bench import Measurement, measure
+
+    out = measure(Measurement("openvino", "f32", "base", None, (64, 128), 1, 2, 1, "cpu", str(tiny_graph)))
+    assert len(out["times_ms"]) == 2 and min(out["times_ms"]) > 0 and out["setup_ms"] > 0
+    assert out["peak_mem_mb"] > 0
+
+
+def test_speed_ratios_compare_with_the_f32_rows_of_the_same_size() -> None:
+    from litematch_sdk.bench import add_speed_ratios
+
+    rows = [{"backend": b, "precision": p, "size": s, "median_ms": ms} for b, p, s, ms in (
+        ("torch", "f32", "64x128", 300.0), ("onnxruntime", "f32", "64x128", 200.0),
+        ("openvino", "bf16", "64x128", 50.0), ("openvino", "f32", "96x192", 80.0))]
+    add_speed_ratios(rows)
+    assert rows[1]["speed_vs_torch"] == 1.5 and "speed_vs_onnxruntime" not in rows[1]
+    assert (rows[2]["speed_vs_torch"], rows[2]["speed_vs_onnxruntime"]) == (6.0, 4.0)
+    assert "speed_vs_torch" not in rows[0] and "speed_vs_onnxruntime" not in rows[3]

@@ -1,9 +1,9 @@
-"""Inference backends behind `StereoMatcher`: PyTorch and onnxruntime.
+"""Inference backends behind `StereoMatcher`: PyTorch, onnxruntime and OpenVINO.
 
 A backend runs the network on one padded pair and reports the model facts the
 pre-processing needs. ``TorchBackend`` reads them from `litematch_sdk.config`,
-``OrtBackend`` from the ONNX graph's metadata. Importing this package imports neither
-torch nor onnxruntime; the backend classes are loaded on first use.
+``OrtBackend`` and ``OpenVinoBackend`` from the ONNX graph's metadata. Importing this package
+imports no runtime; the backend classes are loaded on first use.
 """
 from __future__ import annotations
 
@@ -14,12 +14,23 @@ import numpy as np
 from ..preprocess import Size
 
 if TYPE_CHECKING:
+    from .openvino_backend import OpenVinoBackend
     from .ort_backend import OrtBackend
     from .torch_backend import TorchBackend
+
+#: Compute precisions a caller may ask for. "auto" is each backend's fastest accurate choice:
+#: bf16 on OpenVINO where the CPU has native bf16, f32 everywhere else.
+PRECISIONS = ("auto", "bf16", "f16", "f32")
+#: The `precision` an exported graph's metadata gives, in the names above.
+GRAPH_PRECISIONS = {"fp32": "f32", "fp16": "f16"}
 
 
 class BackendError(ValueError):
     """A backend that cannot be set up or cannot run an input; the message says how to fix it."""
+
+
+class GraphLoadError(BackendError):
+    """A runtime cannot read a graph file: it is corrupt, truncated or not an ONNX graph."""
 
 
 @runtime_checkable
@@ -33,6 +44,8 @@ class Backend(Protocol):
     pad_multiple: int
     min_side: int
     fixed_size: Size | None
+    # Optional: `max_batch`, the batch a graph was exported with (None: any N per run). A backend
+    # without it is given one pair per run.
 
     def run(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(1,3,H,W) float32 RGB 0..255 pair -> (disparity, confidence), each (1,1,H,W) float32."""
@@ -43,7 +56,16 @@ class Backend(Protocol):
         ...
 
 
-_LAZY = {"TorchBackend": ".torch_backend", "OrtBackend": ".ort_backend"}
+def check_precision(precision: str, supported: tuple[str, ...], what: str) -> None:
+    """Raise a BackendError unless `precision` is known and among those `what` (a backend) runs."""
+    if precision not in PRECISIONS:
+        raise BackendError(f"unknown precision {precision!r}; use one of {', '.join(PRECISIONS)}")
+    if precision not in supported:
+        raise BackendError(f"{what} runs precision {' or '.join(supported)}, not {precision!r}; use "
+                           "backend='openvino' (bf16 or f16 on the CPU) or backend='torch' (bf16/f16 autocast)")
+
+
+_LAZY = {"TorchBackend": ".torch_backend", "OrtBackend": ".ort_backend", "OpenVinoBackend": ".openvino_backend"}
 
 
 def __getattr__(name: str) -> Any:
@@ -54,4 +76,5 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["Backend", "BackendError", "OrtBackend", "Size", "TorchBackend"]
+__all__ = ["PRECISIONS", "Backend", "BackendError", "GraphLoadError", "OpenVinoBackend", "OrtBackend", "Size", "TorchBackend",
+           "check_precision"]

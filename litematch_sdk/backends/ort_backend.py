@@ -12,7 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from . import BackendError
+from . import GRAPH_PRECISIONS, BackendError, GraphLoadError, check_precision
+from .graph import first_line, graph_facts, run_error
 
 CPU = "CPUExecutionProvider"
 #: Short provider names accepted wherever providers are given; full names pass through.
@@ -89,7 +90,7 @@ class OrtBackend:
     """
 
     def __init__(self, path: str | Path, providers: str | Sequence[str] | None = None,
-                 threads: int | None = None, strict: bool = False):
+                 threads: int | None = None, strict: bool = False, precision: str = "auto"):
         ort = import_onnxruntime()
         from ..onnx_meta import read_metadata
 
@@ -107,21 +108,28 @@ class OrtBackend:
         dropped = [p for p in chosen if p not in self.session.get_providers()]
         if dropped:                  # present in the build but failed to load (e.g. CUDA libraries absent)
             _fallback(dropped, self.session.get_providers(), strict)
-        self.meta = read_metadata(self.session)
-        _check_metadata(self.meta, self.path)
-        self._inputs, self._outputs = self.meta["input_names"], self.meta["output_names"]
-        self.pad_multiple = int(self.meta["pad_multiple"])
-        self.min_side = int(self.meta["min_side"])
-        self.fixed_size = None if self.meta["dynamic"] else (int(self.meta["height"]), int(self.meta["width"]))
+        facts = graph_facts(read_metadata(self.session), self.path, [i.name for i in self.session.get_inputs()],
+                            [o.name for o in self.session.get_outputs()])
+        self.meta = facts.meta
+        self._inputs, self._outputs = facts.input_names, list(facts.output_names)
+        self.pad_multiple, self.min_side, self.fixed_size = facts.pad_multiple, facts.min_side, facts.fixed_size
+        self.max_batch = facts.batch
+        self.precision = GRAPH_PRECISIONS.get(self.meta["precision"], self.meta["precision"])
+        check_precision(precision, ("auto", self.precision),
+                        f"onnxruntime with the {self.precision} graph {self.path}")
 
     def run(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        disp, conf = self.session.run(self._outputs, {self._inputs[0]: left, self._inputs[1]: right})
+        try:
+            disp, conf = self.session.run(self._outputs, {self._inputs[0]: left, self._inputs[1]: right})
+        except Exception as e:      # onnxruntime's run errors (Fail, InvalidArgument, ...) derive from Exception
+            raise run_error(e, "onnxruntime", self.path, left) from None
         return disp, conf
 
     def describe(self) -> dict[str, Any]:
         providers = self.session.get_providers()
         return {"backend": "onnxruntime", "device": "cuda" if providers[0] in _GPU_PROVIDERS else "cpu",
-                "providers": providers, "graph": str(self.path), "dynamic": self.fixed_size is None,
+                "providers": providers, "precision": self.precision, "graph": str(self.path),
+                "dynamic": self.fixed_size is None,
                 **{k: self.meta.get(k) for k in ("variant", "iters", "weights_sha256", "random_init")}}
 
 
@@ -129,7 +137,7 @@ def _session(ort: Any, path: Path, options: Any, providers: list[str]) -> Any:
     try:
         return ort.InferenceSession(str(path), options, providers=providers)
     except Exception as e:          # onnxruntime's errors (InvalidProtobuf, Fail, ...) derive from Exception
-        raise BackendError(f"onnxruntime cannot load {path} ({e}); the file is corrupt or not an ONNX graph: "
+        raise GraphLoadError(f"onnxruntime cannot load {path} ({first_line(e)}); the file is corrupt or not an ONNX graph: "
                            "export it again with `litematch export`") from None
 
 
@@ -144,19 +152,3 @@ def _options(ort: Any, threads: int | None) -> Any:
         opts.intra_op_num_threads = threads
     return opts
 
-
-def _check_metadata(meta: dict[str, Any], path: Path) -> None:
-    """Refuse a graph without LiteMatch metadata, or one expecting other inputs than this SDK feeds."""
-    from .. import config
-    from ..onnx_meta import missing_keys
-
-    missing = missing_keys(meta)
-    if missing:
-        raise BackendError(f"{path} is not a LiteMatch graph written by `litematch export`: its metadata lacks "
-                           f"{', '.join(missing)}; re-export the checkpoint with `litematch export`")
-    feeds = {"input_range": list(config.INPUT_RANGE), "color_order": config.INPUT_COLOR_ORDER}
-    wrong = [f"{k}={meta[k]!r} (this SDK feeds {v!r})" for k, v in feeds.items() if meta[k] != v]
-    if len(meta["input_names"]) != 2 or len(meta["output_names"]) != 2:
-        wrong.append(f"inputs {meta['input_names']} and outputs {meta['output_names']} (expected two of each)")
-    if wrong:
-        raise BackendError(f"{path} expects {'; '.join(wrong)}; re-export it with this SDK's `litematch export`")

@@ -1,17 +1,21 @@
 """The PyTorch backend: an eval-mode LiteMatch run under ``torch.inference_mode``."""
 from __future__ import annotations
 
+import contextlib
 from typing import Any
 
 import numpy as np
 
 from .. import config
 from ..extras import require
-from . import BackendError
+from . import BackendError, check_precision
 
 torch = require("torch", "the torch backend (backend='torch')")
 
 from ..model import LiteMatch  # noqa: E402 (after the torch check, so a light install gets its message)
+
+#: Autocast dtypes of the reduced precisions; f32 (and auto) run without autocast, exactly.
+AUTOCAST = {"bf16": torch.bfloat16, "f16": torch.float16}
 
 
 def torch_device(device: str | torch.device) -> torch.device:
@@ -37,14 +41,19 @@ class TorchBackend:
 
     `threads` sets torch's intra-op thread count, which is process-wide in PyTorch. Model and
     inputs use the channels-last memory format: oneDNN's depth-wise convolutions (every
-    transformer block has two) run ~10x faster in it on CPU.
+    transformer block has two) run ~10x faster in it on CPU. `precision` "bf16" or "f16" runs
+    the model under ``torch.autocast``; "f32" and "auto" run it in float32, unchanged.
     """
 
     pad_multiple = config.PAD_MULTIPLE
     min_side = config.MIN_SIDE
     fixed_size = None
+    max_batch = None                 # any batch size runs
 
-    def __init__(self, model: LiteMatch, device: str | torch.device = "cpu", threads: int | None = None):
+    def __init__(self, model: LiteMatch, device: str | torch.device = "cpu", threads: int | None = None,
+                 precision: str = "auto"):
+        check_precision(precision, ("auto", "f32", *AUTOCAST), "the torch backend")
+        self.precision = "f32" if precision == "auto" else precision
         if threads is not None:
             if threads < 1:
                 raise BackendError(f"threads must be >= 1, got {threads}")
@@ -53,15 +62,19 @@ class TorchBackend:
         self.model = model.to(self.device, memory_format=torch.channels_last).eval()
 
     def run(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        with torch.inference_mode():
+        with torch.inference_mode(), self._autocast():
             disp, conf = self.model.infer(self._tensor(left), self._tensor(right))
         return disp.float().cpu().numpy(), conf.float().cpu().numpy()
+
+    def _autocast(self) -> contextlib.AbstractContextManager[Any]:
+        dtype = AUTOCAST.get(self.precision)
+        return contextlib.nullcontext() if dtype is None else torch.autocast(self.device.type, dtype=dtype)
 
     def _tensor(self, image: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(image).to(self.device).contiguous(memory_format=torch.channels_last)
 
     def describe(self) -> dict[str, Any]:
         cfg = self.model.cfg
-        return {"backend": "torch", "device": str(self.device), "providers": None,
+        return {"backend": "torch", "device": str(self.device), "providers": None, "precision": self.precision,
                 "threads": torch.get_num_threads(), "variant": cfg.variant,
                 "iters": cfg.ir_iters if cfg.variant == "ir" else None}

@@ -9,6 +9,7 @@ from typing import Any
 
 import click
 
+from ..backends import PRECISIONS
 from ..bench import BACKENDS, WEIGHTS_NOTE, BenchConfig, BenchError, format_size, parse_size, plot_latency, run_bench
 
 DEFAULT_SIZE = (384, 1248)
@@ -71,8 +72,9 @@ def _require_matplotlib() -> None:
 
 
 def _report(rows: list[dict[str, Any]]) -> str:
-    header = ("backend", "size", "median ms", "p90 ms", "FPS", "peak MB", "GMAC", "GMAC/s", "floor ms", "x floor")
-    table = format_table(header, [(r["backend"], r["size"], r["median_ms"], r["p90_ms"], r["fps"], r["peak_mem_mb"],
+    header = ("backend", "precision", "size", "median ms", "p90 ms", "FPS", "peak MB", "GMAC", "GMAC/s", "floor ms",
+              "x floor")
+    table = format_table(header, [(r["backend"], r["precision"], r["size"], r["median_ms"], r["p90_ms"], r["fps"], r["peak_mem_mb"],
                                    r["gmacs"], r["gmac_per_s"], r["floor_ms"], r["ratio_to_floor"]) for r in rows])
     r0 = rows[0]
     lines = [table, "",
@@ -80,9 +82,11 @@ def _report(rows: list[dict[str, Any]]) -> str:
              f"{r0['machine']['loadavg_1min']:.2f} at start (other processes slow every number down)",
              f"floor = MACs / measured matmul throughput {r0['matmul_gmac_per_s']:.1f} GMAC/s; "
              f"peak MB = {r0['peak_mem_method']}; model weights: {WEIGHTS_NOTE}"]
-    lines += [f"onnxruntime/torch speed ratio at {r['size']}: {r['speed_vs_torch']:.2f}x"
-              for r in rows if "speed_vs_torch" in r]
-    exponents = {r["backend"]: r["latency_exponent"] for r in rows if "latency_exponent" in r}
+    for r in rows:
+        ratios = [f"{r[f'speed_vs_{ref}']:.2f}x {ref} f32" for ref in ("torch", "onnxruntime") if f"speed_vs_{ref}" in r]
+        if ratios:
+            lines.append(f"{r['backend']} {r['precision']} at {r['size']}: {', '.join(ratios)} (speed, same run)")
+    exponents = {f"{r['backend']} {r['precision']}": r["latency_exponent"] for r in rows if "latency_exponent" in r}
     lines += [f"{b}: latency ~ pixels^{k:.2f} (least squares in log-log)" for b, k in exponents.items()]
     return "\n".join(lines)
 
@@ -94,6 +98,8 @@ def _report(rows: list[dict[str, Any]]) -> str:
 @click.option("--size", type=SizeParam(), default=None, help=f"Image size [default: {format_size(DEFAULT_SIZE)}].")
 @click.option("--sizes", type=SizeParam(many=True), default=None,
               help="Several sizes, e.g. 256x512,384x1248: also fits latency ~ pixels^k.")
+@click.option("--precision", type=click.Choice(PRECISIONS), default="auto", show_default=True,
+              help="Compute precision; auto times OpenVINO in bf16 (where native) and f32, the others in f32.")
 @click.option("--warmup", type=int, default=3, show_default=True, help="Untimed runs before timing.")
 @click.option("--runs", type=int, default=20, show_default=True, help="Timed runs.")
 @click.option("--threads", type=int, default=None, help="CPU threads [default: torch's default].")
@@ -102,7 +108,7 @@ def _report(rows: list[dict[str, Any]]) -> str:
 @click.option("--baseline", type=click.Choice(["sgbm"]), default=None, help="Also time OpenCV StereoSGBM.")
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Latency vs pixels plot (PNG).")
 def command(variant: str, iters: int | None, backend: str, size: tuple[int, int] | None,
-            sizes: tuple[tuple[int, int], ...] | None, warmup: int, runs: int, threads: int | None, device: str,
+            sizes: tuple[tuple[int, int], ...] | None, precision: str, warmup: int, runs: int, threads: int | None, device: str,
             json_out: str | None, baseline: str | None, plot: str | None) -> None:
     """Time the network (random weights) per backend: median/p90 latency, FPS, peak memory, GMAC/s
     and the ratio to this machine's matmul compute floor."""
@@ -114,7 +120,7 @@ def command(variant: str, iters: int | None, backend: str, size: tuple[int, int]
     check_output_file(plot, "--plot")
     cfg = BenchConfig(variant=variant, iters=iters, backends=BACKENDS if backend == "all" else (backend,),
                       sizes=sizes or (size or DEFAULT_SIZE,), warmup=warmup, runs=runs, threads=threads,
-                      device=device, baseline_sgbm=baseline == "sgbm")
+                      device=device, baseline_sgbm=baseline == "sgbm", precision=precision)
     try:
         rows = run_bench(cfg, log=lambda msg: click.echo(msg, err=True))
     except BenchError as e:

@@ -8,7 +8,9 @@ from typing import Any
 
 import click
 
+from ..backends import PRECISIONS
 from ..evaluate import EvalReport, evaluate
+from ..matcher import BACKENDS
 from ..metrics import DEFAULT_AGGREGATE
 from .bench_cmd import SizeParam, check_output_file, format_table, write_json
 
@@ -53,11 +55,11 @@ def _samples(dataset: str, root: str | None, size: tuple[int, int] | None, pairs
         raise click.ClickException(str(e)) from None
 
 
-def _matcher(model: str, backend: str, iters: int | None, random_weights: bool) -> Any:
+def _matcher(model: str, backend: str, precision: str, iters: int | None, random_weights: bool) -> Any:
     from ..matcher import StereoMatcher
 
     try:
-        return StereoMatcher(model, backend=backend, iters=iters, random_init=random_weights)
+        return StereoMatcher(model, backend=backend, precision=precision, iters=iters, random_init=random_weights)
     except ValueError as e:
         raise click.ClickException(str(e)) from None
 
@@ -89,7 +91,9 @@ def _tables(reports: dict[str, EvalReport]) -> str:
 @click.option("--dataset", type=click.Choice(DATASETS), required=True)
 @click.option("--root", type=click.Path(exists=True, file_okay=False), default=None, help="Dataset directory.")
 @click.option("--model", default="base", show_default=True, help="Manifest name, .pt checkpoint or .onnx graph.")
-@click.option("--backend", type=click.Choice(["auto", "torch", "onnxruntime"]), default="auto", show_default=True)
+@click.option("--backend", type=click.Choice(BACKENDS), default="auto", show_default=True)
+@click.option("--precision", type=click.Choice(PRECISIONS), default="auto", show_default=True,
+              help="Compute precision; auto = bf16 on openvino where the CPU has it natively, else f32.")
 @click.option("--iters", type=int, default=None, help="IR iterations (ir models only).")
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="Evaluate only the first N pairs.")
 @click.option("--size", type=SizeParam(), default=None, help="Synthetic pair size [default: 256x512].")
@@ -99,13 +103,13 @@ def _tables(reports: dict[str, EvalReport]) -> str:
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None,
               help="Write per-image and aggregate metrics as JSON.")
 @click.pass_context
-def command(ctx: click.Context, dataset: str, root: str | None, model: str, backend: str, iters: int | None,
-            limit: int | None, size: tuple[int, int] | None, pairs: int | None, baseline: str | None,
+def command(ctx: click.Context, dataset: str, root: str | None, model: str, backend: str, precision: str,
+            iters: int | None, limit: int | None, size: tuple[int, int] | None, pairs: int | None, baseline: str | None,
             random_weights: bool, json_out: str | None) -> None:
     """Evaluate a LiteMatch model (and optionally SGBM) on a dataset: EPE, D1, Bad-X and ms/pair."""
     check_output_file(json_out, "--json")
     samples = _samples(dataset, root, size, pairs)
-    matcher = _matcher(model, backend, iters, random_weights)
+    matcher = _matcher(model, backend, precision, iters, random_weights)
     methods = {"model": (f"LiteMatch {matcher.info['model']}" + (" (random weights)" if random_weights else ""),
                          matcher)}
     if baseline == "sgbm":

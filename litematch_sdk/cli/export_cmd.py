@@ -11,6 +11,7 @@ from typing import Any
 
 import click
 
+from ..backends import PRECISIONS
 from ..config import VARIANTS
 from ..extras import require
 from ..onnx_meta import DEFAULT_OPSET
@@ -81,6 +82,27 @@ def _summary(report: Any) -> list[str]:
     return lines
 
 
+def _openvino_check(report: Any, precision: str) -> str:
+    """Compile the written graph with OpenVINO (into its verified cache) and compare it with onnxruntime."""
+    import numpy as np
+
+    from ..backends import BackendError
+    from ..backends.openvino_backend import OpenVinoBackend
+    from ..backends.ort_backend import OrtBackend
+    from ..export import DEFAULT_EXAMPLE_SIZE, fixture_pair
+
+    meta = report.metadata
+    size = DEFAULT_EXAMPLE_SIZE if meta["dynamic"] else (meta["height"], meta["width"])
+    left, right = fixture_pair(*size, meta["batch"] or 1, max_disp=meta["max_disp"])
+    try:
+        ov = OpenVinoBackend(report.path, precision)
+        diff = np.abs(ov.run(left, right)[0] - OrtBackend(report.path).run(left, right)[0])
+    except BackendError as e:
+        raise click.ClickException(str(e)) from None
+    return (f"  openvino     {ov.precision}, compiled into {ov.cache_dir}; disparity vs onnxruntime at "
+            f"{size[0]}x{size[1]}: mean |diff| {diff.mean():.3g} px, max {diff.max():.3g} px")
+
+
 @click.command("export")
 @click.option("--variant", type=click.Choice(VARIANTS), default=None,
               help="Model variant. [default: the one of --weights]")
@@ -102,15 +124,23 @@ def _summary(report: Any) -> list[str]:
 @click.option("--fp16", is_flag=True, help="Half precision inside, float32 inputs and outputs.")
 @click.option("--verify/--no-verify", default=True, show_default=True,
               help="Check the graph and compare onnxruntime with torch before writing it.")
+@click.option("--backend", type=click.Choice(["onnxruntime", "openvino"]), default="onnxruntime", show_default=True,
+              help="The runtime to prepare the graph for: openvino also compiles it at --precision (filling the "
+                   "compiled-model cache, so the first prediction starts fast) and reports it against onnxruntime.")
+@click.option("--precision", type=click.Choice(PRECISIONS), default="auto", show_default=True,
+              help="With --backend openvino: its compute precision (auto = bf16 where the CPU has it natively).")
 def command(variant: str | None, iters: int | None, weights: str | None, random_weights: bool, output: Path | None,
             opset: int, dynamic: bool, height: int | None, width: int | None, batch: int | None,
-            dynamic_batch: bool, fp16: bool, verify: bool) -> None:
+            dynamic_batch: bool, fp16: bool, verify: bool, backend: str, precision: str) -> None:
     """Export LiteMatch to a single-file ONNX graph (no DFT op, metadata included), verified by default.
 
     Needs torch (pip install "litematch-sdk[torch]").
     """
     require("torch", "`litematch export`")
     _check_options(variant, iters, weights, random_weights, not dynamic, height, width, batch, dynamic_batch)
+    if backend == "onnxruntime" and precision not in ("auto", "f32"):
+        raise click.UsageError(f"--precision {precision} applies to --backend openvino; onnxruntime runs the graph as "
+                               "exported (--fp16 for a half-precision graph)")
     if random_weights:
         click.secho(RANDOM_WARNING, fg="red", bold=True, err=True)
     model, info = _load(variant, iters, weights, random_weights)
@@ -127,5 +157,7 @@ def command(variant: str | None, iters: int | None, weights: str | None, random_
         raise click.ClickException(str(e)) from None
     for line in _summary(report):
         click.echo(line)
+    if backend == "openvino":
+        click.echo(_openvino_check(report, precision))
     if random_weights:
         click.secho(RANDOM_WARNING, fg="red", bold=True, err=True)

@@ -26,6 +26,7 @@ import click
 
 from ..config import MAX_IR_ITERS, VARIANTS
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
+from ..backends import PRECISIONS
 from ..matcher import BACKENDS, StereoMatcher
 from ..output_plan import check_output_dir, check_targets
 from .infer_metric import MetricOutputs, metric_options
@@ -161,7 +162,10 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
 @click.option("--variant", type=click.Choice(VARIANTS), default=None, help="Model variant. [default: base]")
 @click.option("--iters", type=click.IntRange(1, MAX_IR_ITERS), default=None,
               help=f"IR iterations (ir variant only; 1 to {MAX_IR_ITERS}, default 4).")
-@click.option("--backend", type=click.Choice(BACKENDS), default="auto", show_default=True)
+@click.option("--backend", type=click.Choice(BACKENDS), default="auto", show_default=True,
+              help="auto: openvino, else onnxruntime, else torch on CPU; onnxruntime (CUDA) or torch on CUDA.")
+@click.option("--precision", type=click.Choice(PRECISIONS), default="auto", show_default=True,
+              help="Compute precision; auto = bf16 on openvino where the CPU has it natively, else f32.")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 @click.option("--cmap", default="turbo", show_default=True, help="Colour map of the disparity image.")
 @click.option("--raw", default=None, help="Also write raw disparity: .pfm, .npy or .png (KITTI 16-bit).")
@@ -204,7 +208,8 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
               help="With --ray: CPUs reserved per actor, also its thread count.")
 @metric_options
 def command(left: Path | None, right: Path | None, output: Path, model: str | None, variant: str | None,
-            iters: int | None, backend: str, device: str, cmap: str, raw: str | None, confidence: str | None,
+            iters: int | None, backend: str, precision: str, device: str, cmap: str, raw: str | None,
+            confidence: str | None,
             scale: float | None, max_side: int | None, random_weights: bool, panel: bool,
             left_dir: Path | None, right_dir: Path | None, left_glob: str | None, right_glob: str | None,
             manifest: Path | None, ray_address: str | None, workers: int, cpus_per_worker: int,
@@ -223,12 +228,15 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
             return run_video(left, right, output, camera=camera, sbs=sbs, every=every, raw_dir=raw_dir, style=style,
                              predict_kw={"scale": scale, "max_side": max_side}, user_errors=USER_ERRORS,
                              matcher_kw={"model": model or variant or "base", "backend": backend, "device": device,
-                                         "variant": variant, "iters": iters, "random_init": random_weights})
+                                         "precision": precision, "variant": variant, "iters": iters,
+                                         "random_init": random_weights})
     if sbs or every != 1 or raw_dir is not None:
         raise click.UsageError("--sbs, --every and --raw-dir apply to --video and --camera")
     mode = _mode(left, right, (left_dir, right_dir), (left_glob, right_glob), manifest)
     if ray_address is not None and style != Style(cmap=cmap, panel=panel):
         raise click.UsageError("--ray batches take --cmap and --panel, not --colorbar/--vmin/--vmax/--fx/--baseline")
+    if ray_address is not None and precision != "auto":
+        raise click.UsageError("--ray workers run their backend's automatic precision; drop --precision")
     if ray_address is not None and mode == "pair":
         raise click.UsageError("--ray runs batches: give --left-dir/--right-dir, globs or --manifest")
     if scale is not None and max_side is not None:
@@ -261,8 +269,8 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
                                       "variant": variant, "iters": iters})
     with _messages_to_stderr():
         try:
-            matcher = StereoMatcher(model or variant or "base", backend=backend, device=device, variant=variant,
-                                    iters=iters, random_init=random_weights)
+            matcher = StereoMatcher(model or variant or "base", backend=backend, precision=precision, device=device,
+                                    variant=variant, iters=iters, random_init=random_weights)
             matcher = metric.wrap(matcher, *(() if mode == "pair" else (output, pairs)))
             if mode != "pair":
                 return _run_batch(matcher, pairs, orphans, output, *suffixes, predict_kw, style)

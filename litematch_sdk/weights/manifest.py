@@ -17,6 +17,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from ..cache import ENV_HOME, home_dir
 from ..config import LiteMatchConfig
 from ..io import atomic_write
 from ..provenance import KEYS as PROVENANCE_KEYS
@@ -26,7 +27,6 @@ from .files import FORMAT, PathLike, WeightsError, sha256_file
 PACKAGE = "litematch_sdk.weights_manifest"
 SCHEMA_FILE = "schema.json"
 ENV_MANIFEST_DIR = "LITEMATCH_MANIFEST_DIR"
-ENV_HOME = "LITEMATCH_HOME"
 
 _SCHEMA_KEYWORDS = {"$schema", "title", "description", "type", "enum", "const", "pattern", "minLength",
                     "minimum", "required", "properties", "additionalProperties", "items"}
@@ -41,14 +41,6 @@ def shipped_dir() -> Path:
     """The shipped manifest directory, or ``$LITEMATCH_MANIFEST_DIR`` when set."""
     override = os.environ.get(ENV_MANIFEST_DIR)
     return Path(override) if override else Path(str(resources.files(PACKAGE)))
-
-
-def home_dir() -> Path:
-    """``$LITEMATCH_HOME``, else ``$XDG_CACHE_HOME/litematch``, else ``~/.cache/litematch``."""
-    home = os.environ.get(ENV_HOME)
-    if home:
-        return Path(home).expanduser()
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache").expanduser() / "litematch"
 
 
 def user_manifest_dir() -> Path:

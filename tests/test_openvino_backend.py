@@ -1,0 +1,97 @@
+"""The OpenVINO backend: graph metadata, precision choice, parity with onnxruntime, errors (its
+thread-safety test is with the others', in tests/test_backends.py).
+
+The echo graph of tests/test_backends.py (disparity = left red channel) checks the plumbing
+exactly; the tiny exported LiteMatch checks parity at odd sizes.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_backends import echo_graph, rgb
+
+from litematch_sdk import StereoMatcher
+from litematch_sdk.backends import BackendError
+from litematch_sdk.backends.openvino_backend import OpenVinoBackend
+from litematch_sdk.matcher import auto_backend
+
+pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),
+              pytest.mark.usefixtures("isolated_home")]
+
+
+@pytest.fixture
+def echo(tmp_path: Path) -> Path:
+    return echo_graph(tmp_path / "echo.onnx")
+
+
+def test_runs_the_graph_with_its_metadata(echo: Path) -> None:
+    m = StereoMatcher(echo, backend="openvino", precision="f32", threads=1)
+    left, right = rgb(61, 93, 1), rgb(61, 93, 2)
+    res = m.predict(left, right)
+    np.testing.assert_array_equal(res.disparity, left[:, :, 0].astype(np.float32))
+    np.testing.assert_allclose(res.confidence, right[:, :, 1] / 255, rtol=1e-6)
+    meta = res.metadata
+    assert (meta["backend"], meta["device"], meta["precision"], meta["threads"]) == ("openvino", "cpu", "f32", 1)
+    assert meta["padded_size"] == (64, 96) and meta["graph"] == str(echo) and meta["random_init"] is False
+
+
+@pytest.mark.parametrize("native, expected", [(True, "bf16"), (False, "f32")])
+def test_auto_precision_is_bf16_only_where_native(echo: Path, monkeypatch: pytest.MonkeyPatch, native: bool,
+                                                  expected: str) -> None:
+    monkeypatch.setattr("litematch_sdk.backends.openvino_backend.native_bf16", lambda core: native)
+    assert OpenVinoBackend(echo).describe()["precision"] == expected
+
+
+def test_auto_picks_openvino_on_cpu_then_onnxruntime_then_torch(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert auto_backend("cpu", graph=False, random_init=False) == "openvino"
+    assert auto_backend("cpu", graph=True, random_init=False) == "openvino"
+    assert auto_backend("cpu", graph=False, random_init=True) == "torch"        # random weights are not exported
+    assert auto_backend("cpu", graph=False, random_init=False, providers="cpu") == "onnxruntime"
+    monkeypatch.setitem(sys.modules, "openvino", None)
+    assert auto_backend("cpu", graph=False, random_init=False) == "onnxruntime"
+    assert auto_backend("cpu", graph=False, random_init=False, precision="bf16") == "torch"
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)
+    assert auto_backend("cpu", graph=False, random_init=False) == "torch"
+    assert auto_backend("cuda", graph=False, random_init=False) == "torch"      # no CUDA provider either
+
+
+def test_missing_openvino_names_the_extra(echo: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "openvino", None)
+    with pytest.raises(BackendError, match=r"pip install 'litematch-sdk\[openvino\]'"):
+        StereoMatcher(echo, backend="openvino")
+    assert StereoMatcher(echo).info["backend"] == "onnxruntime"
+
+
+def test_bad_options_are_explained(echo: Path, tmp_path: Path) -> None:
+    with pytest.raises(BackendError, match="unknown precision 'fp8'; use one of auto, bf16, f16, f32"):
+        StereoMatcher(echo, backend="openvino", precision="fp8")
+    with pytest.raises(BackendError, match="threads must be >= 1"):
+        StereoMatcher(echo, backend="openvino", threads=0)
+    with pytest.raises(BackendError, match="runs on the CPU, not 'cuda'"):
+        StereoMatcher(echo, backend="openvino", device="cuda")
+    with pytest.raises(BackendError, match="onnxruntime with the f32 graph .* runs precision auto or f32"):
+        StereoMatcher(echo, backend="onnxruntime", precision="bf16")
+    (tmp_path / "junk.onnx").write_bytes(b"junk")
+    with pytest.raises(BackendError, match="OpenVINO cannot load .*junk.onnx .*corrupt or not an ONNX graph"):
+        StereoMatcher(tmp_path / "junk.onnx", backend="openvino")
+
+
+def test_a_run_error_is_a_clear_backend_error(tmp_path: Path) -> None:
+    backend = OpenVinoBackend(echo_graph(tmp_path / "static.onnx", size=(64, 128)), "f32", cache_dir=None)
+    with pytest.raises(BackendError, match=r"OpenVINO failed to run .*static.onnx on a \(1, 3, 32, 32\) float32 "
+                                           r"input .*re-export"):
+        backend.run(np.zeros((1, 3, 32, 32), np.float32), np.zeros((1, 3, 32, 32), np.float32))
+
+
+@pytest.mark.parametrize("size", [(61, 93), (97, 130)])
+def test_f32_matches_onnxruntime_at_odd_sizes(tiny_graph: Path, size: tuple[int, int]) -> None:
+    left = rgb(*size, 3)
+    right = np.roll(left, -4, axis=1)
+    a = StereoMatcher(tiny_graph, backend="onnxruntime").predict(left, right)
+    b = StereoMatcher(tiny_graph, backend="openvino", precision="f32").predict(left, right)
+    assert b.metadata["weights_sha256"] == a.metadata["weights_sha256"] is not None
+    assert np.abs(a.disparity - b.disparity).max() <= 1e-3
+    assert np.abs(a.confidence - b.confidence).max() <= 1e-3
