@@ -8,9 +8,10 @@ with the largest size that fits instead of ending in an out-of-memory crash.
 
 The constants bound ``litematch bench`` peaks from above: peak RSS over one run minus the RSS
 after setup (weights and runtime), one thread, random weights, measured on this project's 2-core
-machine for both variants on torch and onnxruntime at 128x256 to 768x1536 (`ESTIMATE_SOURCE`). The
-worst per-pixel cost was onnxruntime's, 1,683 (base) and 1,735 (IR) MB per megapixel at 512x1024;
-larger sizes cost less per pixel (1,138 at 768x1536), so the estimate errs on the safe side there.
+machine for both variants on torch and onnxruntime at 128x256 to 768x1536 and for base on OpenVINO
+(f32, bf16) to 512x1024 (`ESTIMATE_SOURCE`). The worst per-pixel cost was onnxruntime's, 1,683
+(base) and 1,735 (IR) MB per megapixel at 512x1024 (OpenVINO f32: 1,347); larger sizes cost less
+per pixel (1,138 at 768x1536), so the estimate errs on the safe side there.
 """
 from __future__ import annotations
 
