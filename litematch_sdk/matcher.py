@@ -118,12 +118,15 @@ class StereoResult:
             ticks.setdefault(f"{z:g}", float(np.interp(z, depth, column[0])))
         return [(pos, label) for label, pos in ticks.items()]
 
-    def panel(self, left: ImageSource, cmap: str = "turbo", vmin: float | None = None, vmax: float | None = None,
-              *, fx: float | None = None, baseline: float | None = None) -> np.ndarray:
-        """A report figure (uint8 RGB): the left image, the disparity with its bar (px), the
-        confidence with its bar, and with `fx` and `baseline` the depth with its bar (m, near in
-        the warm colours); the ranges go into ``metadata["color_range"]`` / ``["depth_color_range"]``."""
-        left_rgb = load_image(left)
+    def panel(self, left: ImageSource | None = None, cmap: str = "turbo", vmin: float | None = None,
+              vmax: float | None = None, *, fx: float | None = None, baseline: float | None = None) -> np.ndarray:
+        """A report figure (uint8 RGB): the left image (`left`, else the result's `image`), the
+        disparity with its bar (px), the confidence with its bar, and with `fx` and `baseline` the
+        depth with its bar (m, near in the warm colours); the ranges go into
+        ``metadata["color_range"]`` / ``["depth_color_range"]``."""
+        if left is None and self.image is None:
+            raise ValueError("the panel shows the left image: pass left= (this result carries no image)")
+        left_rgb = load_image(self.image if left is None else left)
         if left_rgb.shape[:2] != self.disparity.shape:
             raise ValueError(f"the left image is {left_rgb.shape[1]}x{left_rgb.shape[0]} (WxH) but the disparity "
                              f"{self.disparity.shape[1]}x{self.disparity.shape[0]}; pass this prediction's left image")
@@ -140,10 +143,9 @@ class StereoResult:
         return panel(tiles, columns=2 if len(tiles) == 4 else 3)
 
     def render(self, style: Style, left: ImageSource | None = None) -> np.ndarray:
-        """The picture `style` asks for: the panel (needs `left`) or the coloured disparity."""
+        """The picture `style` asks for: the panel (of `left`, else the result's `image`) or the
+        coloured disparity."""
         if style.panel:
-            if left is None:
-                raise ValueError("the panel shows the left image: pass left=")
             return self.panel(left, style.cmap, style.vmin, style.vmax, fx=style.fx, baseline=style.baseline)
         return self.colorize(style.cmap, style.vmin, style.vmax, colorbar=style.colorbar, fx=style.fx,
                              baseline=style.baseline)

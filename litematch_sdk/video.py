@@ -31,7 +31,7 @@ from typing import Any, TextIO
 import cv2
 import numpy as np
 
-from .io import write_disparity
+from .io import temp_path, write_disparity
 from .matcher import StereoMatcher, StereoResult
 from .viz import ColorRange, Style, color_range
 
@@ -209,7 +209,7 @@ class VideoSink:
     def __init__(self, path: str | os.PathLike, fps: float):
         self.path = Path(path)
         self.fourcc, self.fps = video_codec(self.path), float(fps)
-        self.tmp = self.path.with_name(f".{self.path.stem}.{os.getpid()}.tmp{self.path.suffix}")
+        self.tmp = temp_path(self.path)
         self._writer: cv2.VideoWriter | None = None
         self._size: tuple[int, int] | None = None
         self.frames = 0

@@ -68,6 +68,10 @@ def test_panel_with_and_without_depth(sample: StereoResult) -> None:
     assert depth_range["unit"] == "m" and depth_range["vmin"] > depth_range["vmax"]   # near gets the warm end
     with pytest.raises(ValueError, match="the left image is 32x32"):
         sample.panel(np.zeros((32, 32, 3), np.uint8))
+    with pytest.raises(ValueError, match="pass left="):
+        sample.panel()
+    with_image = StereoResult(sample.disparity, sample.confidence, sample.valid, {}, image=left)
+    assert np.array_equal(with_image.panel(), three)                          # the result's own left view
     assert np.array_equal(sample.render(Style(panel=True), SAMPLE / "left.png"), three)
 
 
