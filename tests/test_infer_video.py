@@ -180,6 +180,14 @@ def test_cameras_are_grabbed_together_and_drop_stale_frames(ckpt: Path, home: Pa
         d, valid = read_disparity(home / "raw" / f"frame_{k:06d}.npy")
         want = matcher.predict(*pairs[k])                   # lossless: the decoded frame is the written one
         np.testing.assert_array_equal(d[valid], want.disparity[want.valid])
+    files[2] = write_video(home / "cam2.mkv", [np.concatenate(p, axis=1) for p in pairs])     # one SBS camera
+    res = infer("--camera", "2", "--sbs", "-o", "sbs.mkv", "--raw-dir", "raw2", "--model", str(ckpt),
+                "--backend", "torch")
+    assert res.exit_code == 0, res.output
+    k = min(int(p.stem.split("_")[1]) for p in (home / "raw2").iterdir())
+    d, valid = read_disparity(home / "raw2" / f"frame_{k:06d}.npy")
+    want = matcher.predict(*pairs[k])
+    np.testing.assert_array_equal(d[valid], want.disparity[want.valid])
 
 
 def test_decoding_runs_on_its_own_thread(home: Path) -> None:
