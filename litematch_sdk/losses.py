@@ -1,6 +1,8 @@
 """Training objectives of section 3.2 and 3.4: the CVC loss and the two stage losses."""
 from __future__ import annotations
 
+from typing import Callable
+
 from .extras import require
 
 torch = require("torch", "the training losses module")
@@ -10,9 +12,19 @@ F = torch.nn.functional
 CVC_EPS = 1e-6
 #: Decay of the IR sequence loss, gamma in L_stage2.
 IR_GAMMA = 0.9
+#: Maps the count of elements a loss term averages to what it divides by. One process: the count
+#: (at least 1). Under DDP: the all-ranks count / N (`train_ddp.Job.count`), so DDP's mean of
+#: the ranks' gradients is the gradient of the mean over the global batch.
+Denominator = Callable[[torch.Tensor], torch.Tensor]
 
 
-def cvc_loss(cost: torch.Tensor, disp_gt: torch.Tensor, valid: torch.Tensor, eps: float = CVC_EPS) -> torch.Tensor:
+def own_count(n: torch.Tensor) -> torch.Tensor:
+    """The one-process `Denominator`: the count itself, at least 1 (an empty mask gives a zero loss)."""
+    return n.clamp_min(1)
+
+
+def cvc_loss(cost: torch.Tensor, disp_gt: torch.Tensor, valid: torch.Tensor, eps: float = CVC_EPS,
+             denominator: Denominator = own_count) -> torch.Tensor:
     """Cost Volume Consistency loss (section 3.2): voxel-wise BCE on Softmax_d(cost).
 
     cost: (B, D, H, W) logits; disp_gt: (B, H, W) ground truth in bin units at the cost-volume
@@ -27,22 +39,20 @@ def cvc_loss(cost: torch.Tensor, disp_gt: torch.Tensor, valid: torch.Tensor, eps
     y = F.one_hot(target.clamp(0, d - 1), d).permute(0, 3, 1, 2).to(p.dtype)
     bce = -(y * torch.log(p) + (1 - y) * torch.log1p(-p))          # (B, D, H, W)
     m = mask.unsqueeze(1).to(p.dtype)
-    return (bce * m).sum() / (m.sum() * d).clamp_min(1.0)
+    return (bce * m).sum() / denominator(m.sum() * d)
 
 
-def masked_smooth_l1(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+def masked_smooth_l1(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor,
+                     denominator: Denominator = own_count) -> torch.Tensor:
     """Mean Smooth-L1 over valid pixels; pred (B,1,H,W) or (B,H,W), gt/valid (B,H,W)."""
     pred = pred.reshape(gt.shape)
-    if not valid.any():
-        return pred.sum() * 0
-    return F.smooth_l1_loss(pred[valid], gt[valid])
+    return F.smooth_l1_loss(pred[valid], gt[valid], reduction="sum") / denominator(valid.sum())
 
 
-def masked_l1(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+def masked_l1(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor,
+              denominator: Denominator = own_count) -> torch.Tensor:
     pred = pred.reshape(gt.shape)
-    if not valid.any():
-        return pred.sum() * 0
-    return (pred[valid] - gt[valid]).abs().mean()
+    return (pred[valid] - gt[valid]).abs().sum() / denominator(valid.sum())
 
 
 def downsample_gt(disp: torch.Tensor, valid: torch.Tensor, factor: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -51,22 +61,23 @@ def downsample_gt(disp: torch.Tensor, valid: torch.Tensor, factor: int) -> tuple
     return disp[:, off::factor, off::factor] / factor, valid[:, off::factor, off::factor]
 
 
-def stage1_loss(out: dict, disp_gt: torch.Tensor, valid: torch.Tensor, factor: int) -> tuple[torch.Tensor, dict]:
+def stage1_loss(out: dict, disp_gt: torch.Tensor, valid: torch.Tensor, factor: int,
+                denominator: Denominator = own_count) -> tuple[torch.Tensor, dict]:
     """L_stage1 = sum_{i=0,2} SmoothL1(D_i - D_gt4) + L_CVC(C_i, D_gt4) (section 3.4)."""
     gt4, valid4 = downsample_gt(disp_gt, valid, factor)
     terms = {}
     for i in (0, 2):
-        terms[f"l1_D{i}"] = masked_smooth_l1(out[f"D{i}"], gt4, valid4)
-        terms[f"cvc_C{i}"] = cvc_loss(out[f"C{i}"], gt4, valid4)
+        terms[f"l1_D{i}"] = masked_smooth_l1(out[f"D{i}"], gt4, valid4, denominator)
+        terms[f"cvc_C{i}"] = cvc_loss(out[f"C{i}"], gt4, valid4, denominator=denominator)
     return sum(terms.values()), terms
 
 
-def stage2_loss(out: dict, disp_gt: torch.Tensor, valid: torch.Tensor, gamma: float = IR_GAMMA
-                ) -> tuple[torch.Tensor, dict]:
+def stage2_loss(out: dict, disp_gt: torch.Tensor, valid: torch.Tensor, gamma: float = IR_GAMMA,
+                denominator: Denominator = own_count) -> tuple[torch.Tensor, dict]:
     """L_stage2 = SmoothL1(D_base - D_gt) + sum_j gamma^(n-j) |D_j - D_gt| (section 3.4)."""
-    terms = {"l1_D_base": masked_smooth_l1(out["D_base"], disp_gt, valid)}
+    terms = {"l1_D_base": masked_smooth_l1(out["D_base"], disp_gt, valid, denominator)}
     seq = out.get("D_iters", [])
     n = len(seq)
     for j, d in enumerate(seq, start=1):
-        terms[f"l1_D_{j}"] = gamma ** (n - j) * masked_l1(d, disp_gt, valid)
+        terms[f"l1_D_{j}"] = gamma ** (n - j) * masked_l1(d, disp_gt, valid, denominator)
     return sum(terms.values()), terms

@@ -2,7 +2,8 @@
 
 Stage 1 trains the dual encoder and the cost-volume refinement with L_stage1 (CVC + Smooth-L1 on
 D0, D2). Stage 2 freezes every stage-1 parameter and trains the refinement module (and the IR
-head for ``ir``) with L_stage2. AdamW with a OneCycle schedule, as in the paper.
+head for ``ir``) with L_stage2. AdamW with a OneCycle schedule, as in the paper. Under torchrun
+the same loop runs on every rank (`train_ddp`); --batch is then the global batch.
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import time
 from collections import defaultdict
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -27,6 +28,7 @@ from .data.textures import TexturePool
 from .hardware import cpu_has_native_bf16
 from .losses import stage1_loss, stage2_loss
 from .model import STAGE1_MODULES, LiteMatch, build_model
+from .train_ddp import DEFAULT_TIMEOUT_S, Job, joined
 
 
 @dataclass
@@ -51,6 +53,7 @@ class TrainConfig:
     threads: int | None = None
     minutes: float | None = None     # wall-clock budget; the schedule then runs on elapsed time
     precision: str = "auto"          # bf16 | fp32 | auto (bf16 where the device runs it natively)
+    ddp_timeout: float = DEFAULT_TIMEOUT_S   # under torchrun: seconds a collective waits for the other ranks
 
 
 PRECISIONS = ("auto", "bf16", "fp32")
@@ -115,11 +118,16 @@ def trainable_parameters(model: LiteMatch, stage: int) -> list[torch.nn.Paramete
 
 
 def synthetic_batches(batch: int, crop: tuple[int, int], seed: int, start: int,
-                      textures: TexturePool | None = None) -> Iterator[list[StereoSample]]:
-    """Endless batches of procedural pairs; pair k of the run uses seed `seed * 1_000_003 + k`."""
+                      textures: TexturePool | None = None, share: Sequence[int] | None = None
+                      ) -> Iterator[list[StereoSample]]:
+    """Endless batches of procedural pairs; pair k of the run uses seed `seed * 1_000_003 + k`.
+
+    `share`: the positions of each batch this rank renders (all of them in one process), so
+    ranks never render the same pair and together render what one process would."""
+    share = range(batch) if share is None else share
     k = start * batch
     while True:
-        yield [render_pair(seed * 1_000_003 + k + i, crop[0], crop[1], textures=textures) for i in range(batch)]
+        yield [render_pair(seed * 1_000_003 + k + i, crop[0], crop[1], textures=textures) for i in share]
         k += batch
 
 
@@ -135,10 +143,12 @@ def to_tensors(samples: list[StereoSample], device: str) -> tuple[torch.Tensor, 
     return tuple(t.to(device) for t in (left, right, disp, valid))
 
 
-def dataset_batches(cfg: TrainConfig, start: int) -> Iterator[list[StereoSample]]:
+def dataset_batches(cfg: TrainConfig, start: int, share: range | None = None) -> Iterator[list[StereoSample]]:
+    """This rank's `share` of each global batch (all of it in one process)."""
+    share = range(cfg.batch) if share is None else share
     if cfg.data == "synthetic":
         pool = TexturePool.from_dir(cfg.textures) if cfg.textures else None
-        return synthetic_batches(cfg.batch, cfg.crop, cfg.seed, start, pool)
+        return synthetic_batches(cfg.batch, cfg.crop, cfg.seed, start, pool, share)
     if cfg.textures:
         raise ValueError("--textures applies to --data synthetic only; drop it for a real dataset")
     from .data.augment import Augmenter
@@ -146,12 +156,15 @@ def dataset_batches(cfg: TrainConfig, start: int) -> Iterator[list[StereoSample]
 
     name, _, root = cfg.data.partition(":")
     ds = open_dataset(name, root)
-    aug = Augmenter(crop=cfg.crop, seed=cfg.seed + start)
+    # every rank draws the same global index stream and keeps its share (a distributed sampler);
+    # augmentation draws its own stream per rank (rank 0's is the one-process stream)
+    aug = Augmenter(crop=cfg.crop, seed=[cfg.seed + start, share.start] if share.start else cfg.seed + start)
     rng = np.random.default_rng(cfg.seed + start)
 
     def gen() -> Iterator[list[StereoSample]]:
         while True:
-            yield [aug(ds[int(i)]) for i in rng.integers(0, len(ds), cfg.batch)]
+            picks = rng.integers(0, len(ds), cfg.batch)
+            yield [aug(ds[int(picks[i])]) for i in share]
     return gen()
 
 
@@ -179,22 +192,31 @@ def _lap(phase: dict, name: str, tick: float) -> float:
     return now
 
 
-def save_trainer_state(path: Path, model, opt, step: int, elapsed: float, cfg: TrainConfig) -> None:
+def save_trainer_state(path: Path, model, opt, step: int, elapsed: float, cfg: TrainConfig, world: int = 1) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "elapsed": elapsed,
-                "train_config": json.dumps(asdict(cfg))}, tmp)
+                "world": world, "train_config": json.dumps(asdict(cfg))}, tmp)
     tmp.replace(path)
 
 
 def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
-    """Run one stage; writes `<out>/last.pt` (a LiteMatch checkpoint) and `<out>/trainer_state.pt`."""
+    """Run one stage; writes `<out>/last.pt` (a LiteMatch checkpoint) and `<out>/trainer_state.pt`.
+
+    Under torchrun every rank runs this (`train_ddp`); rank 0 alone logs and writes."""
+    with joined(cfg.device, cfg.ddp_timeout) as job:
+        return _train(cfg, log if job.main else (lambda s: None), job)
+
+
+def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
     from .weights import load_model, read_checkpoint, save_checkpoint
 
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
+    device, share = job.device, job.share(cfg.batch)
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+    if job.main:
+        out.mkdir(parents=True, exist_ok=True)
     init_meta = None
     if cfg.init:
         model, init_info = load_model(cfg.init)
@@ -209,43 +231,51 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
         raise ValueError("stage 2 needs the stage-1 weights: pass --init CKPT")
     else:
         model = build_model(cfg.variant)
-    model.to(cfg.device, memory_format=torch.channels_last).train()
+    model.to(device, memory_format=torch.channels_last).train()
     params = trainable_parameters(model, cfg.stage)
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=1e-5)
     step, elapsed_before = 0, 0.0
     if cfg.resume:
-        state = torch.load(cfg.resume, map_location=cfg.device, weights_only=True)
+        state = torch.load(cfg.resume, map_location=device, weights_only=True)
+        if (saved := int(state.get("world", 1))) != job.world:
+            raise ValueError(f"{cfg.resume} was saved by a run on {saved} rank(s), this one has {job.world}: resume "
+                             f"on {saved} (torchrun --nnodes x --nproc-per-node = {saved}), or start a new run from "
+                             f"its weights with --init {Path(cfg.resume).parent / 'last.pt'}")
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["opt"])
         step, elapsed_before = int(state["step"]), float(state["elapsed"])
+        log(f"resumed at step {step}")
+    net = job.wrap(model)                        # DDP under torchrun (after freezing: it syncs trainable params)
     frozen = {k: v.detach().clone() for k, v in model.state_dict().items() if is_stage1_param(k)} \
         if cfg.stage == 2 else {}
-    val = heldout_set(cfg.val_pairs, *cfg.crop)
-    batches = prefetch(dataset_batches(cfg, step))
-    precision = resolve_precision(cfg.precision, cfg.device)
-    log(f"precision {precision}, {torch.get_num_threads()} threads, device {cfg.device}")
-    t0, ema = time.time(), None
+    val: list[StereoSample] = []                # rendered at the first validation (rank 0 only)
+    batches = prefetch(dataset_batches(cfg, step, share))
+    precision = resolve_precision(cfg.precision, device)
+    ranks = f", {job.world} ranks x {len(share)} pairs of the global batch {cfg.batch}" if job.world > 1 else ""
+    log(f"precision {precision}, {torch.get_num_threads()} threads, device {device}{ranks}")
+    t0, ema, wall = time.time(), None, 0.0      # wall: seconds of this run by rank 0's clock, once per step
     phase = defaultdict(float)                   # seconds per step phase since the last log line
-    prov = provenance.record(asdict(cfg), step, provenance.hardware(cfg.device, torch.get_num_threads()), init_meta)
+    prov = job.provenance(provenance.record(asdict(cfg), step, provenance.hardware(device, torch.get_num_threads()),
+                                            init_meta)) if job.main else {}
 
     def progress() -> float:
         if cfg.minutes:
-            return (elapsed_before + time.time() - t0) / (60 * cfg.minutes)
+            return (elapsed_before + wall) / (60 * cfg.minutes)
         return step / cfg.steps
 
     while step < cfg.steps and progress() < 1:
         for group in opt.param_groups:
             group["lr"] = cfg.lr * one_cycle(progress())
         tick = time.perf_counter()
-        left, right, disp, valid = to_tensors(next(batches), cfg.device)
+        left, right, disp, valid = to_tensors(next(batches), device)
         tick = _lap(phase, "data", tick)
-        with autocast(precision, cfg.device):
-            outputs = model(left, right, iters=cfg.iters, intermediates=True, stage=cfg.stage)
+        with autocast(precision, device):
+            outputs = net(left, right, iters=cfg.iters, intermediates=True, stage=cfg.stage)
         outputs = to_float32(outputs)
         if cfg.stage == 1:
-            loss, _ = stage1_loss(outputs, disp, valid, model.cfg.downsample)
+            loss, _ = stage1_loss(outputs, disp, valid, model.cfg.downsample, denominator=job.count)
         else:
-            loss, _ = stage2_loss(outputs, disp, valid)
+            loss, _ = stage2_loss(outputs, disp, valid, denominator=job.count)
         tick = _lap(phase, "forward", tick)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -254,21 +284,26 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
         opt.step()
         _lap(phase, "optimiser", tick)
         step += 1
-        ema = loss.item() if ema is None else 0.95 * ema + 0.05 * loss.item()
+        if cfg.minutes:
+            wall = job.agree(time.time() - t0)
+        value = job.mean(loss)                   # the global-batch loss
+        ema = value if ema is None else 0.95 * ema + 0.05 * value
         if step % 20 == 0:
             split = " ".join(f"{k} {v / 20:.3f}" for k, v in phase.items())
             log(f"step {step} loss {ema:.4f} lr {opt.param_groups[0]['lr']:.2e} "
                 f"progress {100 * progress():.1f}% {time.strftime('%H:%M:%S')} s/step: {split}")
             phase.clear()
         last = step == cfg.steps or progress() >= 1
-        if step % cfg.ckpt_every == 0 or last:
+        if job.main and (step % cfg.ckpt_every == 0 or last):
             meta = {"stage": cfg.stage, "steps": step, "train_config": asdict(cfg),
                     "provenance": {**prov, "steps": step}}
             if step % cfg.val_every == 0 or last:
-                meta["val"] = validate(model, val, cfg.stage, cfg.device)
+                val = val or heldout_set(cfg.val_pairs, *cfg.crop)
+                meta["val"] = validate(model, val, cfg.stage, device)
                 log(f"val step {step}: EPE {meta['val']['epe']:.3f} px, D1 {100 * meta['val']['d1']:.2f}%")
             save_checkpoint(out / "last.pt", model, meta=meta)
-            save_trainer_state(out / "trainer_state.pt", model, opt, step, elapsed_before + time.time() - t0, cfg)
+            save_trainer_state(out / "trainer_state.pt", model, opt, step, elapsed_before + time.time() - t0, cfg,
+                               job.world)
     for k, v in frozen.items():
         if not torch.equal(v, model.state_dict()[k]):
             raise RuntimeError(f"stage-1 parameter {k} changed during stage 2")

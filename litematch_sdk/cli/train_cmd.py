@@ -1,4 +1,4 @@
-"""`litematch train`: the two-stage trainer (section 3.4)."""
+"""`litematch train`: the two-stage trainer (section 3.4); under torchrun, one DDP rank of it."""
 from __future__ import annotations
 
 import click
@@ -46,7 +46,8 @@ def _check_resume(path: str | None) -> None:
 @click.option("--textures", type=click.Path(exists=True, file_okay=False), default=None,
               help="Folder of photographs: some synthetic surfaces get patches of them (never use images you evaluate on).")
 @click.option("--steps", type=click.IntRange(1), default=1000, show_default=True)
-@click.option("--batch", type=click.IntRange(1), default=2, show_default=True)
+@click.option("--batch", type=click.IntRange(1), default=2, show_default=True,
+              help="Pairs per optimiser step; under torchrun the global batch, split evenly over the ranks.")
 @click.option("--crop", default="128x256", show_default=True, help="Training crop HxW (multiples of 32).")
 @click.option("--lr", type=float, default=2e-4, show_default=True, help="OneCycle peak learning rate (paper: 2e-4).")
 @click.option("--out", "out_dir", default="runs/train", show_default=True, help="Output folder for checkpoints.")
@@ -62,16 +63,21 @@ def _check_resume(path: str | None) -> None:
 @click.option("--precision", type=click.Choice(("auto", "bf16", "fp32")), default="auto", show_default=True,
               help="bf16 autocast of the forward pass (fp32 master weights and losses); auto: bf16 where the "
                    "CPU (AMX/AVX512-BF16) or CUDA device runs it natively.")
+@click.option("--ddp-timeout", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Under torchrun: seconds a rank waits for the others in a collective before the job fails "
+                   "(a rank that died or stalled); default torch's 30 minutes.")
 def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, init, resume, iters, device, seed, val_every,
-            threads, minutes, precision):
+            threads, minutes, precision, ddp_timeout):
     """Train LiteMatch on procedural data or a dataset you point at.
 
     \b
     litematch train --stage 1 --variant base --steps 5000 --out runs/stage1
     litematch train --stage 2 --variant base --init runs/stage1/last.pt --out runs/base
     litematch train --stage 2 --variant ir --iters 4 --init runs/base/last.pt --out runs/ir
+    torchrun --nproc-per-node 4 -m litematch_sdk.cli train --stage 1 --batch 8 --device cuda --out runs/stage1
     """
     from ..train import TrainConfig, train
+    from ..train_ddp import RankFailure, ranks_from_env
 
     if device.startswith("cuda"):
         import torch
@@ -82,9 +88,10 @@ def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, ini
     cfg = TrainConfig(stage=stage, variant=variant, data=data, textures=textures, steps=steps, batch=batch, crop=_crop(crop), lr=lr,
                       out=out_dir, init=init, resume=resume, device=device, seed=seed, iters=iters,
                       val_every=val_every, ckpt_every=val_every, threads=threads, minutes=minutes,
-                      precision=precision)
+                      precision=precision, **({"ddp_timeout": ddp_timeout} if ddp_timeout else {}))
     try:
         path = train(cfg, log=lambda s: click.echo(s, err=True))
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, FileNotFoundError, RankFailure) as e:
         raise click.ClickException(str(e)) from None
-    click.echo(f"wrote {path}")
+    if ranks_from_env().rank == 0:
+        click.echo(f"wrote {path}")
