@@ -78,7 +78,7 @@ def weights(trainer_state: Path) -> dict[str, torch.Tensor]:
 
 def assert_same(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor], start: dict[str, torch.Tensor]) -> None:
     """a == b to float tolerance, and training moved them well past it (normalising each rank's
-    loss by its own pixel count, DDP's default, instead of the global count misses by > 1e-5)."""
+    loss by its own pixel count, DDP's usual practice, instead of the global count: 3e-4 apart)."""
     assert a.keys() == b.keys()
     diff = max((a[k] - b[k]).abs().max().item() for k in a)
     moved = max((a[k] - start[k]).abs().max().item() for k in a if a[k].is_floating_point())
