@@ -80,7 +80,10 @@ def write(results: Named, out: Path | None, out_video: Path | None, fps: float) 
             if out is not None:
                 save_image(out / f"{name}.png", rgb)
             if sink is not None:
-                sink.write(rgb)
+                try:
+                    sink.write(rgb)
+                except stereo_video.VideoError as e:
+                    raise ValueError(f"pair {name}: {e}") from None
     if n == 0:
         raise ValueError("no frame could be read from the video; check that it is not empty or corrupt")
     return n

@@ -166,3 +166,15 @@ def test_precision_auto_follows_the_cpu_and_unknown_is_refused(monkeypatch: pyte
     assert train_mod.resolve_precision("bf16", "cpu") == "bf16"
     with pytest.raises(ValueError, match="unknown precision 'fp8'"):
         train_mod.resolve_precision("fp8", "cpu")
+
+
+def test_cli_minutes_alone_is_not_capped_by_the_default_step_count(monkeypatch: pytest.MonkeyPatch, tmp_path: Path):
+    import litematch_sdk.train as train_mod
+
+    seen = {}
+    monkeypatch.setattr(train_mod, "train", lambda cfg, log: seen.setdefault("cfg", cfg) and tmp_path / "last.pt")
+    for args, steps in ((["--minutes", "5"], 10 ** 12), ([], 1000), (["--minutes", "5", "--steps", "7"], 7)):
+        seen.clear()
+        result = CliRunner().invoke(main, ["train", "--stage", "1", "--out", str(tmp_path), *args])
+        assert result.exit_code == 0, result.output
+        assert seen["cfg"].steps == steps

@@ -36,8 +36,6 @@ def _check_resume(path: str | None) -> None:
                                    "the trainer_state.pt that `litematch train` writes next to last.pt")
 
 
-
-
 @click.command("train")
 @click.option("--stage", type=click.IntRange(1, 2), required=True, help="1: encoders + cost volume; 2: refinement (stage 1 frozen).")
 @click.option("--variant", type=click.Choice(config.VARIANTS), default="base", show_default=True)
@@ -45,7 +43,8 @@ def _check_resume(path: str | None) -> None:
               help="'synthetic' (procedural pairs) or NAME:PATH, e.g. sceneflow:/data/SceneFlow.")
 @click.option("--textures", type=click.Path(exists=True, file_okay=False), default=None,
               help="Folder of photographs: some synthetic surfaces get patches of them (never use images you evaluate on).")
-@click.option("--steps", type=click.IntRange(1), default=1000, show_default=True)
+@click.option("--steps", type=click.IntRange(1), default=None,
+              help="Steps to train. [default: 1000, or unbounded with --minutes]")
 @click.option("--batch", type=click.IntRange(1), default=2, show_default=True,
               help="Pairs per optimiser step; under torchrun the global batch, split evenly over the ranks.")
 @click.option("--crop", default="128x256", show_default=True, help="Training crop HxW (multiples of 32).")
@@ -85,6 +84,8 @@ def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, ini
         if not torch.cuda.is_available():
             raise click.ClickException("--device cuda asked for, but torch sees no CUDA device; use --device cpu")
     _check_resume(resume)
+    if steps is None:
+        steps = 10 ** 12 if minutes else 1000      # a wall-clock budget alone decides when to stop
     cfg = TrainConfig(stage=stage, variant=variant, data=data, textures=textures, steps=steps, batch=batch, crop=_crop(crop), lr=lr,
                       out=out_dir, init=init, resume=resume, device=device, seed=seed, iters=iters,
                       val_every=val_every, ckpt_every=val_every, threads=threads, minutes=minutes,
