@@ -581,8 +581,8 @@ class StereoMatcher:
 
         `batch_size` N > 1 runs up to N consecutive pairs of one network size in one forward pass
         where the backend takes a batch (torch; a graph exported with ``--dynamic-batch``) and no
-        `rig` or validity option is given; otherwise pairs run one by one. On a CPU this gains
-        little (see the README's benchmark section).
+        `rig` or validity option is given; otherwise pairs run one by one. Its throughput gain on
+        a CPU has not been measured yet.
         """
         import click
 
