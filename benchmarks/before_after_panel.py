@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from litematch_sdk.baselines import sgbm_disparity
@@ -21,6 +22,7 @@ from litematch_sdk.io import load_image, read_pfm, save_image
 from litematch_sdk.viz import apply_range, color_range, panel, with_colorbar
 
 SAMPLE = Path(__file__).resolve().parents[1] / "examples" / "data"
+MAX_WIDTH = 2000            # px of the saved figure
 
 
 def disparity(spec: str, key: str, left: np.ndarray, right: np.ndarray) -> np.ndarray:
@@ -58,7 +60,9 @@ def main() -> None:
         gt = read_pfm(gp)
         left, right = (np.clip(load_image(p), 0, 255).astype(np.uint8) for p in (lp, rp))
         tiles += row(name, left, right, np.where(np.isfinite(gt), gt, 0), args)
-    save_image(args.out, panel(tiles, columns=5))
+    figure = panel(tiles, columns=5)
+    scale = min(1.0, MAX_WIDTH / figure.shape[1])
+    save_image(args.out, cv2.resize(figure, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA))
     print(f"wrote {args.out}")
 
 

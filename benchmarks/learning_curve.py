@@ -60,7 +60,7 @@ def read_real(folder: Path) -> dict[int, dict]:
         for key, prefix in (("model", "real"), ("sgbm", "sgbm")):
             if key in rep:
                 agg = rep[key]["aggregate"][rep[key]["default_aggregate"]]["all"]
-                row.update({f"{prefix}_epe": agg["epe"], f"{prefix}_d1": agg["d1"], f"{prefix}_bad2": agg["bad2"]})
+                row.update({f"{prefix}_{m}": round(agg[m], 3) for m in ("epe", "d1", "bad2")})
         out[step] = row
     return out
 
@@ -97,12 +97,13 @@ def plot(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (ax_val, ax_real) = plt.subplots(1, 2, figsize=(12, 4.2))
-    for label in dict.fromkeys(r["run"] for r in rows):
+    for i, label in enumerate(dict.fromkeys(r["run"] for r in rows)):
         pts = [r for r in rows if r["run"] == label]
-        ax_val.plot([r["hours"] for r in pts], [r["val_epe"] for r in pts], marker=".", label=label)
+        ax_val.plot([r["hours"] for r in pts], [r["val_epe"] for r in pts], marker=".", color=f"C{i}", label=label)
         real = [r for r in pts if "real_epe" in r]
         if real:
-            ax_real.plot([r["hours"] for r in real], [r["real_epe"] for r in real], marker="o", label=f"{label}")
+            ax_real.plot([r["hours"] for r in real], [r["real_epe"] for r in real], marker="o", color=f"C{i}",
+                         label=label)
     sgbm = next((r for r in rows if "sgbm_epe" in r), None)
     if sgbm:
         ax_real.axhline(sgbm["sgbm_epe"], color="k", ls="--", label=f"StereoSGBM ({sgbm['sgbm_epe']:.2f})")

@@ -16,7 +16,7 @@ from typing import Any
 KEYS = ("data", "steps", "hardware", "command")
 #: TrainConfig fields that `litematch train` exposes, in the order its command line lists them.
 CLI_FIELDS = ("stage", "variant", "iters", "data", "textures", "init", "resume", "steps", "minutes", "batch",
-              "crop", "lr", "device", "seed", "val_every", "threads", "out")
+              "crop", "lr", "device", "seed", "val_every", "threads", "precision", "out")
 
 
 def train_command(train_config: dict[str, Any]) -> str:

@@ -319,3 +319,13 @@ def test_shipped_graph_matches_its_checkpoint_on_the_sample(name: str, isolated_
         assert diff.mean() <= FP16_MEAN_ABS_TOL
     else:
         assert diff.max() <= FP32_MAX_ABS_TOL
+
+
+def test_the_base_release_ships_its_graph(isolated_home, monkeypatch):
+    # The light install's first command runs this graph: the base release must list it and ship it.
+    from litematch_sdk.weights.manifest import find_entry, shipped_dir
+
+    monkeypatch.delenv("LITEMATCH_MANIFEST_DIR")
+    entry = find_entry("base")
+    assert entry.get("graph") and (shipped_dir() / "files" / entry["graph"]["file"]).is_file()
+    assert entry["graph"]["checkpoint_sha256"] == entry["sha256"]
