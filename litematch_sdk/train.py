@@ -83,16 +83,25 @@ def to_float32(outputs: dict) -> dict:
 
 
 def prefetch(batches: Iterator, depth: int = 2) -> Iterator:
-    """Render the next batches on a thread while the current step runs (numpy and OpenCV release the GIL)."""
+    """Render the next batches on a thread while the current step runs (numpy and OpenCV release the GIL).
+
+    Raises in the training loop what the renderer or dataset raised (a bare thread would die
+    silently and leave the loop waiting forever)."""
     q: queue.Queue = queue.Queue(maxsize=depth)
 
     def work() -> None:
-        for b in batches:
-            q.put(b)
+        try:
+            for b in batches:
+                q.put((b, None))
+        except BaseException as e:               # noqa: BLE001 - handed to the consumer, which re-raises it
+            q.put((None, e))
 
     threading.Thread(target=work, daemon=True).start()
     while True:
-        yield q.get()
+        batch, error = q.get()
+        if error is not None:
+            raise error
+        yield batch
 
 
 def one_cycle(progress: float, pct_start: float = 0.05, floor: float = 0.02) -> float:

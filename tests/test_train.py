@@ -178,3 +178,16 @@ def test_cli_minutes_alone_is_not_capped_by_the_default_step_count(monkeypatch: 
         result = CliRunner().invoke(main, ["train", "--stage", "1", "--out", str(tmp_path), *args])
         assert result.exit_code == 0, result.output
         assert seen["cfg"].steps == steps
+
+
+def test_prefetch_raises_what_the_renderer_raised_instead_of_hanging():
+    from litematch_sdk.train import prefetch
+
+    def batches():
+        yield [1]
+        raise ValueError("corrupt pair 7")
+
+    it = prefetch(batches())
+    assert next(it) == [1]
+    with pytest.raises(ValueError, match="corrupt pair 7"):
+        next(it)
