@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from .config import PAD_MULTIPLE
+from .hardware import cpu_name
 
 BACKENDS = ("torch", "onnxruntime", "openvino")
 #: Backends needing an exported graph.
@@ -80,22 +81,13 @@ def check_network_size(size: Size) -> None:
 
 # --------------------------------------------------------------------------- machine facts
 
-def _cpu_name() -> str:
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return platform.processor() or platform.machine()
-    m = re.search(r"^model name\s*:\s*(.+)$", text, re.M)
-    return m[1].strip() if m else platform.machine()
-
-
 def machine_info(device: str) -> dict[str, Any]:
     """Hardware and software the numbers were measured on, with the 1-minute load average."""
     import cv2
     import onnxruntime
     import torch
 
-    info = {"cpu": _cpu_name(), "cpu_count": os.cpu_count(), "platform": platform.platform(),
+    info = {"cpu": cpu_name(), "cpu_count": os.cpu_count(), "platform": platform.platform(),
             "python": platform.python_version(), "torch": torch.__version__, "onnxruntime": onnxruntime.__version__,
             "openvino": _openvino_version(), "opencv": cv2.__version__, "loadavg_1min": os.getloadavg()[0]}
     if device == "cuda":

@@ -2,20 +2,31 @@
 from __future__ import annotations
 
 import functools
+import platform
+import re
 from pathlib import Path
 
 #: CPU flags (Linux /proc/cpuinfo names) that mean bf16 matmuls run natively, not emulated.
 NATIVE_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
 
 
+def _cpuinfo() -> str:
+    try:
+        return Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return ""
+
+
+def cpu_name() -> str:
+    """The processor's model name from /proc/cpuinfo, else what `platform` knows."""
+    m = re.search(r"^model name\s*:\s*(.+)$", _cpuinfo(), re.M)
+    return m[1].strip() if m else platform.processor() or platform.machine()
+
+
 @functools.lru_cache(maxsize=1)
 def cpu_flags() -> frozenset[str]:
     """The flags of the first processor in /proc/cpuinfo; empty where that file does not exist."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return frozenset()
-    for line in text.splitlines():
+    for line in _cpuinfo().splitlines():
         if line.startswith("flags"):
             return frozenset(line.split(":", 1)[1].split())
     return frozenset()

@@ -7,10 +7,11 @@ checkpoint under ``"init"``, so a manifest entry shows the whole chain of runs.
 from __future__ import annotations
 
 import os
-import platform
 import shlex
 from pathlib import Path
 from typing import Any
+
+from .hardware import cpu_name
 
 #: The keys every provenance record has (the manifest schema requires them).
 KEYS = ("data", "steps", "hardware", "command")
@@ -38,15 +39,7 @@ def hardware(device: str, threads: int) -> str:
         import torch
 
         return f"{device}: {torch.cuda.get_device_name(torch.device(device))}"
-    name = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                name = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"cpu: {name}, {os.cpu_count()} cores, {threads} torch thread{'s' if threads != 1 else ''}"
+    return f"cpu: {cpu_name()}, {os.cpu_count()} cores, {threads} torch thread{'s' if threads != 1 else ''}"
 
 
 def data_description(data: str, textures: str | None) -> str:
