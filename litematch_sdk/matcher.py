@@ -47,7 +47,8 @@ from .stereo_input import load_pair, peek_size
 from .disparity_range import DisparityRangeWarning, check_range, disparity_limit
 from .extras import require
 from .validity import ValidityOptions
-from .viz import ColorRange, Style, Tick, apply_range, color_range, panel, png_text, with_colorbar
+from .viz import (ColorRange, DepthScale, Style, apply_range, color_range, depth_ticks, panel, png_text,
+                  with_colorbar)
 
 if TYPE_CHECKING:
     from .camera import Rectification, StereoRig
@@ -92,50 +93,45 @@ class StereoResult:
 
         The range used (`vmin`/`vmax`, robust percentiles where None, and `cmap`) is recorded in
         ``metadata["color_range"]``. `colorbar` adds a labelled bar on the right: in pixels of
-        disparity, or in metres of depth (through `to_depth`) when `fx` and `baseline` are given.
+        disparity, or in metres of depth when `fx` (px) and `baseline` (m) are given or the result
+        was predicted with a rig (its focal length, baseline, unit and doffs: `viz.DepthScale`).
         """
         rng = color_range(self.disparity, self.valid, vmin=vmin, vmax=vmax, cmap=cmap)
         self.metadata["color_range"] = rng.as_dict()
         img = apply_range(self.disparity, rng, self.valid)
         if not colorbar:
             return img
-        if fx is None and baseline is None:
+        scale = self.depth_scale(fx, baseline)
+        if scale is None:
             return with_colorbar(img, rng)
-        return with_colorbar(img, rng, self._depth_ticks(rng, fx, baseline), title="m")
+        return with_colorbar(img, rng, depth_ticks(rng, scale), title="m")
 
-    def _depth_ticks(self, rng: ColorRange, fx: float | None, baseline: float | None) -> list[Tick]:
-        """Round depths (2 significant digits) at their disparities in `rng`, for a bar in metres;
-        the depths come from `to_depth`, the one disparity-to-depth conversion."""
-        if fx is None or baseline is None:
-            raise ValueError("a colour bar in metres needs both fx (focal length, px) and baseline (m)")
-        lo, hi = sorted((rng.vmin, rng.vmax))
-        column = np.linspace(hi, max(lo, hi / 50, 1e-6), 512, dtype=np.float32)[None, :]   # decreasing
-        depth = StereoResult(column, column, column > 0).to_depth(fx, baseline)[0]           # increasing
-        ticks: dict[str, float] = {}
-        for d in np.linspace(column[0, 0], column[0, -1], 7):
-            z = float(np.interp(d, column[0, ::-1], depth[::-1]))
-            z = round(z, 1 - int(np.floor(np.log10(z))))
-            ticks.setdefault(f"{z:g}", float(np.interp(z, depth, column[0])))
-        return [(pos, label) for label, pos in ticks.items()]
+    def depth_scale(self, fx: float | None = None, baseline: float | None = None) -> DepthScale | None:
+        """How the pictures label metres: `fx` (px) with `baseline` (m) when given, else the rig's
+        rectified geometry after ``predict(..., rig=)``, else None (pixels)."""
+        if fx is not None or baseline is not None:
+            if fx is None or baseline is None:
+                raise ValueError("a colour bar or depth tile in metres needs both fx (focal length, px) and baseline (m)")
+            return DepthScale(fx, baseline)
+        return None if self.rectification is None else DepthScale.of(self.rectification)
 
     def panel(self, left: ImageSource | None = None, cmap: str = "turbo", vmin: float | None = None,
               vmax: float | None = None, *, fx: float | None = None, baseline: float | None = None) -> np.ndarray:
         """A report figure (uint8 RGB): the left image (`left`, else the result's `image`), the
-        disparity with its bar (px), the confidence with its bar, and with `fx` and `baseline` the
-        depth with its bar (m, near in the warm colours); the ranges go into
-        ``metadata["color_range"]`` / ``["depth_color_range"]``."""
+        disparity with its bar (px), the confidence with its bar, and with metres (`fx` and
+        `baseline`, or a rig: see `depth_scale`) the depth with its bar (m, near in the warm
+        colours); the ranges go into ``metadata["color_range"]`` / ``["depth_color_range"]``."""
         if left is None and self.image is None:
             raise ValueError("the panel shows the left image: pass left= (this result carries no image)")
         left_rgb = load_image(self.image if left is None else left)
         if left_rgb.shape[:2] != self.disparity.shape:
             raise ValueError(f"the left image is {left_rgb.shape[1]}x{left_rgb.shape[0]} (WxH) but the disparity "
                              f"{self.disparity.shape[1]}x{self.disparity.shape[0]}; pass this prediction's left image")
+        scale = self.depth_scale(fx, baseline)
         tiles = [("left", left_rgb), ("disparity (px)", self.colorize(cmap, vmin, vmax, colorbar=True)),
                  ("confidence", with_colorbar(apply_range(self.confidence, CONFIDENCE_RANGE), CONFIDENCE_RANGE))]
-        if fx is not None or baseline is not None:
-            if fx is None or baseline is None:
-                raise ValueError("the depth tile needs both fx (focal length, px) and baseline (m)")
-            depth = self.to_depth(fx, baseline)
+        if scale is not None:
+            depth = scale.metres(self.disparity, self.valid)
             near_far = color_range(depth, cmap=cmap)
             rng = ColorRange(near_far.vmax, near_far.vmin, cmap, "m", "depth")       # near gets the warm end
             self.metadata["depth_color_range"] = rng.as_dict()

@@ -15,6 +15,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from .pointcloud import METRES_PER_UNIT, disparity_to_depth
+
 #: OpenCV colour maps by lower-case name: "turbo", "inferno", "magma", "jet", "viridis", ...
 COLORMAPS: dict[str, int] = {
     name.removeprefix("COLORMAP_").lower(): getattr(cv2, name) for name in dir(cv2) if name.startswith("COLORMAP_")
@@ -242,9 +244,54 @@ def panel(tiles: Sequence[tuple[str, np.ndarray]], columns: int) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class DepthScale:
+    """What turns disparity into metric depth, for a bar and a tile in metres: ``focal * baseline /
+    (d + doffs)`` with `focal` and `doffs` (cx_right - cx_left) in pixels and `baseline` in `unit`
+    ("m", "cm" or "mm"). The conversion is `litematch_sdk.pointcloud.disparity_to_depth`'s."""
+
+    focal: float
+    baseline: float
+    doffs: float = 0.0
+    unit: str = "m"
+
+    def __post_init__(self) -> None:
+        if self.unit not in METRES_PER_UNIT:
+            raise ValueError(f"unknown length unit {self.unit!r}; use one of {', '.join(METRES_PER_UNIT)}")
+
+    @classmethod
+    def of(cls, geometry: Any) -> "DepthScale":
+        """The scale of a rectified geometry (`litematch_sdk.camera.Rectification`, in its rig's unit)."""
+        return cls(geometry.focal, geometry.baseline, geometry.doffs, geometry.unit)
+
+    def metres(self, disparity: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+        """Depth in metres (float32, NaN where invalid or d + doffs <= 0)."""
+        return disparity_to_depth(disparity, self.focal, self.baseline * METRES_PER_UNIT[self.unit], self.doffs,
+                                  valid=valid)
+
+
+def depth_ticks(rng: ColorRange, scale: DepthScale, count: int = 7) -> list[Tick]:
+    """Ticks for a disparity bar labelled in metres: the depths (2 significant digits) of `count`
+    evenly spaced disparities of `rng`, each placed at the disparity of its rounded depth."""
+    lo, hi = sorted((rng.vmin, rng.vmax))
+    column = np.linspace(hi, max(lo, hi / 50, 1e-6), 512, dtype=np.float32)          # decreasing disparity
+    depth = scale.metres(column[None, :])[0]                                           # increasing depth
+    known = np.isfinite(depth)
+    if known.sum() < 2:
+        raise ValueError(f"no depth in metres for disparities {lo:g}..{hi:g} px with doffs {scale.doffs:g} px")
+    column, depth = column[known], depth[known]
+    ticks: dict[str, float] = {}
+    for z in scale.metres(np.linspace(column[0], column[-1], count)[None, :])[0]:
+        z = round(float(z), 1 - math.floor(math.log10(z)))
+        if depth[0] <= z <= depth[-1]:                            # a rounded depth beyond the bar's ends: no tick
+            ticks.setdefault(f"{z:g}", float(np.interp(z, depth, column)))
+    return [(pos, label) for label, pos in ticks.items()]
+
+
+@dataclass(frozen=True)
 class Style:
     """How `StereoResult.render` draws a result: colour map and range (None: robust percentiles),
-    a colour bar, the report panel, and fx (px) and baseline (m) to label in metres."""
+    a colour bar, the report panel, and fx (px) and baseline (m) to label in metres. A result
+    predicted with a rig labels in metres from the rig (`DepthScale.of` its rectification) without them."""
 
     cmap: str = "turbo"
     vmin: float | None = None

@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import pickle
 import shutil
 import signal
 import sys
@@ -22,6 +23,7 @@ import pytest
 from click.testing import CliRunner
 
 from litematch_sdk import StereoMatcher
+from litematch_sdk.camera import StereoRig
 from litematch_sdk.cli import main
 from litematch_sdk.distributed import (BatchSpec, DistributedError, MatcherSpec, RayMissingError, import_ray,
                                        infer_pairs, plan_pairs)
@@ -215,3 +217,50 @@ def test_a_killed_worker_is_restarted_and_every_output_written_once(ray_session:
     visible = [p.name for p in out.iterdir() if not p.name.startswith(".")]   # a write cut by the kill leaves a hidden temp
     assert sorted(visible) == sorted(["results.jsonl"] + [
         f"{n}{s}" for n in NAMES for s in (".png", "_disp.npy", "_conf.png")])
+
+
+#: A rectified Middlebury-style rig for the 96x64 pairs, in millimetres with doffs 2 px.
+CALIB_TXT = ("cam0=[80 0 47.5; 0 80 31.5; 0 0 1]\ncam1=[80 0 49.5; 0 80 31.5; 0 0 1]\ndoffs=2\nbaseline=250\n"
+             "width=96\nheight=64\nndisp=64\n")
+
+
+def test_a_batch_spec_with_a_rig_pickles_small_and_depth_needs_the_rig(tmp_path: Path) -> None:
+    """What travels to every actor: the rig without its lock and cached maps (kilobytes, not the maps' megabytes)."""
+    (tmp_path / "calib.txt").write_text(CALIB_TXT)
+    rig = StereoRig.from_file(tmp_path / "calib.txt")
+    rig.rectification((96, 64))
+    spec_ = BatchSpec(tmp_path / "out", depth=".npy", ply=True, rig=rig, lr_check=1.0)
+    blob = pickle.dumps(spec_)
+    assert len(blob) < 4096
+    back = pickle.loads(blob)
+    assert back.rig is not rig and back.rig.rectification((96, 64)).doffs == 2.0 and back.rig.unit == "mm"
+    targets = back.targets("a")
+    assert back.predict_kw["lr_check"] == 1.0 and (targets.depth, targets.ply) == (tmp_path / "out" / "a_depth.npy",
+                                                                                  tmp_path / "out" / "a.ply")
+    with pytest.raises(ValueError, match=r"depth and ply outputs need the calibration: pass BatchSpec\(rig="):
+        infer_pairs([(tmp_path / "l.png", tmp_path / "r.png")], BatchSpec(tmp_path / "out", depth=".npy"))
+
+
+@needs_ray
+def test_ray_writes_the_bytes_of_single_process_infer_with_a_rig_colorbar_and_precision(
+        ray_session: None, data: dict, tmp_path: Path, isolated_home: Path) -> None:
+    """Depth in mm-rig units, a PLY, a metre-labelled bar with a fixed range, the lr-check filter and bf16:
+    every file the Ray workers write equals, byte for byte, what `litematch infer` writes on this machine."""
+    (tmp_path / "calib.txt").write_text(CALIB_TXT)
+    args = ["infer", "--left-dir", str(data["root"] / "L"), "--right-dir", str(data["root"] / "R"), "--raw", ".npy",
+            "--confidence", ".png", "--calib", str(tmp_path / "calib.txt"), "--depth", ".npy", "--ply", "ply",
+            "--lr-check", "--max-depth", "20000", "--colorbar", "--vmin", "2", "--vmax", "30", "--cmap", "magma",
+            "--precision", "bf16", "--backend", "torch", "--model", str(data["ckpt"])]
+    res = CliRunner().invoke(main, [*args, "-o", str(tmp_path / "single")])
+    assert res.exit_code == 0, res.output
+    res = CliRunner().invoke(main, [*args, "-o", str(tmp_path / "ray"), "--ray", "local", "--workers", "2"])
+    assert res.exit_code == 0, res.output
+    assert "4 done, 0 failed" in res.stdout
+    single = sorted(p.name for p in (tmp_path / "single").iterdir())
+    assert single == sorted(f"{n}{s}" for n in NAMES for s in (".png", "_disp.npy", "_conf.png", "_depth.npy", ".ply"))
+    assert sorted(p.name for p in (tmp_path / "ray").iterdir()) == sorted(single + ["results.jsonl"])
+    for name in single:
+        assert (tmp_path / "ray" / name).read_bytes() == (tmp_path / "single" / name).read_bytes(), name
+    bf16 = [read_disparity(tmp_path / "ray" / f"{n}_disp.npy")[0] for n in NAMES]       # not the f32 predictions
+    assert not all(np.array_equal(d, np.where(data["ref"][n].valid, data["ref"][n].disparity, 0))
+                   for d, n in zip(bf16, NAMES))

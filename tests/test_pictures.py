@@ -14,7 +14,9 @@ from PIL import Image
 from litematch_sdk.cli import main
 from litematch_sdk.io import load_image, read_disparity
 from litematch_sdk.matcher import StereoResult
-from litematch_sdk.viz import PNG_TEXT_KEY, ColorRange, Style, apply_range, colorbar
+from litematch_sdk.camera import StereoRig
+from litematch_sdk.viz import (PNG_TEXT_KEY, ColorRange, DepthScale, Style, apply_range, colorbar, depth_ticks,
+                               with_colorbar)
 
 SAMPLE = Path(__file__).resolve().parents[1] / "examples" / "data"
 
@@ -50,7 +52,7 @@ def test_colorbar_in_pixels_and_in_metres(sample: StereoResult) -> None:
 def test_metre_ticks_are_round_depths_at_their_disparities(sample: StereoResult) -> None:
     # fx * baseline = 350: disparities 40 .. 10 px are depths 8.75 .. 35 m; 7 evenly spaced
     # disparities 40, 35, ..., 10 are 8.75, 10, 11.7, 14, 17.5, 23.3, 35 m, rounded to 2 digits.
-    ticks = sample._depth_ticks(ColorRange(10.0, 40.0), 700.0, 0.5)
+    ticks = depth_ticks(ColorRange(10.0, 40.0), DepthScale(700.0, 0.5))
     assert [t for _, t in ticks] == ["8.8", "10", "12", "14", "18", "23", "35"]
     np.testing.assert_allclose([d for d, _ in ticks], [350 / z for z in (8.8, 10, 12, 14, 18, 23, 35)], rtol=1e-3)
 
@@ -124,3 +126,66 @@ def test_cli_panel_with_metres(home: Path) -> None:
 def test_cli_picture_option_errors(home: Path, args: list[str], message: str) -> None:
     res = infer("-o", "d.png", *args)
     assert res.exit_code == 2 and message in res.output and not (home / "d.png").exists()
+
+
+# --------------------------------------------------------------------------- metres from a calibrated rig
+
+#: A rectified Middlebury-style rig in millimetres: f = 80 px, baseline 250 mm, doffs = 49.5 - 47.5 = 2 px,
+#: so depth = 80 * 0.25 m / (d + 2) = 20 / (d + 2) metres.
+RIG_TXT = ("cam0=[80 0 47.5; 0 80 31.5; 0 0 1]\ncam1=[80 0 49.5; 0 80 31.5; 0 0 1]\ndoffs=2\nbaseline=250\n"
+           "width=96\nheight=64\nndisp=64\n")
+
+
+@pytest.fixture
+def mm_rig(tmp_path: Path) -> StereoRig:
+    (tmp_path / "calib.txt").write_text(RIG_TXT)
+    rig = StereoRig.from_file(tmp_path / "calib.txt")
+    assert rig.unit == "mm"
+    return rig
+
+
+def test_metre_ticks_of_a_mm_rig_with_doffs_are_hand_computed(mm_rig: StereoRig) -> None:
+    # disparities 38, 33, ..., 8 px are 20/40 .. 20/10 m: 0.5, 0.571, 0.667, 0.8, 1, 1.33, 2 m, rounded to 2 digits,
+    # each placed at the disparity of its rounded depth, d = 20 / z - 2.
+    scale = DepthScale.of(mm_rig.rectification((96, 64)))
+    assert (scale.focal, scale.baseline, scale.doffs, scale.unit) == (80.0, 250.0, 2.0, "mm")
+    ticks = depth_ticks(ColorRange(8.0, 38.0), scale)
+    labels = ["0.5", "0.57", "0.67", "0.8", "1", "1.3", "2"]
+    assert [t for _, t in ticks] == labels
+    np.testing.assert_allclose([d for d, _ in ticks], [20 / float(z) - 2 for z in labels], rtol=1e-4)
+    np.testing.assert_allclose(scale.metres(np.array([[8.0, 18.0, -2.0]])), [[2.0, 1.0, np.nan]], rtol=1e-6)
+
+
+def test_a_result_predicted_with_a_rig_labels_its_bar_and_panel_in_metres(mm_rig: StereoRig) -> None:
+    rng_ = np.random.default_rng(1)
+    disp = rng_.uniform(8, 38, (64, 96)).astype(np.float32)
+    image = rng_.integers(0, 255, (64, 96, 3), dtype=np.uint8)
+    plain = StereoResult(disp, disp / 38, disp > 0, {}, image=image)
+    rigged = StereoResult(disp, disp / 38, disp > 0, {}, image=image, rectification=mm_rig.rectification((96, 64)))
+    bar = rigged.colorize(vmin=8, vmax=38, colorbar=True)
+    img = apply_range(disp, ColorRange(8, 38), disp > 0)
+    np.testing.assert_array_equal(bar, with_colorbar(img, ColorRange(8, 38), depth_ticks(ColorRange(8, 38), DepthScale(
+        80, 250, 2, "mm")), title="m"))
+    assert not np.array_equal(bar, plain.colorize(vmin=8, vmax=38, colorbar=True))       # pixels without the rig
+    assert not np.array_equal(bar, plain.colorize(vmin=8, vmax=38, colorbar=True, fx=80, baseline=0.25))  # doffs 0
+    assert plain.panel().shape[0] < 2 * 64 < rigged.panel().shape[0]                       # the rig adds a depth row
+    depth_range = rigged.metadata["depth_color_range"]
+    lo, hi = np.percentile(20 / (disp + 2), [1, 99])
+    assert depth_range["unit"] == "m" and depth_range["vmin"] == pytest.approx(hi, rel=1e-5)
+    assert depth_range["vmax"] == pytest.approx(lo, rel=1e-5)
+
+
+def test_cli_calib_labels_the_bar_in_metres_and_the_panel_gets_depth(home: Path) -> None:
+    Path("calib.txt").write_text(RIG_TXT)
+    res = infer("-o", "d.png", "--raw", "d.npy", "--calib", "calib.txt", "--colorbar", "--vmin", "2", "--vmax", "30")
+    assert res.exit_code == 0, res.output
+    disp = np.load("d.npy")
+    rng = ColorRange(2.0, 30.0)
+    want = with_colorbar(apply_range(disp, rng, np.isfinite(disp)), rng,
+                         depth_ticks(rng, DepthScale(80.0, 250.0, 2.0, "mm")), title="m")
+    np.testing.assert_array_equal(np.asarray(Image.open("d.png").convert("RGB")), want)
+    res = infer("-o", "p.png", "--calib", "calib.txt", "--panel")
+    assert res.exit_code == 0, res.output
+    assert np.asarray(Image.open("p.png")).shape[0] > 2 * 64                    # two rows: the depth tile is there
+    res = infer("-o", "x.png", "--calib", "calib.txt", "--colorbar", "--fx", "80", "--baseline", "0.25")
+    assert res.exit_code == 2 and "drop --fx/--baseline" in res.output and not Path("x.png").exists()

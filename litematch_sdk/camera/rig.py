@@ -82,6 +82,7 @@ class Rectification:
     D1: np.ndarray | None = None
     K2: np.ndarray | None = None
     D2: np.ndarray | None = None
+    unit: str = "m"                             # the baseline's (the rig's) length unit
 
     def __post_init__(self) -> None:
         if abs(self.P2[1, 3]) > 1e-9 * max(1.0, abs(self.P2[0, 3])) or not self.P2[0, 3] < 0:
@@ -210,6 +211,13 @@ class StereoRig:
         if self.rectified:
             self._check_rectified()
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled (to Ray workers, say) without its lock and its cache of rectification maps."""
+        return {k: v for k, v in self.__dict__.items() if k not in ("_cache", "_lock")}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state, _cache={}, _lock=threading.Lock())
+
     def _check_rectified(self) -> None:
         if np.abs(self.D1).max(initial=0) or np.abs(self.D2).max(initial=0) or not np.allclose(self.R, np.eye(3)):
             raise CalibrationError(f"{self.source}: a rig declared rectified must have R = I and no distortion")
@@ -267,13 +275,14 @@ class StereoRig:
         if self.rectified:
             p1 = np.hstack([self.K1, np.zeros((3, 1))])
             p2 = np.hstack([self.K2, [[self.T[0] * self.K2[0, 0]], [0.0], [0.0]]])
-            return Rectification(np.eye(3), np.eye(3), p1, p2, size)
+            return Rectification(np.eye(3), np.eye(3), p1, p2, size, unit=self.unit)
         if self.saved is not None:
             s = self.saved
-            return Rectification(s["R1"], s["R2"], s["P1"], s["P2"], size, self.K1, self.D1, self.K2, self.D2)
+            return Rectification(s["R1"], s["R2"], s["P1"], s["P2"], size, self.K1, self.D1, self.K2, self.D2,
+                                 self.unit)
         r1, r2, p1, p2, *_ = cv2.stereoRectify(self.K1, _cv_dist(self.D1), self.K2, _cv_dist(self.D2), size, self.R,
                                                self.T.reshape(3, 1), flags=cv2.CALIB_ZERO_DISPARITY, alpha=alpha)
-        return Rectification(r1, r2, p1, p2, size, self.K1, self.D1, self.K2, self.D2)
+        return Rectification(r1, r2, p1, p2, size, self.K1, self.D1, self.K2, self.D2, self.unit)
 
     def rectify(self, left: Any, right: Any, *, alpha: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """Undistort and rectify a raw pair (numpy images, or paths/PIL read as RGB float32 0..255).

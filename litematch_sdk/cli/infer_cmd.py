@@ -4,7 +4,8 @@ One pair:  ``litematch infer LEFT RIGHT -o OUT.png [--raw OUT.pfm] [--confidence
 Batch:     ``litematch infer --left-dir L --right-dir R -o OUTDIR`` (pairs share a stem),
            ``litematch infer --left-glob 'l/*.png' --right-glob 'r/*.png' -o OUTDIR`` (by stem) or
            ``litematch infer --manifest pairs.csv -o OUTDIR`` (columns left,right[,name]; or JSONL).
-Cluster:   any batch with ``--ray local|auto|ADDRESS --workers N`` runs on Ray (`litematch_sdk.distributed`).
+Cluster:   any batch with ``--ray local|auto|ADDRESS --workers N`` runs on Ray (`litematch_sdk.distributed`),
+           every option included, writing the same files.
 
 In batch mode each pair writes ``OUTDIR/<name>.png`` (coloured disparity; the name is the left stem
 unless a manifest gives one), and ``--raw`` / ``--confidence`` take only an extension (e.g. ``--raw
@@ -30,7 +31,7 @@ from ..backends import PRECISIONS
 from ..matcher import BACKENDS, StereoMatcher
 from ..output_plan import check_output_dir, check_targets
 from .infer_metric import MetricOutputs, metric_options
-from ..outputs import Targets, batch_suffix, batch_targets, write_outputs
+from ..outputs import DepthRange, Targets, batch_suffix, batch_targets, write_outputs
 from ..pairing import Pair, check_names, dir_pairs, glob_pairs, read_manifest
 from ..viz import COLORMAPS, Style
 
@@ -81,8 +82,9 @@ def _messages_to_stderr() -> Iterator[None]:
         log.setLevel(level)
 
 
-def _pair_targets(output: Path, raw: str | None, confidence: str | None) -> Targets:
-    targets = Targets(output, raw and Path(raw), confidence and Path(confidence))
+def _pair_targets(output: Path, raw: str | None, confidence: str | None, metric: MetricOutputs) -> Targets:
+    targets = Targets(output, raw and Path(raw), confidence and Path(confidence), metric.depth and Path(metric.depth),
+                      metric.ply and Path(metric.ply))
     _check_suffix(targets.color, SAVE_FORMATS, "-o")
     if targets.raw is not None:
         _check_suffix(targets.raw, DISPARITY_EXTENSIONS, "--raw")
@@ -102,12 +104,13 @@ def _check_outputs(targets: list[tuple[Path, str]], inputs: list[Path], out_dir:
         raise click.ClickException(str(e)) from None
 
 
-def _labelled(targets: Targets, labels: tuple[str, str, str]) -> list[tuple[Path, str]]:
-    return [(p, label) for p, label in zip((targets.color, targets.raw, targets.confidence), labels) if p is not None]
+def _labelled(targets: Targets, labels: tuple[str, ...]) -> list[tuple[Path, str]]:
+    files = (targets.color, targets.raw, targets.confidence, targets.depth, targets.ply)
+    return [(p, label) for p, label in zip(files, labels) if p is not None]
 
 
 def _run_batch(matcher: StereoMatcher, pairs: list[Pair], failures: list[str], out_dir: Path,
-               raw: str | None, conf: str | None, predict_kw: dict[str, Any], style: Style) -> None:
+               suffixes: tuple[Any, ...], predict_kw: dict[str, Any], style: Style, depth_range: DepthRange) -> None:
     for msg in failures:
         click.echo(f"failed: {msg}", err=True)
     total, done = len(pairs) + len(failures), 0
@@ -116,7 +119,7 @@ def _run_batch(matcher: StereoMatcher, pairs: list[Pair], failures: list[str], o
             left, right = pair.left, pair.right
             try:
                 write_outputs(matcher.predict(left, right, **predict_kw), left,
-                              batch_targets(out_dir, pair.name, raw, conf), style)
+                              batch_targets(out_dir, pair.name, *suffixes), style, depth_range)
                 done += 1
             except (*USER_ERRORS, MemoryError) as e:
                 why = e if not isinstance(e, MemoryError) else "out of memory: run it smaller with --max-side"
@@ -139,8 +142,9 @@ def _mode(left: Path | None, right: Path | None, dirs: tuple[Any, Any], globs: t
 
 
 def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, panel: bool, fx: float | None,
-           baseline: float | None) -> Style:
-    """The picture options, checked: a known colour map, two different bounds, fx with baseline."""
+           baseline: float | None, calib: tuple[Path, ...]) -> Style:
+    """The picture options, checked: a known colour map, two different bounds, fx with baseline
+    (and not with a calibration, which gives both)."""
     if cmap.lower() not in COLORMAPS:
         raise click.ClickException(f"unknown colour map {cmap!r}; choose one of {', '.join(sorted(COLORMAPS))}")
     if vmin is not None and vmax is not None and vmin >= vmax:
@@ -149,6 +153,9 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
         raise click.UsageError("give --fx and --baseline together (focal length in px, baseline in m)")
     if fx is not None and not (colorbar or panel):
         raise click.UsageError("--fx/--baseline label the colour bar and the panel's depth: add --colorbar or --panel")
+    if fx is not None and calib:
+        raise click.UsageError("--calib gives the focal length, baseline and principal-point offset of the metres: "
+                               "drop --fx/--baseline")
     return Style(cmap, vmin, vmax, colorbar, panel, fx, baseline)
 
 
@@ -176,8 +183,10 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
               help="Shrink the pair so its longest side is at most this many pixels.")
 @click.option("--random-weights", is_flag=True, help="Use an UNTRAINED random model (testing only).")
 @click.option("--panel", is_flag=True,
-              help="Write a report panel: left image, disparity and confidence with colour bars (+ depth with --fx).")
-@click.option("--colorbar", is_flag=True, help="Add a labelled colour bar (px; metres with --fx and --baseline).")
+              help="Write a report panel: left image, disparity and confidence with colour bars (+ depth with "
+                   "--calib or --fx).")
+@click.option("--colorbar", is_flag=True,
+              help="Add a labelled colour bar (px; metres with --calib, or --fx and --baseline).")
 @click.option("--vmin", type=float, default=None, help="Disparity (px) of the first colour. [default: 1st percentile]")
 @click.option("--vmax", type=float, default=None, help="Disparity (px) of the last colour. [default: 99th percentile]")
 @click.option("--fx", type=click.FloatRange(min=0, min_open=True), default=None,
@@ -218,7 +227,7 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
             **metric_kw: Any) -> None:
     """Predict disparity for LEFT RIGHT, or for a batch of pairs (--left-dir/--right-dir, globs or
     --manifest), on this machine or, with --ray, on a Ray cluster (resumable: done pairs are skipped)."""
-    style = _style(cmap, vmin, vmax, colorbar, panel, fx, baseline)
+    style = _style(cmap, vmin, vmax, colorbar, panel, fx, baseline, metric_kw["calib"])
     if (video or camera) and any(v not in (None, ()) for v in metric_kw.values()):
         raise click.UsageError("--calib, --depth, --ply and the filters apply to image pairs, not --video/--camera")
     if video or camera:
@@ -233,48 +242,45 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
     if sbs or every != 1 or raw_dir is not None:
         raise click.UsageError("--sbs, --every and --raw-dir apply to --video and --camera")
     mode = _mode(left, right, (left_dir, right_dir), (left_glob, right_glob), manifest)
-    if ray_address is not None and style != Style(cmap=cmap, panel=panel):
-        raise click.UsageError("--ray batches take --cmap and --panel, not --colorbar/--vmin/--vmax/--fx/--baseline")
-    if ray_address is not None and precision != "auto":
-        raise click.UsageError("--ray workers run their backend's automatic precision; drop --precision")
     if ray_address is not None and mode == "pair":
         raise click.UsageError("--ray runs batches: give --left-dir/--right-dir, globs or --manifest")
     if scale is not None and max_side is not None:
         raise click.UsageError("give either --scale or --max-side, not both")
+    metric = MetricOutputs.from_options(batch=mode != "pair", **metric_kw)
     if mode == "pair":
-        targets = _pair_targets(output, raw, confidence)
-        _check_outputs(_labelled(targets, ("-o", "--raw", "--confidence")), [left, right])
+        targets = _pair_targets(output, raw, confidence, metric)
+        _check_outputs(_labelled(targets, ("-o", "--raw", "--confidence", "--depth", "--ply")), [left, right])
     else:
         suffixes = (_batch_suffix(raw, DISPARITY_EXTENSIONS, "--raw"),
-                    _batch_suffix(confidence, tuple(SAVE_FORMATS), "--confidence"))
+                    _batch_suffix(confidence, tuple(SAVE_FORMATS), "--confidence"), metric.depth, metric.ply is not None)
         pairs, orphans = _batch_pairs(mode, (left_dir, right_dir), (left_glob, right_glob), manifest)
         try:
             check_names(pairs, output)
         except ValueError as e:
             raise click.ClickException(str(e)) from None
         _check_outputs([t for p in pairs for t in _labelled(batch_targets(output, p.name, *suffixes),
-                                                              (f"the output of {p.left}",) * 3)],
+                                                              (f"the output of {p.left}",) * 5)],
                        [f for p in pairs for f in (p.left, p.right)], output)
-    predict_kw = {"scale": scale, "max_side": max_side}
-    metric = MetricOutputs.from_options(batch=mode != "pair", ray=ray_address is not None,
-                                        inputs=[left, right] if mode == "pair" else [], **metric_kw)
-    predict_kw.update(metric.predict_kw)
+    predict_kw = {"scale": scale, "max_side": max_side, **metric.predict_kw}
     if ray_address is not None:
+        from ..distributed import BatchSpec, MatcherSpec
         from .infer_ray import run_on_ray
 
-        return run_on_ray(pairs, orphans, output, address=ray_address, workers=workers,
-                          cpus_per_worker=cpus_per_worker, raw=suffixes[0], confidence=suffixes[1],
-                          cmap=cmap, panel=panel, predict_kw=predict_kw, random_weights=random_weights,
-                          matcher_kw={"model": model or variant or "base", "backend": backend, "device": device,
-                                      "variant": variant, "iters": iters})
+        lo, hi = metric.depth_range
+        batch = BatchSpec(output, *suffixes[:2], style, depth=suffixes[2], ply=suffixes[3], min_depth=lo, max_depth=hi,
+                          **predict_kw)
+        return run_on_ray(pairs, orphans, batch, address=ray_address, workers=workers, cpus_per_worker=cpus_per_worker,
+                          random_weights=random_weights,
+                          matcher=MatcherSpec(model or variant or "base", backend=backend, device=device, variant=variant,
+                                              iters=iters, precision=precision))
     with _messages_to_stderr():
         try:
             matcher = StereoMatcher(model or variant or "base", backend=backend, precision=precision, device=device,
                                     variant=variant, iters=iters, random_init=random_weights)
-            matcher = metric.wrap(matcher, *(() if mode == "pair" else (output, pairs)))
             if mode != "pair":
-                return _run_batch(matcher, pairs, orphans, output, *suffixes, predict_kw, style)
-            for path in write_outputs(matcher.predict(left, right, **predict_kw), left, targets, style):
+                return _run_batch(matcher, pairs, orphans, output, suffixes, predict_kw, style, metric.depth_range)
+            for path in write_outputs(matcher.predict(left, right, **predict_kw), left, targets, style,
+                                      metric.depth_range):
                 click.echo(f"wrote {path}")
         except USER_ERRORS as e:
             raise click.ClickException(str(e)) from None

@@ -7,7 +7,8 @@ With ``--calib`` the raw pair is rectified first (`litematch_sdk.camera`) and ev
 to the rectified left view. ``--depth`` writes .npy / .pfm (float32 in the calibration's unit, NaN
 invalid) or .png (16-bit, millimetres, 0 invalid); ``--ply`` a binary PLY of the valid pixels in
 the rectified left camera's frame, coloured by the rectified left image. In batch mode both take
-an extension and write ``<name>_depth<ext>`` and ``<name>.ply``.
+an extension and write ``<name>_depth<ext>`` and ``<name>.ply``; with ``--ray`` the rig travels
+to every worker. ``--colorbar`` and ``--panel`` label metres from the rig (its unit converted).
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from typing import Any
 import click
 
 from ..camera import FORMATS, CalibrationError, StereoRig
-from ..pointcloud import DEPTH_EXTENSIONS, METRES_PER_UNIT, write_depth
+from ..pointcloud import DEPTH_EXTENSIONS, METRES_PER_UNIT
 
 _OPTIONS = [
     click.option("--calib", multiple=True, type=click.Path(dir_okay=False, path_type=Path),
@@ -65,7 +66,11 @@ def _extension(value: str, allowed: tuple[str, ...], option: str, batch: bool) -
 
 @dataclass
 class MetricOutputs:
-    """The camera options of one `litematch infer` run, checked, with the rig read once."""
+    """The camera options of one `litematch infer` run, checked, with the rig read once.
+
+    `depth` is a path (one pair) or an extension (batch, ``.npy``); `ply` a path, or ``.ply`` in a
+    batch. Both are written with the pair's other files (`litematch_sdk.outputs.write_outputs`).
+    """
 
     rig: StereoRig | None = None
     depth: str | None = None
@@ -74,10 +79,10 @@ class MetricOutputs:
     filters: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
-    def from_options(cls, *, batch: bool, ray: bool, inputs: list[Path], calib: tuple[Path, ...],
-                     calib_cameras: str | None, calib_unit: str | None, depth: str | None, ply: str | None,
-                     lr_check: float | None, min_confidence: float | None, speckle_size: int | None,
-                     min_depth: float | None, max_depth: float | None) -> "MetricOutputs":
+    def from_options(cls, *, batch: bool, calib: tuple[Path, ...], calib_cameras: str | None,
+                     calib_unit: str | None, depth: str | None, ply: str | None, lr_check: float | None,
+                     min_confidence: float | None, speckle_size: int | None, min_depth: float | None,
+                     max_depth: float | None) -> "MetricOutputs":
         filters = {k: v for k, v in (("lr_check", lr_check), ("min_confidence", min_confidence),
                                      ("speckle_size", speckle_size)) if v is not None}
         needs_rig = [o for o, v in (("--depth", depth), ("--ply", ply), ("--min-depth", min_depth),
@@ -87,11 +92,7 @@ class MetricOutputs:
             if needs_rig:
                 raise click.UsageError(f"{', '.join(needs_rig)} need --calib: the calibration gives the focal "
                                        "length, baseline and principal-point offset of the depth")
-            if ray and filters:
-                raise click.UsageError("--lr-check, --min-confidence and --speckle-size do not run on --ray yet")
             return cls(filters=filters)
-        if ray:
-            raise click.UsageError("--calib, --depth and --ply do not run on --ray yet; run the batch on this machine")
         if len(calib) > 2:
             raise click.UsageError("give --calib once, or twice for a left and a right ROS camera_info file")
         cameras = None
@@ -99,11 +100,11 @@ class MetricOutputs:
             cameras = tuple(c.strip() for c in calib_cameras.split(","))
             if len(cameras) != 2 or not all(cameras):
                 raise click.UsageError(f"--calib-cameras takes two names, e.g. 02,03 or cam0,cam1; got {calib_cameras!r}")
-        for value, allowed, option in ((depth, DEPTH_EXTENSIONS, "--depth"), (ply, (".ply",), "--ply")):
-            if value is not None:
-                _extension(value, allowed, option, batch)
-                if not batch and Path(value).resolve() in {p.resolve() for p in inputs}:
-                    raise click.ClickException(f"{option} {value} is one of the input images; choose another name")
+        if depth is not None:
+            ext = _extension(depth, DEPTH_EXTENSIONS, "--depth", batch)
+            depth = ext if batch else depth
+        if ply is not None:
+            _extension(ply, (".ply",), "--ply", batch)
         try:
             rig = StereoRig.from_file(*calib, cameras=cameras, unit=calib_unit)
         except CalibrationError as e:
@@ -114,44 +115,3 @@ class MetricOutputs:
     def predict_kw(self) -> dict[str, Any]:
         """What `StereoMatcher.predict` takes from these options."""
         return {**self.filters, **({} if self.rig is None else {"rig": self.rig})}
-
-    def wrap(self, matcher: Any, out_dir: Path | None = None, pairs: list[Any] = ()) -> Any:
-        """`matcher`, or a stand-in whose predict also writes the depth and point cloud of each pair.
-
-        Without `out_dir` (one pair) the files are the ones given; in a batch, `pairs` (with
-        ``.left`` and ``.name``, or (left, right) tuples) name each pair's files.
-        """
-        if self.depth is None and self.ply is None:
-            return matcher
-        names = {Path(p[0]): Path(p[0]).stem for p in pairs if isinstance(p, tuple)}
-        names.update({Path(p.left): p.name for p in pairs if not isinstance(p, tuple)})
-        return _WritingMatcher(matcher, self, out_dir, names)
-
-    def write(self, result: Any, depth: Path | None, ply: Path | None) -> list[Path]:
-        """Write the depth map and point cloud of `result`; returns the paths."""
-        lo, hi = self.depth_range
-        written = []
-        if depth is not None:
-            written.append(write_depth(depth, result.to_depth(min_depth=lo, max_depth=hi), self.rig.unit))
-        if ply is not None:
-            written.append(result.to_points(min_depth=lo, max_depth=hi).save(ply))
-        return written
-
-
-class _WritingMatcher:
-    """Forwards predict to the matcher, then writes that pair's depth and PLY (pair or batch naming)."""
-
-    def __init__(self, matcher: Any, outputs: MetricOutputs, out_dir: Path | None, names: dict[Path, str]):
-        self.matcher, self.outputs, self.out_dir, self.names = matcher, outputs, out_dir, names
-
-    def predict(self, left: Any, right: Any, **kw: Any) -> Any:
-        result = self.matcher.predict(left, right, **kw)
-        o = self.outputs
-        if self.out_dir is None:
-            for path in o.write(result, o.depth and Path(o.depth), o.ply and Path(o.ply)):
-                click.echo(f"wrote {path}")
-        else:
-            name = self.names.get(Path(left), Path(left).stem)
-            depth_ext = o.depth and (o.depth if o.depth.startswith(".") else f".{o.depth}")
-            o.write(result, depth_ext and self.out_dir / f"{name}_depth{depth_ext}", o.ply and self.out_dir / f"{name}.ply")
-        return result

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 from typing import Any
 
 import click
@@ -11,24 +10,23 @@ from ..distributed import BatchSpec, DistributedError, MatcherSpec, RayMissingEr
 from ..pairing import Pair
 
 
-def run_on_ray(pairs: list[Pair], unpaired: list[str], out_dir: Path, *, address: str, workers: int,
-               cpus_per_worker: int, raw: str | None, confidence: str | None, cmap: str, panel: bool,
-               predict_kw: dict[str, Any], random_weights: bool, matcher_kw: dict[str, Any]) -> None:
-    """Run the batch on Ray; exit 1 when a pair failed or an image had no partner."""
+def run_on_ray(pairs: list[Pair], unpaired: list[str], batch: BatchSpec, *, address: str, workers: int,
+               cpus_per_worker: int, random_weights: bool, matcher: MatcherSpec) -> None:
+    """Run the batch on Ray (`batch` and `matcher` carry every option of single-machine infer to
+    the workers); exit 1 when a pair failed or an image had no partner."""
     if random_weights:
         raise click.ClickException("--random-weights cannot run on Ray: every worker would draw different "
                                    "random weights; save one model (litematch_sdk.weights.save_checkpoint) "
                                    "and pass it with --model")
     for msg in unpaired:
         click.echo(f"failed: {msg}", err=True)
-    batch = BatchSpec(out_dir, raw, confidence, cmap, panel, **predict_kw)
     with click.progressbar(length=len(pairs), label=f"infer (ray, {workers} workers)", file=sys.stderr) as bar:
         def on_result(record: dict[str, Any]) -> None:
             bar.update(1)
             if record["status"] == "failed":
                 click.echo(f"\nfailed: {record['left']} / {record['right']}: {record['error']}", err=True)
         try:
-            s = infer_pairs(pairs, batch, MatcherSpec(**matcher_kw), workers=workers,
+            s = infer_pairs(pairs, batch, matcher, workers=workers,
                             cpus_per_worker=cpus_per_worker, address=address, on_result=on_result)
         except (RayMissingError, DistributedError, ValueError, OSError) as e:
             raise click.ClickException(str(e)) from None

@@ -13,13 +13,14 @@ import os
 import time
 import warnings
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
 from ..outputs import batch_suffix
 from ..pairing import Pair, check_names, dir_pairs, read_manifest
+from ..pointcloud import DEPTH_EXTENSIONS
 from .ray_import import import_ray
 from .results import ResultsLog, last_status, normalise
 from .worker import RESULT_COLUMNS, BatchSpec, MatcherSpec, PairPredictor
@@ -63,6 +64,15 @@ def _as_pairs(source: PairSource) -> tuple[list[Pair], list[str]]:
     if isinstance(source, tuple) and len(source) == 2 and all(Path(s).is_dir() for s in source):
         return dir_pairs(Path(source[0]), Path(source[1]))
     return [p if isinstance(p, Pair) else Pair.of(*p) for p in source], []
+
+
+def _checked(batch: BatchSpec, out_dir: Path) -> BatchSpec:
+    """`batch` writing into `out_dir`, its extensions normalised (``pfm`` -> ``.pfm``) and checked."""
+    if (batch.depth is not None or batch.ply) and batch.rig is None:
+        raise ValueError("depth and ply outputs need the calibration: pass BatchSpec(rig=StereoRig.from_file(...))")
+    return replace(batch, out_dir=out_dir, raw=batch_suffix(batch.raw, DISPARITY_EXTENSIONS, "raw"),
+                   confidence=batch_suffix(batch.confidence, tuple(SAVE_FORMATS), "confidence"),
+                   depth=batch_suffix(batch.depth, DEPTH_EXTENSIONS, "depth"))
 
 
 def plan_pairs(pairs: Sequence[Pair], batch: BatchSpec) -> tuple[list[Pair], list[Pair]]:
@@ -131,9 +141,7 @@ def infer_pairs(source: PairSource, batch: BatchSpec, matcher: MatcherSpec = Mat
     any pair runs; a stopped job raises `DistributedError` after recording what finished.
     """
     out_dir = Path(batch.out_dir).absolute()
-    batch = BatchSpec(out_dir, batch_suffix(batch.raw, DISPARITY_EXTENSIONS, "raw"),
-                      batch_suffix(batch.confidence, tuple(SAVE_FORMATS), "confidence"),
-                      batch.cmap, batch.panel, batch.scale, batch.max_side)
+    batch = _checked(batch, out_dir)
     pairs, unpaired = _as_pairs(source)
     check_names(pairs, out_dir)
     todo, done = plan_pairs(pairs, batch)

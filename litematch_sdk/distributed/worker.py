@@ -13,12 +13,15 @@ import socket
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..outputs import Targets, batch_targets, write_outputs
 from ..viz import Style
+
+if TYPE_CHECKING:
+    from ..camera import StereoRig
 
 #: The columns of a result row, in the order of a results.jsonl line.
 RESULT_COLUMNS = ("name", "left", "right", "status", "error", "latency_ms", "model_ms", "backend",
@@ -38,32 +41,50 @@ class MatcherSpec:
     device: str = "cpu"
     variant: str | None = None
     iters: int | None = None
+    precision: str = "auto"
 
     def build(self, threads: int) -> Any:
         from ..matcher import StereoMatcher
 
         return StereoMatcher(self.model, backend=self.backend, device=self.device, variant=self.variant,
-                             iters=self.iters, threads=threads)
+                             iters=self.iters, threads=threads, precision=self.precision)
 
 
 @dataclass(frozen=True)
 class BatchSpec:
-    """What each pair computes and writes: the output folder, extra files and predict options.
+    """What each pair computes and writes: the output folder, the files, the picture and predict options.
 
-    `raw` and `confidence` are extensions (``.pfm``, ``.png``): as in ``litematch infer``,
-    the pair `name` writes ``name.png``, ``name_disp<raw>`` and ``name_conf<confidence>``.
+    As in ``litematch infer``, the pair `name` writes ``name.png`` (drawn as `style` says: colour
+    map and range, colour bar, panel) and, for the extensions given, ``name_disp<raw>``,
+    ``name_conf<confidence>``, ``name_depth<depth>`` and with `ply` ``name.ply``. `rig` (a
+    `StereoRig`, pickled to every actor) rectifies each raw pair and gives depth, the point cloud
+    and the bar in metres; `lr_check`, `min_confidence` and `speckle_size` are predict's filters,
+    `min_depth`/`max_depth` (the rig's unit) bound the depth and the cloud.
     """
 
     out_dir: Path
     raw: str | None = None
     confidence: str | None = None
-    cmap: str = "turbo"
-    panel: bool = False
+    style: Style = Style()
     scale: float | None = None
     max_side: int | None = None
+    rig: "StereoRig | None" = None
+    depth: str | None = None
+    ply: bool = False
+    lr_check: float | None = None
+    min_confidence: float | None = None
+    speckle_size: int | None = None
+    min_depth: float | None = None
+    max_depth: float | None = None
 
     def targets(self, name: str) -> Targets:
-        return batch_targets(Path(self.out_dir), name, self.raw, self.confidence)
+        return batch_targets(Path(self.out_dir), name, self.raw, self.confidence, self.depth, self.ply)
+
+    @property
+    def predict_kw(self) -> dict[str, Any]:
+        """The keyword arguments of `StereoMatcher.predict` for every pair."""
+        return {"scale": self.scale, "max_side": self.max_side, "rig": self.rig, "lr_check": self.lr_check,
+                "min_confidence": self.min_confidence, "speckle_size": self.speckle_size}
 
 
 class PairPredictor:
@@ -85,10 +106,10 @@ class PairPredictor:
         t0 = time.perf_counter()
         status, error, model_ms, written = "ok", "", math.nan, []
         try:
-            result = self.matcher.predict(left, right, scale=self.batch.scale, max_side=self.batch.max_side)
+            b = self.batch
+            result = self.matcher.predict(left, right, **b.predict_kw)
             model_ms = float(result.metadata["latency_ms"]["model"])
-            written = write_outputs(result, Path(left), self.batch.targets(name),
-                                    Style(cmap=self.batch.cmap, panel=self.batch.panel))
+            written = write_outputs(result, Path(left), b.targets(name), b.style, (b.min_depth, b.max_depth))
         except Exception as e:          # a bad pair (or a bug on one pair) is reported, never fatal to the job
             status, error = "failed", f"{type(e).__name__}: {e}"
         return {"name": name, "left": left, "right": right, "status": status, "error": error,
