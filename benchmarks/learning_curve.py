@@ -8,7 +8,9 @@ Reads each run's trainer log (`litematch train ... 2> log.txt`: the "step N ... 
 "val step N: EPE x px, D1 y%" lines) and, with --real, the `litematch eval --json` reports named
 `step_N.json` in a folder (the real pair evaluated at checkpoint N of that run). Hours are wall
 hours of the run; a stage-2 run's hours start where the stage-1 run it continues ended (runs
-are given in training order; runs after the first start at the first run's end). Writes
+are given in training order; runs after the first start at the first run's end). With
+--previous, the rows of an earlier campaign's OUT.csv come first and this campaign's hours start
+where that one ended (a campaign spans working sessions: `runs/` does not outlive one). Writes
 OUT.csv and OUT.png.
 """
 from __future__ import annotations
@@ -65,21 +67,30 @@ def read_real(folder: Path) -> dict[int, dict]:
     return out
 
 
+def read_previous(path: Path) -> list[dict]:
+    """The rows of an earlier OUT.csv, numbers as floats (steps as ints), empty cells dropped."""
+    with path.open(newline="") as f:
+        return [{k: (v if k == "run" else int(v) if k == "step" else float(v)) for k, v in row.items() if v != ""}
+                for row in csv.DictReader(f)]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", action="append", required=True, metavar="LABEL=LOG")
     ap.add_argument("--real", action="append", default=[], metavar="LABEL=FOLDER")
+    ap.add_argument("--previous", type=Path, metavar="CSV", help="an earlier campaign's OUT.csv to continue")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
     real = {label: read_real(Path(p)) for label, p in (r.split("=", 1) for r in args.real)}
-    rows, offset = [], 0.0
+    rows = read_previous(args.previous) if args.previous else []
+    start = offset = max((r["hours"] for r in rows), default=0.0)
     for i, spec in enumerate(args.run):
         label, path = spec.split("=", 1)
         run = read_log(Path(path))
         for r in run:
             rows.append({"run": label, **r, "hours": round(r["hours"] + offset, 3), **real.get(label, {}).get(r["step"], {})})
         if i == 0:
-            offset = run[-1]["hours"]
+            offset = start + run[-1]["hours"]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     keys = ["run", "step", "hours", "val_epe", "val_d1", "real_epe", "real_d1", "real_bad2", "sgbm_epe", "sgbm_d1",
             "sgbm_bad2"]
