@@ -135,13 +135,18 @@ def test_copy_skimage_textures_names_the_missing_dependency(tmp_path: Path, monk
 
 def test_bf16_steps_lower_the_loss_and_keep_fp32_where_it_matters():
     # bf16 autocast of the forward pass; master weights, cost volumes and losses stay float32.
+    # The tiny config: on a CPU without native bf16 (AVX2 only) the emulated bf16 backward of
+    # the full base model took 10 minutes here; what is tested does not depend on the size.
+    from test_backends import TINY
+
+    from litematch_sdk.config import LiteMatchConfig
     from litematch_sdk.losses import stage1_loss
     from litematch_sdk.train import autocast, to_float32, to_tensors
 
     torch.manual_seed(0)
-    model = build_model("base").train()
+    model = build_model("base", config=LiteMatchConfig(variant="base", **TINY)).train()
     left, right, disp, valid = to_tensors([render_pair(7, 64, 96)], "cpu")
-    opt = torch.optim.AdamW([p for n, p in model.named_parameters() if is_stage1_param(n)], lr=1e-3)
+    opt = torch.optim.AdamW([p for n, p in model.named_parameters() if is_stage1_param(n)], lr=1e-2)
     losses = []
     for _ in range(6):
         with autocast("bf16", "cpu"):
