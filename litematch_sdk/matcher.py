@@ -96,12 +96,16 @@ class StereoResult:
         disparity, or in metres of depth when `fx` (px) and `baseline` (m) are given or the result
         was predicted with a rig (its focal length, baseline, unit and doffs: `viz.DepthScale`).
         """
+        return self._colorized(cmap, vmin, vmax, colorbar, self.depth_scale(fx, baseline) if colorbar else None)
+
+    def _colorized(self, cmap: str, vmin: float | None, vmax: float | None, colorbar: bool,
+                   scale: DepthScale | None) -> np.ndarray:
+        """`colorize` with the bar's labels decided: metres of `scale`, or pixels when None."""
         rng = color_range(self.disparity, self.valid, vmin=vmin, vmax=vmax, cmap=cmap)
         self.metadata["color_range"] = rng.as_dict()
         img = apply_range(self.disparity, rng, self.valid)
         if not colorbar:
             return img
-        scale = self.depth_scale(fx, baseline)
         if scale is None:
             return with_colorbar(img, rng)
         return with_colorbar(img, rng, depth_ticks(rng, scale), title="m")
@@ -118,8 +122,8 @@ class StereoResult:
     def panel(self, left: ImageSource | None = None, cmap: str = "turbo", vmin: float | None = None,
               vmax: float | None = None, *, fx: float | None = None, baseline: float | None = None) -> np.ndarray:
         """A report figure (uint8 RGB): the left image (`left`, else the result's `image`), the
-        disparity with its bar (px), the confidence with its bar, and with metres (`fx` and
-        `baseline`, or a rig: see `depth_scale`) the depth with its bar (m, near in the warm
+        disparity with its bar (px, always), the confidence with its bar, and with metres (`fx`
+        and `baseline`, or a rig: see `depth_scale`) the depth with its bar (m, near in the warm
         colours); the ranges go into ``metadata["color_range"]`` / ``["depth_color_range"]``."""
         if left is None and self.image is None:
             raise ValueError("the panel shows the left image: pass left= (this result carries no image)")
@@ -128,7 +132,7 @@ class StereoResult:
             raise ValueError(f"the left image is {left_rgb.shape[1]}x{left_rgb.shape[0]} (WxH) but the disparity "
                              f"{self.disparity.shape[1]}x{self.disparity.shape[0]}; pass this prediction's left image")
         scale = self.depth_scale(fx, baseline)
-        tiles = [("left", left_rgb), ("disparity (px)", self.colorize(cmap, vmin, vmax, colorbar=True)),
+        tiles = [("left", left_rgb), ("disparity (px)", self._colorized(cmap, vmin, vmax, True, None)),
                  ("confidence", with_colorbar(apply_range(self.confidence, CONFIDENCE_RANGE), CONFIDENCE_RANGE))]
         if scale is not None:
             depth = scale.metres(self.disparity, self.valid)

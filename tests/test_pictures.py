@@ -13,7 +13,7 @@ from PIL import Image
 
 from litematch_sdk.cli import main
 from litematch_sdk.io import load_image, read_disparity
-from litematch_sdk.matcher import StereoResult
+from litematch_sdk.matcher import CONFIDENCE_RANGE, StereoResult
 from litematch_sdk.camera import StereoRig
 from litematch_sdk.viz import (PNG_TEXT_KEY, ColorRange, DepthScale, Style, apply_range, colorbar, depth_ticks,
                                with_colorbar)
@@ -168,7 +168,12 @@ def test_a_result_predicted_with_a_rig_labels_its_bar_and_panel_in_metres(mm_rig
         80, 250, 2, "mm")), title="m"))
     assert not np.array_equal(bar, plain.colorize(vmin=8, vmax=38, colorbar=True))       # pixels without the rig
     assert not np.array_equal(bar, plain.colorize(vmin=8, vmax=38, colorbar=True, fx=80, baseline=0.25))  # doffs 0
-    assert plain.panel().shape[0] < 2 * 64 < rigged.panel().shape[0]                       # the rig adds a depth row
+    four = rigged.panel()
+    assert plain.panel().shape[0] < 2 * 64 < four.shape[0]                                 # the rig adds a depth row
+    px_tile = plain.colorize(colorbar=True)                          # the panel's disparity tile keeps its px bar
+    x = max(96, with_colorbar(apply_range(disp / 38, CONFIDENCE_RANGE), CONFIDENCE_RANGE).shape[1]) + 8
+    strip = strip_guess(four, 64)
+    np.testing.assert_array_equal(four[strip:strip + 64, x:x + px_tile.shape[1]], px_tile)
     depth_range = rigged.metadata["depth_color_range"]
     lo, hi = np.percentile(20 / (disp + 2), [1, 99])
     assert depth_range["unit"] == "m" and depth_range["vmin"] == pytest.approx(hi, rel=1e-5)
