@@ -1,10 +1,12 @@
-"""onnxruntime f32 against OpenVINO bf16 and f32 on one exported graph, timed interleaved in one process.
+"""onnxruntime f32 against OpenVINO (its auto precision, and f32) on one graph, timed interleaved in one process.
 
 Interleaving (each round runs every backend once) makes the ratios comparable on a machine whose
 load changes while it runs; `litematch bench` times each backend in its own process instead (for
 its memory peaks). Also times a fresh process's first prediction with OpenVINO's compiled-blob
-cache warm (import + compile + first run) against the steady state. Random weights: latency does
-not depend on them; the bf16-vs-onnxruntime disparity difference printed is of random weights.
+cache warm (import + compile + first run) against the steady state. OpenVINO runs its
+`precision="auto"` (bf16 where the CPU has native bf16, else f32), and f32 besides where auto is
+bf16. Random weights: latency does not depend on them; the disparity differences printed are of
+random weights.
 
     python benchmarks/backend_speed.py --size 384x1248 --rounds 3 [--graph base.onnx] [--json out.json]
 """
@@ -21,14 +23,14 @@ from pathlib import Path
 
 import numpy as np
 
-from litematch_sdk.backends.openvino_backend import OpenVinoBackend
+from litematch_sdk.backends.openvino_backend import OpenVinoBackend, import_openvino, resolve_precision
 from litematch_sdk.backends.ort_backend import OrtBackend
 from litematch_sdk.bench import parse_size
 from litematch_sdk.data.synthetic import render_pair
 
 FIRST_RUN = ("import sys, time; t0 = time.perf_counter(); import numpy as np; "
              "from pathlib import Path; from litematch_sdk.backends.openvino_backend import OpenVinoBackend; "
-             "b = OpenVinoBackend(sys.argv[1], 'bf16', int(sys.argv[2]), cache_dir=Path(sys.argv[3])); "
+             "b = OpenVinoBackend(sys.argv[1], sys.argv[6], int(sys.argv[2]), cache_dir=Path(sys.argv[3])); "
              "x = np.random.rand(1, 3, int(sys.argv[4]), int(sys.argv[5])).astype(np.float32) * 255; "
              "b.run(x, x); print(time.perf_counter() - t0)")
 
@@ -59,9 +61,12 @@ def main() -> None:
     pair = render_pair(0, h, w)
     left, right = (np.ascontiguousarray(a.transpose(2, 0, 1)[None], dtype=np.float32) for a in (pair.left, pair.right))
     out: dict = {"size": f"{h}x{w}", "threads": t, "loadavg_start": os.getloadavg()[0]}
-    makers = {"onnxruntime f32": lambda: OrtBackend(graph, "cpu", t),
-              "openvino bf16": lambda: OpenVinoBackend(graph, "bf16", t, cache_dir=work / "ovcache"),
-              "openvino f32": lambda: OpenVinoBackend(graph, "f32", t, cache_dir=None)}
+    auto = resolve_precision(import_openvino().Core(), "auto")
+    fast, ref = f"openvino {auto}", "onnxruntime f32"
+    makers = {ref: lambda: OrtBackend(graph, "cpu", t),
+              fast: lambda: OpenVinoBackend(graph, auto, t, cache_dir=work / "ovcache")}
+    if auto != "f32":
+        makers["openvino f32"] = lambda: OpenVinoBackend(graph, "f32", t, cache_dir=None)
     backends = {}
     for name, make in makers.items():
         t0 = time.perf_counter()
@@ -75,18 +80,19 @@ def main() -> None:
             t0 = time.perf_counter()
             disp[name] = b.run(left, right)[0]
             times[name].append(time.perf_counter() - t0)
-    ref = "onnxruntime f32"
     for name, ts in times.items():
         out[f"median_s {name}"] = float(np.median(ts))
         if name != ref:
             out[f"speed {name} / {ref} (medians)"] = float(np.median(times[ref]) / np.median(ts))
-    out["speed openvino bf16 / openvino f32 (medians)"] = out["median_s openvino f32"] / out["median_s openvino bf16"]
-    out["max |openvino f32 - onnxruntime| px"] = float(np.abs(disp["openvino f32"] - disp[ref]).max())
-    out["mean |openvino bf16 - onnxruntime| px (random weights)"] = float(np.abs(disp["openvino bf16"] - disp[ref]).mean())
-    first = subprocess.run([sys.executable, "-c", FIRST_RUN, str(graph), str(t), str(work / "ovcache"), str(h), str(w)],
-                           capture_output=True, text=True, check=True)
+    if auto != "f32":
+        out[f"speed {fast} / openvino f32 (medians)"] = out["median_s openvino f32"] / out[f"median_s {fast}"]
+        out["max |openvino f32 - onnxruntime| px"] = float(np.abs(disp["openvino f32"] - disp[ref]).max())
+    out[f"mean |{fast} - onnxruntime| px (random weights)"] = float(np.abs(disp[fast] - disp[ref]).mean())
+    out[f"max |{fast} - onnxruntime| px (random weights)"] = float(np.abs(disp[fast] - disp[ref]).max())
+    first = subprocess.run([sys.executable, "-c", FIRST_RUN, str(graph), str(t), str(work / "ovcache"), str(h), str(w),
+                            auto], capture_output=True, text=True, check=True)
     out["fresh process first prediction s (cache warm)"] = float(first.stdout)
-    out["first prediction / steady (openvino bf16)"] = float(first.stdout) / out["median_s openvino bf16"]
+    out[f"first prediction / steady ({fast})"] = float(first.stdout) / out[f"median_s {fast}"]
     out["loadavg_end"] = os.getloadavg()[0]
     text = json.dumps(out, indent=1)
     print(text)
