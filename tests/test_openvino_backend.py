@@ -15,7 +15,7 @@ from test_backends import echo_graph, rgb
 
 from litematch_sdk import StereoMatcher
 from litematch_sdk.backends import BackendError
-from litematch_sdk.backends.openvino_backend import OpenVinoBackend
+from litematch_sdk.backends.openvino_backend import OpenVinoBackend, import_openvino, native_bf16, resolve_precision
 from litematch_sdk.matcher import auto_backend
 
 pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),
@@ -42,7 +42,13 @@ def test_runs_the_graph_with_its_metadata(echo: Path) -> None:
 def test_auto_precision_is_bf16_only_where_native(echo: Path, monkeypatch: pytest.MonkeyPatch, native: bool,
                                                   expected: str) -> None:
     monkeypatch.setattr("litematch_sdk.backends.openvino_backend.native_bf16", lambda core: native)
-    assert OpenVinoBackend(echo).describe()["precision"] == expected
+    assert resolve_precision(None, "auto") == expected and resolve_precision(None, "f16") == "f16"
+    if native and not native_bf16(import_openvino().Core()):
+        # asked for bf16 on a CPU without it: OpenVINO compiles f32, and the backend says so
+        with pytest.warns(UserWarning, match="compiled .* in f32, not the bf16 asked for"):
+            assert OpenVinoBackend(echo).describe()["precision"] == "f32"
+    else:
+        assert OpenVinoBackend(echo).describe()["precision"] == expected
 
 
 def test_auto_picks_openvino_on_cpu_then_onnxruntime_then_torch(monkeypatch: pytest.MonkeyPatch) -> None:
