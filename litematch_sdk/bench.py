@@ -346,7 +346,11 @@ def targets(cfg: BenchConfig, log: Callable[[str], None] = lambda _: None) -> li
                 core = import_openvino().Core()
             except BackendError as e:
                 raise BenchError(str(e)) from None
-            auto = (["bf16"] if native_bf16(core) else []) + ["f32"]
+            native = native_bf16(core)
+            if cfg.precision == "auto" and not native:
+                log("no openvino bf16 row: this CPU has no native bf16 (AMX / AVX512-BF16), so OpenVINO's auto "
+                    "precision is f32 here")
+            auto = (["bf16"] if native else []) + ["f32"]
             rows += [(backend, p) for p in (auto if cfg.precision == "auto" else [cfg.precision])]
         elif cfg.precision in ("auto", "f32") or backend == "torch":
             rows.append((backend, "f32" if cfg.precision == "auto" else cfg.precision))

@@ -74,7 +74,10 @@ def test_all_backends_give_openvino_rows_in_bf16_and_f32(monkeypatch: pytest.Mon
     assert targets(BenchConfig(backends=BACKENDS)) == [("torch", "f32"), ("onnxruntime", "f32"),
                                                        ("openvino", "bf16"), ("openvino", "f32")]
     monkeypatch.setattr("litematch_sdk.backends.openvino_backend.native_bf16", lambda core: False)
-    assert targets(BenchConfig(backends=("openvino",))) == [("openvino", "f32")]
+    said: list[str] = []
+    assert targets(BenchConfig(backends=("openvino",)), said.append) == [("openvino", "f32")]
+    assert said == ["no openvino bf16 row: this CPU has no native bf16 (AMX / AVX512-BF16), so OpenVINO's auto "
+                    "precision is f32 here"]
     assert targets(BenchConfig(backends=("torch", "openvino"), precision="bf16")) == [("torch", "bf16"),
                                                                                       ("openvino", "bf16")]
     with pytest.raises(BenchError, match="onnxruntime runs the f32 graph only"):
