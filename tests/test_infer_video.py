@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import signal
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import cv2
@@ -136,8 +136,17 @@ def test_side_by_side_every_second_frame_with_panel(ckpt: Path, home: Path) -> N
         np.testing.assert_array_equal(d[valid], want.disparity[want.valid])
 
 
-def test_ctrl_c_finishes_the_frame_and_closes_the_video(ckpt: Path, home: Path,
-                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.fixture
+def python_sigint() -> Iterator[None]:
+    """Python's own Ctrl-C handler, as in a terminal: a process started in the background (`cmd &`,
+    some CI runners) inherits SIGINT ignored, and no Ctrl-C could reach it."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_ctrl_c_finishes_the_frame_and_closes_the_video(ckpt: Path, home: Path, monkeypatch: pytest.MonkeyPatch,
+                                                         python_sigint: None) -> None:
     pairs = scene()
     write_video(home / "l.mkv", [l for l, _ in pairs])
     write_video(home / "r.mkv", [r for _, r in pairs])
