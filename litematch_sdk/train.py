@@ -2,7 +2,9 @@
 
 Stage 1 trains the dual encoder and the cost-volume refinement with L_stage1 (CVC + Smooth-L1 on
 D0, D2). Stage 2 freezes every stage-1 parameter and trains the refinement module (and the IR
-head for ``ir``) with L_stage2. AdamW with a OneCycle schedule, as in the paper. Under torchrun
+head for ``ir``) with L_stage2. Stage 3 is supplement S3's optional joint fine-tune: "few low-LR
+steps from (theta*, phi*)" on L_stage1 + L_stage2 with every parameter free, so the full-resolution
+loss reaches the cost volume. AdamW with a OneCycle schedule, as in the paper. Under torchrun
 the same loop runs on every rank (`train_ddp`); --batch is then the global batch.
 """
 from __future__ import annotations
@@ -33,7 +35,7 @@ from .train_ddp import DEFAULT_TIMEOUT_S, Job, joined
 
 @dataclass
 class TrainConfig:
-    stage: int = 1
+    stage: int = 1                   # 1, 2, or 3 (JOINT_STAGE)
     variant: str = "base"
     data: str = "synthetic"
     textures: str | None = None      # folder of photographs for natural-image textures (synthetic data)
@@ -57,6 +59,8 @@ class TrainConfig:
 
 
 PRECISIONS = ("auto", "bf16", "fp32")
+#: Supplement S3's optional joint fine-tune of a trained model: every parameter, L_stage1 + L_stage2.
+JOINT_STAGE = 3
 
 
 def resolve_precision(precision: str, device: str) -> str:
@@ -116,10 +120,10 @@ def is_stage1_param(name: str) -> bool:
 
 
 def trainable_parameters(model: LiteMatch, stage: int) -> list[torch.nn.Parameter]:
-    """Stage 1: encoders + cost refinement. Stage 2: everything else; stage-1 params frozen."""
+    """Stage 1: encoders + cost refinement. Stage 2: everything else; stage-1 params frozen. Stage 3: all."""
     params = []
     for name, p in model.named_parameters():
-        train = is_stage1_param(name) if stage == 1 else not is_stage1_param(name)
+        train = stage == JOINT_STAGE or is_stage1_param(name) == (stage == 1)
         p.requires_grad_(train)
         if train:
             params.append(p)
@@ -179,7 +183,8 @@ def dataset_batches(cfg: TrainConfig, start: int, share: range | None = None) ->
 
 @torch.no_grad()
 def validate(model: LiteMatch, pairs: list[StereoSample], stage: int, device: str) -> dict[str, float]:
-    """EPE and D1 (>3 px and >5 %) on the held-out pairs, full resolution."""
+    """EPE and D1 (>3 px and >5 %) on the held-out pairs, full resolution; stage 1 scores D2 upsampled."""
+    stage = min(stage, 2)
     model.eval()
     errs, d1s = [], []
     for s in pairs:
@@ -193,6 +198,17 @@ def validate(model: LiteMatch, pairs: list[StereoSample], stage: int, device: st
         d1s.append(((e > 3) & (e > 0.05 * disp[valid])).float().mean().item())
     model.train()
     return {"epe": float(np.mean(errs)), "d1": float(np.mean(d1s))}
+
+
+def training_loss(stage: int, outputs: dict, disp: torch.Tensor, valid: torch.Tensor, factor: int,
+                  denominator: Callable[[torch.Tensor], torch.Tensor]) -> torch.Tensor:
+    """L_stage1 (stage 1), L_stage2 (stage 2), or their sum (the joint stage 3 of supplement S3)."""
+    loss = torch.zeros((), device=disp.device)
+    if stage in (1, JOINT_STAGE):
+        loss = loss + stage1_loss(outputs, disp, valid, factor, denominator=denominator)[0]
+    if stage in (2, JOINT_STAGE):
+        loss = loss + stage2_loss(outputs, disp, valid, denominator=denominator)[0]
+    return loss
 
 
 def _lap(phase: dict, name: str, tick: float) -> float:
@@ -236,8 +252,8 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
             if any(not k.startswith("ir.") for k in missing):
                 raise ValueError(f"cannot initialise {cfg.variant} from this checkpoint: missing {missing[:5]}")
             model = new
-    elif cfg.stage == 2:
-        raise ValueError("stage 2 needs the stage-1 weights: pass --init CKPT")
+    elif cfg.stage != 1:
+        raise ValueError(f"stage {cfg.stage} needs trained weights to start from: pass --init CKPT")
     else:
         model = build_model(cfg.variant)
     model.to(device, memory_format=torch.channels_last).train()
@@ -279,12 +295,8 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
         left, right, disp, valid = to_tensors(next(batches), device)
         tick = _lap(phase, "data", tick)
         with autocast(precision, device):
-            outputs = net(left, right, iters=cfg.iters, intermediates=True, stage=cfg.stage)
-        outputs = to_float32(outputs)
-        if cfg.stage == 1:
-            loss, _ = stage1_loss(outputs, disp, valid, model.cfg.downsample, denominator=job.count)
-        else:
-            loss, _ = stage2_loss(outputs, disp, valid, denominator=job.count)
+            outputs = net(left, right, iters=cfg.iters, intermediates=True, stage=min(cfg.stage, 2))
+        loss = training_loss(cfg.stage, to_float32(outputs), disp, valid, model.cfg.downsample, job.count)
         tick = _lap(phase, "forward", tick)
         opt.zero_grad(set_to_none=True)
         loss.backward()

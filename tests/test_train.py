@@ -12,7 +12,8 @@ from litematch_sdk.data.synthetic import render_pair
 from litematch_sdk.data.textures import TexturePool
 from litematch_sdk.io import save_image
 from litematch_sdk.model import build_model
-from litematch_sdk.train import TrainConfig, is_stage1_param, one_cycle, train
+from litematch_sdk.losses import own_count, stage1_loss, stage2_loss
+from litematch_sdk.train import TrainConfig, is_stage1_param, one_cycle, to_tensors, train, training_loss
 from litematch_sdk.weights import load_model, read_checkpoint, save_checkpoint
 
 TINY = dict(batch=1, crop=(64, 96), val_pairs=1, val_every=2, ckpt_every=2, threads=1)
@@ -48,6 +49,25 @@ def test_stage1_trains_only_stage1_and_stage2_never_touches_it(tmp_path: Path, i
     assert moved and not any(is_stage1_param(k) for k in moved)
     meta = read_checkpoint(s2).meta
     assert meta["steps"] == 2 and np.isfinite(meta["val"]["epe"]) and meta["train_config"]["stage"] == 2
+
+
+def test_joint_stage3_trains_every_parameter_on_the_sum_of_both_stage_losses(tmp_path: Path, init_ckpt: Path):
+    start = load_model(init_ckpt)[0].state_dict()
+    s3 = train(TrainConfig(stage=3, steps=2, init=str(init_ckpt), out=str(tmp_path / "s3"), **TINY), log=lambda s: None)
+    moved = changed(start, load_model(s3)[0].state_dict())
+    assert any(is_stage1_param(k) for k in moved) and any(not is_stage1_param(k) for k in moved)
+    assert np.isfinite(read_checkpoint(s3).meta["val"]["epe"])        # validated on the full-resolution output
+
+    model = build_model("base").eval()
+    sample = render_pair(2, 64, 96)
+    left, right, disp, valid = to_tensors([sample], "cpu")
+    with torch.no_grad():
+        out = model(left, right, intermediates=True)
+    one = stage1_loss(out, disp, valid, 4)[0].item()
+    two = stage2_loss(out, disp, valid)[0].item()
+    assert training_loss(1, out, disp, valid, 4, own_count).item() == pytest.approx(one)
+    assert training_loss(2, out, disp, valid, 4, own_count).item() == pytest.approx(two)
+    assert training_loss(3, out, disp, valid, 4, own_count).item() == pytest.approx(one + two)
 
 
 def test_trainer_checkpoint_loads_into_the_matcher(tmp_path: Path, init_ckpt: Path):
@@ -96,8 +116,9 @@ def test_textures_folder_feeds_the_generator_and_is_refused_for_real_data(tmp_pa
 
 
 def test_cli_stage2_without_init_is_a_clear_error(tmp_path: Path):
-    r = CliRunner().invoke(main, ["train", "--stage", "2", "--out", str(tmp_path / "x")])
-    assert r.exit_code == 1 and "stage 2 needs the stage-1 weights: pass --init CKPT" in r.output
+    for stage in ("2", "3"):
+        r = CliRunner().invoke(main, ["train", "--stage", stage, "--out", str(tmp_path / "x")])
+        assert r.exit_code == 1 and f"stage {stage} needs trained weights to start from: pass --init CKPT" in r.output
     r = CliRunner().invoke(main, ["train", "--stage", "1", "--crop", "100x200"])
     assert r.exit_code == 2 and "multiples of 32" in r.output
 
@@ -140,7 +161,6 @@ def test_bf16_steps_lower_the_loss_and_keep_fp32_where_it_matters():
     from test_backends import TINY
 
     from litematch_sdk.config import LiteMatchConfig
-    from litematch_sdk.losses import stage1_loss
     from litematch_sdk.train import autocast, to_float32, to_tensors
 
     torch.manual_seed(0)

@@ -37,7 +37,9 @@ def _check_resume(path: str | None) -> None:
 
 
 @click.command("train")
-@click.option("--stage", type=click.IntRange(1, 2), required=True, help="1: encoders + cost volume; 2: refinement (stage 1 frozen).")
+@click.option("--stage", type=click.IntRange(1, 3), required=True,
+              help="1: encoders + cost volume; 2: refinement (stage 1 frozen); 3: joint fine-tune of a trained "
+                   "model, every parameter, L_stage1 + L_stage2 (supplement S3; use a low --lr).")
 @click.option("--variant", type=click.Choice(config.VARIANTS), default="base", show_default=True)
 @click.option("--data", default="synthetic", show_default=True,
               help="'synthetic' (procedural pairs) or NAME:PATH, e.g. sceneflow:/data/SceneFlow.")
@@ -50,7 +52,7 @@ def _check_resume(path: str | None) -> None:
 @click.option("--crop", default="128x256", show_default=True, help="Training crop HxW (multiples of 32).")
 @click.option("--lr", type=float, default=2e-4, show_default=True, help="OneCycle peak learning rate (paper: 2e-4).")
 @click.option("--out", "out_dir", default="runs/train", show_default=True, help="Output folder for checkpoints.")
-@click.option("--init", "init", default=None, help="Checkpoint to start from (required for stage 2).")
+@click.option("--init", "init", default=None, help="Checkpoint to start from (required for stages 2 and 3).")
 @click.option("--resume", default=None, help="A trainer_state.pt to continue an interrupted run.")
 @click.option("--iters", type=click.IntRange(1, config.MAX_IR_ITERS), default=None, help="IR iterations during training.")
 @click.option("--device", default="cpu", show_default=True)
@@ -73,6 +75,7 @@ def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, ini
     litematch train --stage 1 --variant base --steps 5000 --out runs/stage1
     litematch train --stage 2 --variant base --init runs/stage1/last.pt --out runs/base
     litematch train --stage 2 --variant ir --iters 4 --init runs/base/last.pt --out runs/ir
+    litematch train --stage 3 --variant base --init runs/base/last.pt --lr 1e-4 --out runs/joint
     torchrun --nproc-per-node 4 -m litematch_sdk.cli train --stage 1 --batch 8 --device cuda --out runs/stage1
     """
     from ..train import TrainConfig, train
