@@ -44,12 +44,13 @@ def regions(left: np.ndarray, disp: np.ndarray, valid: np.ndarray) -> dict[str, 
 
 
 def report(name: str, errors: list[np.ndarray], masks: list[dict[str, np.ndarray]]) -> None:
-    total = sum(int(m["border"].sum() + m["edge"].sum() + m["flat"].sum() + m["rest"].sum()) for m in masks)
+    total = sum(int(mask.sum()) for m in masks for mask in m.values())     # the regions partition the valid pixels
     print(name)
     for region in ("border", "edge", "flat", "rest"):
         e = np.concatenate([err[m[region]] for err, m in zip(errors, masks)])
-        print(f"  {region:6s} {100 * e.size / total:5.1f} % of pixels  EPE {e.mean():6.2f}  Bad-2 {100 * (e > 2).mean():5.1f} %"
-              f"  Bad-3 {100 * (e > 3).mean():5.1f} %  -> {100 * (e > 3).sum() / total:4.1f} points of Bad-3")
+        print(f"  {region:6s} {100 * e.size / total:5.1f} % of pixels  EPE {e.mean():6.2f}"
+              f"  Bad-2 {100 * (e > 2).mean():5.1f} %  Bad-3 {100 * (e > 3).mean():5.1f} %"
+              f"  -> {100 * (e > 3).sum() / total:4.1f} points of Bad-3")
 
 
 def main() -> None:

@@ -1,6 +1,7 @@
 """int8 post-training quantisation of the base graph with NNCF: accuracy and speed against fp32.
 
-The exported graph (default: the shipped base graph, `litematch-base-synth-v3.onnx`; the figures in export/README.md were measured on v1's) is read by OpenVINO and
+The exported graph (default: the shipped base graph, `litematch-base-synth-v3.onnx`; the figures
+in export/README.md were measured on v1's) is read by OpenVINO and
 quantised by `nncf.quantize` (8-bit weights and activations, the rest of the graph left to the
 CPU's inference precision), calibrated ONLY on procedural pairs `render_pair(seed)` with training
 seeds (never the bundled sample, seed 20,000,000, nor the held-out set, nor the real pair).

@@ -63,6 +63,11 @@ PRECISIONS = ("auto", "bf16", "fp32")
 JOINT_STAGE = 3
 
 
+def forward_stage(stage: int) -> int:
+    """The model's forward `stage` a trainer stage runs: the joint stage runs the whole model, as stage 2."""
+    return 1 if stage == 1 else 2
+
+
 def resolve_precision(precision: str, device: str) -> str:
     """'auto' -> 'bf16' on CUDA with bf16 support or a CPU with AMX/AVX512-BF16, else 'fp32'."""
     if precision not in PRECISIONS:
@@ -184,7 +189,7 @@ def dataset_batches(cfg: TrainConfig, start: int, share: range | None = None) ->
 @torch.no_grad()
 def validate(model: LiteMatch, pairs: list[StereoSample], stage: int, device: str) -> dict[str, float]:
     """EPE and D1 (>3 px and >5 %) on the held-out pairs, full resolution; stage 1 scores D2 upsampled."""
-    stage = min(stage, 2)
+    stage = forward_stage(stage)
     model.eval()
     errs, d1s = [], []
     for s in pairs:
@@ -295,7 +300,7 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
         left, right, disp, valid = to_tensors(next(batches), device)
         tick = _lap(phase, "data", tick)
         with autocast(precision, device):
-            outputs = net(left, right, iters=cfg.iters, intermediates=True, stage=min(cfg.stage, 2))
+            outputs = net(left, right, iters=cfg.iters, intermediates=True, stage=forward_stage(cfg.stage))
         loss = training_loss(cfg.stage, to_float32(outputs), disp, valid, model.cfg.downsample, job.count)
         tick = _lap(phase, "forward", tick)
         opt.zero_grad(set_to_none=True)
