@@ -23,6 +23,17 @@ MIN_SIDE = 32
 DISPARITY_CONVENTION = "positive pixels at input resolution; x_right = x_left - disparity"
 
 VARIANTS = ("base", "ir")
+#: How D0 and D2 are read out of the cost volumes (the figure's "Argmax()", docs/architecture.md item 7):
+#: "subbin", the arg-max bin plus a three-point parabola fit of the logits around it; "softargmax",
+#: the expectation under Softmax_d, which the v3 starters were trained with.
+READOUTS = ("subbin", "softargmax")
+#: CVC loss targets Y (`losses.cvc_target_volume`): the paper's one-hot of the quantised bin, or a
+#: two-hot at the two bins around the ground truth (`litematch train --cvc-target`).
+CVC_TARGETS = ("onehot", "twohot")
+#: The value a key takes when a STORED config (a checkpoint's, a graph's, a manifest entry's) lacks it:
+#: the behaviour of the models saved before the key existed. New configs take the dataclass default.
+#: Each entry stays while a shipped file relies on it.
+LEGACY_VALUES: dict[str, Any] = {"readout": "softargmax"}
 #: IR iterations run (the graph unrolls them, training backpropagates through them): 4 by default
 #: (supplement Table S3: converged at 4), up to the 32 that Table S3 reports.
 MAX_IR_ITERS = 32
@@ -41,6 +52,7 @@ class LiteMatchConfig:
     variant: str = "base"
     max_disp: int = 192              # at full resolution
     downsample: int = 4              # cost volume resolution 1/4 -> 48 bins
+    readout: str = "subbin"          # D0/D2 from C0/C2: one of READOUTS
     # Cross-view correspondence encoder E1 (eqs. 1-4)
     stem_dims: tuple[int, int] = (32, 64)
     feat_dim: int = 96
@@ -90,11 +102,12 @@ class LiteMatchConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "LiteMatchConfig":
+        """A stored config; keys it lacks take their `LEGACY_VALUES` (what the file was saved with)."""
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
             raise ValueError(f"unknown LiteMatch config keys {unknown}; this SDK knows {sorted(names)}")
-        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in {**LEGACY_VALUES, **d}.items()}
         return cls(**kw)
 
 
@@ -133,6 +146,8 @@ def config_errors(cfg: "LiteMatchConfig") -> list[str]:
         return errors
     if cfg.variant not in VARIANTS:
         errors.append(f"variant must be one of {', '.join(VARIANTS)}, got {cfg.variant!r}")
+    if cfg.readout not in READOUTS:
+        errors.append(f"readout must be one of {', '.join(READOUTS)}, got {cfg.readout!r}")
     if cfg.downsample != DOWNSAMPLE:
         errors.append(f"downsample must be {DOWNSAMPLE} (the encoders reach 1/4 resolution), got {cfg.downsample}")
     if cfg.max_disp % DOWNSAMPLE or cfg.max_disp > MAX_MAX_DISP:

@@ -10,6 +10,7 @@ the same loop runs on every rank (`train_ddp`); --batch is then the global batch
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import queue
 import threading
@@ -23,7 +24,7 @@ import numpy as np
 import torch
 
 from . import provenance
-from .config import variant_config
+from .config import LiteMatchConfig, variant_config
 from .data.sample import StereoSample
 from .data.synthetic import heldout_set, render_pair
 from .data.textures import TexturePool
@@ -55,6 +56,8 @@ class TrainConfig:
     threads: int | None = None
     minutes: float | None = None     # wall-clock budget; the schedule then runs on elapsed time
     precision: str = "auto"          # bf16 | fp32 | auto (bf16 where the device runs it natively)
+    readout: str | None = None       # config.READOUTS; None: the --init checkpoint's (new models: the default)
+    cvc_target: str = "onehot"       # losses.CVC_TARGETS: the paper's one-hot or the sub-bin two-hot
     ddp_timeout: float = DEFAULT_TIMEOUT_S   # under torchrun: seconds a collective waits for the other ranks
 
 
@@ -205,12 +208,28 @@ def validate(model: LiteMatch, pairs: list[StereoSample], stage: int, device: st
     return {"epe": float(np.mean(errs)), "d1": float(np.mean(d1s))}
 
 
+def reconfigured(model: LiteMatch, cfg: TrainConfig) -> LiteMatch:
+    """`model` as the run's variant and read-out, keeping every weight that exists in both.
+
+    base -> ir starts the IR head from scratch; a new --readout changes no weight."""
+    target: LiteMatchConfig = model.cfg if model.cfg.variant == cfg.variant else variant_config(cfg.variant)
+    if cfg.readout:
+        target = dataclasses.replace(target, readout=cfg.readout)
+    if target == model.cfg:
+        return model
+    new = LiteMatch(target)
+    missing = new.load_state_dict(model.state_dict(), strict=False).missing_keys
+    if any(not k.startswith("ir.") for k in missing):
+        raise ValueError(f"cannot initialise {cfg.variant} from this checkpoint: missing {missing[:5]}")
+    return new
+
+
 def training_loss(stage: int, outputs: dict, disp: torch.Tensor, valid: torch.Tensor, factor: int,
-                  denominator: Callable[[torch.Tensor], torch.Tensor]) -> torch.Tensor:
+                  denominator: Callable[[torch.Tensor], torch.Tensor], cvc_target: str = "onehot") -> torch.Tensor:
     """L_stage1 (stage 1), L_stage2 (stage 2), or their sum (the joint stage 3 of supplement S3)."""
     loss = torch.zeros((), device=disp.device)
     if stage in (1, JOINT_STAGE):
-        loss = loss + stage1_loss(outputs, disp, valid, factor, denominator=denominator)[0]
+        loss = loss + stage1_loss(outputs, disp, valid, factor, denominator=denominator, cvc_target=cvc_target)[0]
     if stage in (2, JOINT_STAGE):
         loss = loss + stage2_loss(outputs, disp, valid, denominator=denominator)[0]
     return loss
@@ -251,16 +270,12 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
     if cfg.init:
         model, init_info = load_model(cfg.init)
         init_meta = read_checkpoint(init_info.path).meta if init_info.path else None
-        if model.cfg.variant != cfg.variant:                      # base -> ir: keep what exists
-            new = build_model(cfg.variant)
-            missing = new.load_state_dict(model.state_dict(), strict=False).missing_keys
-            if any(not k.startswith("ir.") for k in missing):
-                raise ValueError(f"cannot initialise {cfg.variant} from this checkpoint: missing {missing[:5]}")
-            model = new
+        model = reconfigured(model, cfg)
     elif cfg.stage != 1:
         raise ValueError(f"stage {cfg.stage} needs trained weights to start from: pass --init CKPT")
     else:
         model = build_model(cfg.variant)
+        model = reconfigured(model, cfg) if cfg.readout else model
     model.to(device, memory_format=torch.channels_last).train()
     params = trainable_parameters(model, cfg.stage)
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=1e-5)
@@ -301,7 +316,8 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
         tick = _lap(phase, "data", tick)
         with autocast(precision, device):
             outputs = net(left, right, iters=cfg.iters, intermediates=True, stage=forward_stage(cfg.stage))
-        loss = training_loss(cfg.stage, to_float32(outputs), disp, valid, model.cfg.downsample, job.count)
+        loss = training_loss(cfg.stage, to_float32(outputs), disp, valid, model.cfg.downsample, job.count,
+                             cfg.cvc_target)
         tick = _lap(phase, "forward", tick)
         opt.zero_grad(set_to_none=True)
         loss.backward()

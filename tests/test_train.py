@@ -1,4 +1,5 @@
 """The two-stage trainer: schedule, what each stage may change, resume, textures, CLI errors."""
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -84,6 +85,19 @@ def test_ir_stage2_from_a_base_checkpoint_trains_the_ir_head(tmp_path: Path, ini
     assert changed(build_model("ir").state_dict(), model.state_dict()) & {k for k in model.state_dict() if k.startswith("ir.")}
 
 
+def test_readout_override_keeps_every_weight_and_twohot_trains(tmp_path: Path):
+    torch.manual_seed(0)
+    legacy = build_model("base", config=dataclasses.replace(build_model("base").cfg, readout="softargmax"))
+    init = save_checkpoint(tmp_path / "legacy.pt", legacy)
+    ckpt = train(TrainConfig(stage=3, steps=1, init=str(init), readout="subbin", cvc_target="twohot",
+                             out=str(tmp_path / "sub"), **TINY), log=lambda s: None)
+    model, _ = load_model(ckpt)
+    assert model.cfg.readout == "subbin" and model.cfg == dataclasses.replace(legacy.cfg, readout="subbin")
+    assert read_checkpoint(ckpt).meta["train_config"]["cvc_target"] == "twohot"
+    kept = train(TrainConfig(stage=3, steps=1, init=str(init), out=str(tmp_path / "kept"), **TINY), log=lambda s: None)
+    assert load_model(kept)[0].cfg.readout == "softargmax"        # no --readout: the checkpoint's own
+
+
 def test_resume_continues_from_the_saved_step(tmp_path: Path, init_ckpt: Path):
     out = tmp_path / "s1"
     train(TrainConfig(stage=1, steps=2, init=str(init_ckpt), out=str(out), **TINY), log=lambda s: None)
@@ -133,12 +147,13 @@ def test_recorded_train_command_parses_back_to_the_same_config(tmp_path: Path):
     tex = tmp_path / "tex"
     tex.mkdir()
     cfg = TrainConfig(stage=2, variant="ir", iters=4, textures=str(tex), init="runs/s1/last.pt", steps=100000,
-                      minutes=45.0, batch=2, crop=(128, 256), lr=5e-4, seed=3, val_every=250, threads=1, out="runs/ir")
+                      minutes=45.0, batch=2, crop=(128, 256), lr=5e-4, seed=3, val_every=250, threads=1, out="runs/ir",
+                      readout="subbin", cvc_target="twohot")
     argv = shlex.split(train_command(asdict(cfg)))
     assert argv[:2] == ["litematch", "train"]
     params = command.make_context("train", argv[2:]).params
     for key in ("stage", "variant", "iters", "textures", "init", "steps", "minutes", "batch", "lr", "seed",
-                "val_every", "threads"):
+                "val_every", "threads", "readout", "cvc_target"):
         assert params[key] == getattr(cfg, key), key
     assert params["crop"] == "128x256" and params["out_dir"] == "runs/ir"
 

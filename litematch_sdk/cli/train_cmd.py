@@ -67,8 +67,14 @@ def _check_resume(path: str | None) -> None:
 @click.option("--ddp-timeout", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Under torchrun: seconds a rank waits for the others in a collective before the job fails "
                    "(a rank that died or stalled); default torch's 30 minutes.")
+@click.option("--readout", type=click.Choice(config.READOUTS), default=None,
+              help="How D0/D2 are read out of the cost volumes: subbin (arg-max + parabola, the default of new "
+                   "models) or softargmax (the v3 starters'); default: the --init checkpoint's.")
+@click.option("--cvc-target", type=click.Choice(config.CVC_TARGETS), default="onehot", show_default=True,
+              help="CVC loss target: the paper's one-hot of the quantised bin, or a two-hot at the two bins around "
+                   "the ground truth (sub-bin exact).")
 def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, init, resume, iters, device, seed, val_every,
-            threads, minutes, precision, ddp_timeout):
+            threads, minutes, precision, ddp_timeout, readout, cvc_target):
     """Train LiteMatch on procedural data or a dataset you point at.
 
     \b
@@ -92,7 +98,7 @@ def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, ini
     cfg = TrainConfig(stage=stage, variant=variant, data=data, textures=textures, steps=steps, batch=batch, crop=_crop(crop), lr=lr,
                       out=out_dir, init=init, resume=resume, device=device, seed=seed, iters=iters,
                       val_every=val_every, ckpt_every=val_every, threads=threads, minutes=minutes,
-                      precision=precision, **({"ddp_timeout": ddp_timeout} if ddp_timeout else {}))
+                      precision=precision, readout=readout, cvc_target=cvc_target, **({"ddp_timeout": ddp_timeout} if ddp_timeout else {}))
     try:
         path = train(cfg, log=lambda s: click.echo(s, err=True))
     except (ValueError, FileNotFoundError, RankFailure) as e:

@@ -31,6 +31,35 @@ def soft_argmax(cost: torch.Tensor) -> torch.Tensor:
     return (prob * bins).sum(1, keepdim=True)
 
 
+def subbin_argmax(cost: torch.Tensor) -> torch.Tensor:
+    """Arg-max bin plus a sub-bin offset, (B, D, H, W) -> (B, 1, H, W) in bins, float32.
+
+    Our reading of the figure's "Argmax()": the offset is the vertex of the parabola through the
+    logits at k-1, k, k+1 around the arg-max k (logits and log-probabilities differ by a constant
+    per pixel, so this is the log-probability fit, exact for a Gaussian peak), clamped to half a
+    bin; 0 at the first and last bins, which have one neighbour. Differentiable in the three
+    logits; ArgMax, GatherElements, Where and Clip in ONNX.
+    """
+    cost = cost.float()
+    last = cost.shape[1] - 1
+    k = cost.argmax(dim=1, keepdim=True)
+    centre = cost.gather(1, k)
+    below = cost.gather(1, (k - 1).clamp(min=0))
+    above = cost.gather(1, (k + 1).clamp(max=last))
+    curvature = (below - 2 * centre + above).clamp(max=-1e-6)      # <= 0 at a maximum
+    offset = (0.5 * (below - above) / curvature).clamp(-0.5, 0.5)
+    interior = (k > 0) & (k < last)
+    return k.to(cost.dtype) + torch.where(interior, offset, torch.zeros_like(offset))
+
+
+READOUTS = {"subbin": subbin_argmax, "softargmax": soft_argmax}
+
+
+def read_disparity(cost: torch.Tensor, readout: str) -> torch.Tensor:
+    """D from a cost volume by the config's `readout` (`config.READOUTS`), in bins."""
+    return READOUTS[readout](cost)
+
+
 def peak_probability(cost: torch.Tensor) -> torch.Tensor:
     """Confidence: the largest bin probability of Softmax_d(cost), (B, 1, H, W) in [0, 1]."""
     return cost.float().softmax(dim=1).amax(dim=1, keepdim=True)

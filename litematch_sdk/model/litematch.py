@@ -6,7 +6,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ..config import MIN_SIDE, NORM_MEAN, NORM_STD, PAD_MULTIPLE, LiteMatchConfig
-from .cost_volume import CostVolumeRefinement, correlation_volume, peak_probability, soft_argmax
+from .cost_volume import CostVolumeRefinement, correlation_volume, peak_probability, read_disparity
 from .cross_view_encoder import CrossViewEncoder
 from .fusion import GatedFusion
 from .high_frequency_encoder import HighFrequencyEncoder
@@ -40,7 +40,7 @@ class LiteMatch(nn.Module):
     In eval mode it returns the full-resolution disparity (B,1,H,W) in positive pixels. In
     training mode, or with ``intermediates=True``, it returns a dict with the quantities the
     losses of section 3.4 need: ``C0``, ``C2`` (1/4-resolution cost volumes, bin logits),
-    ``D0``, ``D2`` (soft-argmax, in 1/4 pixels), and, unless ``stage == 1``, ``D2_refined``
+    ``D0``, ``D2`` (read out by ``cfg.readout``, in 1/4 pixels), and, unless ``stage == 1``, ``D2_refined``
     (D'2), ``D_base`` (full resolution) and for IR ``D_iters`` = [D_1..D_n] (full resolution).
     """
 
@@ -79,8 +79,8 @@ class LiteMatch(nn.Module):
         want_all = self.training if intermediates is None else intermediates
         f_l, f_r = self.features(left, right)
         c0, c2 = self.cost_volumes(f_l, f_r)
-        d2 = soft_argmax(c2)
-        out = {"C0": c0, "C2": c2, "D0": soft_argmax(c0), "D2": d2}
+        d2 = read_disparity(c2, self.cfg.readout)
+        out = {"C0": c0, "C2": c2, "D0": read_disparity(c0, self.cfg.readout), "D2": d2}
         if stage == 1:
             return out
         # -- section 3.3 ---------------------------------------------------------------------
