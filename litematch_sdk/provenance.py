@@ -18,7 +18,7 @@ KEYS = ("data", "steps", "hardware", "command")
 #: TrainConfig fields that `litematch train` exposes, in the order its command line lists them.
 CLI_FIELDS = ("stage", "variant", "iters", "data", "textures", "init", "resume", "steps", "minutes", "batch",
               "crop", "lr", "device", "seed", "val_every", "threads", "precision", "readout", "cvc_target",
-              "out")
+              "workers", "out")
 
 
 def train_command(train_config: dict[str, Any]) -> str:

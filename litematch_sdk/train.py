@@ -58,6 +58,7 @@ class TrainConfig:
     precision: str = "auto"          # bf16 | fp32 | auto (bf16 where the device runs it natively)
     readout: str | None = None       # config.READOUTS; None: the --init checkpoint's (new models: the default)
     cvc_target: str = "onehot"       # losses.CVC_TARGETS: the paper's one-hot or the sub-bin two-hot
+    workers: int = 0                 # processes rendering synthetic pairs (0: a thread of this process)
     ddp_timeout: float = DEFAULT_TIMEOUT_S   # under torchrun: seconds a collective waits for the other ranks
 
 
@@ -138,18 +139,24 @@ def trainable_parameters(model: LiteMatch, stage: int) -> list[torch.nn.Paramete
     return params
 
 
+def pair_seeds(batch: int, seed: int, start: int, share: Sequence[int]) -> Iterator[list[int]]:
+    """The seeds of this rank's pairs of each batch from step `start`: pair k is `seed * 1_000_003 + k`."""
+    k = start * batch
+    while True:
+        yield [seed * 1_000_003 + k + i for i in share]
+        k += batch
+
+
 def synthetic_batches(batch: int, crop: tuple[int, int], seed: int, start: int,
                       textures: TexturePool | None = None, share: Sequence[int] | None = None
                       ) -> Iterator[list[StereoSample]]:
-    """Endless batches of procedural pairs; pair k of the run uses seed `seed * 1_000_003 + k`.
+    """Endless batches of procedural pairs rendered in this process (seeds: `pair_seeds`).
 
     `share`: the positions of each batch this rank renders (all of them in one process), so
     ranks never render the same pair and together render what one process would."""
     share = range(batch) if share is None else share
-    k = start * batch
-    while True:
-        yield [render_pair(seed * 1_000_003 + k + i, crop[0], crop[1], textures=textures) for i in share]
-        k += batch
+    for seeds in pair_seeds(batch, seed, start, share):
+        yield [render_pair(s, crop[0], crop[1], textures=textures) for s in seeds]
 
 
 def to_tensors(samples: list[StereoSample], device: str) -> tuple[torch.Tensor, ...]:
@@ -167,6 +174,10 @@ def to_tensors(samples: list[StereoSample], device: str) -> tuple[torch.Tensor, 
 def dataset_batches(cfg: TrainConfig, start: int, share: range | None = None) -> Iterator[list[StereoSample]]:
     """This rank's `share` of each global batch (all of it in one process)."""
     share = range(cfg.batch) if share is None else share
+    if cfg.data == "synthetic" and cfg.workers:
+        from .data.render_pool import rendered_batches
+
+        return rendered_batches(pair_seeds(cfg.batch, cfg.seed, start, share), cfg.crop, cfg.textures, cfg.workers)
     if cfg.data == "synthetic":
         pool = TexturePool.from_dir(cfg.textures) if cfg.textures else None
         return synthetic_batches(cfg.batch, cfg.crop, cfg.seed, start, pool, share)

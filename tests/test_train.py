@@ -98,6 +98,20 @@ def test_readout_override_keeps_every_weight_and_twohot_trains(tmp_path: Path):
     assert load_model(kept)[0].cfg.readout == "softargmax"        # no --readout: the checkpoint's own
 
 
+def test_worker_processes_render_the_same_batches_as_the_trainer_thread(tmp_path: Path):
+    from litematch_sdk.train import dataset_batches
+
+    tex = tmp_path / "tex"
+    tex.mkdir()
+    save_image(tex / "a.png", (np.random.default_rng(0).random((40, 60, 3)) * 255).astype(np.uint8))
+    cfg = TrainConfig(batch=2, crop=(64, 96), seed=4, textures=str(tex))
+    here = dataset_batches(cfg, start=3)
+    there = dataset_batches(dataclasses.replace(cfg, workers=2), start=3)
+    for _ in range(2):
+        for a, b in zip(next(here), next(there)):
+            assert np.array_equal(a.left, b.left) and np.array_equal(a.disp, b.disp)
+
+
 def test_resume_continues_from_the_saved_step(tmp_path: Path, init_ckpt: Path):
     out = tmp_path / "s1"
     train(TrainConfig(stage=1, steps=2, init=str(init_ckpt), out=str(out), **TINY), log=lambda s: None)

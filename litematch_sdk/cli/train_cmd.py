@@ -73,8 +73,10 @@ def _check_resume(path: str | None) -> None:
 @click.option("--cvc-target", type=click.Choice(config.CVC_TARGETS), default="onehot", show_default=True,
               help="CVC loss target: the paper's one-hot of the quantised bin, or a two-hot at the two bins around "
                    "the ground truth (sub-bin exact).")
+@click.option("--workers", type=click.IntRange(0), default=0, show_default=True,
+              help="Processes rendering synthetic pairs ahead of the trainer (for a GPU); 0: one thread of this process.")
 def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, init, resume, iters, device, seed, val_every,
-            threads, minutes, precision, ddp_timeout, readout, cvc_target):
+            threads, minutes, precision, ddp_timeout, readout, cvc_target, workers):
     """Train LiteMatch on procedural data or a dataset you point at.
 
     \b
@@ -98,7 +100,8 @@ def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, ini
     cfg = TrainConfig(stage=stage, variant=variant, data=data, textures=textures, steps=steps, batch=batch, crop=_crop(crop), lr=lr,
                       out=out_dir, init=init, resume=resume, device=device, seed=seed, iters=iters,
                       val_every=val_every, ckpt_every=val_every, threads=threads, minutes=minutes,
-                      precision=precision, readout=readout, cvc_target=cvc_target, **({"ddp_timeout": ddp_timeout} if ddp_timeout else {}))
+                      precision=precision, readout=readout, cvc_target=cvc_target,
+                      workers=workers, **({"ddp_timeout": ddp_timeout} if ddp_timeout else {}))
     try:
         path = train(cfg, log=lambda s: click.echo(s, err=True))
     except (ValueError, FileNotFoundError, RankFailure) as e:
