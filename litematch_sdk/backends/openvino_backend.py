@@ -20,6 +20,12 @@ from . import PRECISIONS, BackendError, GraphLoadError, check_precision
 from .graph import first_line, graph_facts, run_error
 
 DEVICE = "CPU"
+#: OpenVINO's binding initialises pybind11's numpy API once per process, on the first call that
+#: converts an array, inside a C++ static guard that then takes the GIL: two threads' first
+#: ``infer`` calls deadlock (one holds the GIL waiting for the guard, the other the guard waiting
+#: for the GIL). So until one inference has finished in this process, inferences run one at a time.
+_FIRST_INFER = threading.Lock()
+_numpy_ready = False
 INSTALL = "pip install 'litematch-sdk[openvino]' (or pip install openvino)"
 
 
@@ -106,6 +112,15 @@ class OpenVinoBackend:
         return request
 
     def run(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        global _numpy_ready
+        if _numpy_ready:
+            return self._infer(left, right)
+        with _FIRST_INFER:                    # see _FIRST_INFER: the first call of the process runs alone
+            out = self._infer(left, right)
+            _numpy_ready = True
+        return out
+
+    def _infer(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         request = self._request()
         try:
             result = request.infer({self._inputs[0]: left, self._inputs[1]: right})

@@ -4,6 +4,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from ..matcher import StereoMatcher
 
 if TYPE_CHECKING:
@@ -27,13 +29,30 @@ def _unique(names: list[str], option: str) -> None:
 
 def load_models(specs: list[str], *, backend: str = "auto", device: str = "cpu", iters: int | None = None,
                 threads: int | None = None, random_init: bool = False) -> dict[str, StereoMatcher]:
-    """One `StereoMatcher` per spec (manifest name, .pt or .onnx), by `model_name`; the first is the default."""
+    """One `StereoMatcher` per spec (manifest name, .pt or .onnx), by `model_name`; the first is the default.
+
+    Each has run once (`warm_up`) before this returns, so a server built on them is never ready
+    before its models' first inference, and the first requests meet no one-time set-up cost.
+    """
     if not specs:
         raise ValueError("give at least one model (--model base)")
     names = [model_name(s) for s in specs]
     _unique(names, "--model")
-    return {name: StereoMatcher(spec, backend=backend, device=device, iters=iters, threads=threads,
-                                random_init=random_init) for name, spec in zip(names, specs)}
+    matchers = {name: StereoMatcher(spec, backend=backend, device=device, iters=iters, threads=threads,
+                                    random_init=random_init) for name, spec in zip(names, specs)}
+    for matcher in matchers.values():
+        warm_up(matcher)
+    return matchers
+
+
+def warm_up(matcher: StereoMatcher) -> None:
+    """One network run of `matcher`'s backend on its smallest input (a static graph's own size), on
+    this thread: what a backend initialises on its first call (OpenVINO: its numpy binding;
+    compiled kernels, allocations) is done before any request thread calls it."""
+    b = matcher.backend
+    h, w = matcher.plan((b.min_side, b.min_side)).padded_size
+    zeros = np.zeros((1, 3, h, w), np.float32)
+    b.run(zeros, zeros)
 
 
 def load_rigs(paths: list[str], unit: str | None = None) -> "dict[str, StereoRig]":
