@@ -88,3 +88,55 @@ def test_serve_loads_each_model_with_one_inference_done(tiny_ckpt: Path, monkeyp
     monkeypatch.setattr(TorchBackend, "run", lambda self, l, r: (sizes.append(l.shape), real(self, l, r))[1])
     matchers = load_models([str(tiny_ckpt)], backend="torch", threads=1)
     assert list(matchers) == ["tiny"] and sizes == [(1, 3, 32, 32)]
+
+
+# --------------------------------------------------------------------------- nothing blocks the event loop
+
+def test_openvino_describe_reads_nothing_from_the_compiled_model(tmp_path: Path) -> None:
+    """OpenVINO's get_property waits for a running inference to end (0.8 s of a 1.3 s run here), so
+    the facts a prediction's metadata and the server need are read once, at open."""
+    pytest.importorskip("openvino")
+    from litematch_sdk.backends.openvino_backend import OpenVinoBackend
+
+    b = OpenVinoBackend(echo_graph(tmp_path / "echo.onnx"), precision="f32", threads=1, cache_dir=None)
+
+    class Busy:                       # a compiled model whose every property read would wait
+        def __getattr__(self, name: str) -> object:
+            raise AssertionError(f"describe() called compiled.{name}")
+
+    b.compiled = Busy()
+    assert b.describe()["threads"] == 1
+
+
+def test_a_running_inference_never_stalls_the_event_loop(tmp_path: Path) -> None:
+    """A backend whose describe() blocks while it runs (as OpenVINO's did): with the one worker busy,
+    /healthz and the 503 for a second POST still answer at once."""
+    pytest.importorskip("fastapi", reason="needs the serve extra")
+    import threading
+    import time
+
+    import httpx
+    from test_serve import GatedBackend, files, pair
+    from test_serve_server import Running
+
+    class DescribeWaits(GatedBackend):
+        def describe(self) -> dict[str, object]:
+            if self.runs:                          # after start-up: waits for the running inference
+                assert self.gate.wait(10)
+            return super().describe()
+
+    srv = Running(backend=DescribeWaits(), workers=1, queue=0)
+    try:
+        first = threading.Thread(target=lambda: httpx.post(f"{srv.url}/v1/disparity", files=files(*pair()),
+                                                           timeout=20))
+        first.start()
+        assert srv.backend.started.acquire(timeout=10)
+        t0 = time.monotonic()
+        assert httpx.get(f"{srv.url}/healthz", timeout=5).status_code == 200
+        busy = httpx.post(f"{srv.url}/v1/disparity", files=files(*pair()), timeout=5)
+        waited = time.monotonic() - t0
+        assert busy.status_code == 503 and waited < 1.0, (busy.status_code, waited)
+        srv.backend.gate.set()
+        first.join(10)
+    finally:
+        srv.stop()

@@ -45,8 +45,8 @@ def wait_for(cond: Callable[[], bool], what: str, timeout: float = 10.0) -> None
 class Running:
     """A uvicorn server in a thread over a gated backend; `url` is http://127.0.0.1:PORT."""
 
-    def __init__(self, **settings: object):
-        self.backend = GatedBackend()
+    def __init__(self, backend: GatedBackend | None = None, **settings: object):
+        self.backend = backend or GatedBackend()
         app = create_app({"gated": StereoMatcher.from_backend(self.backend, model="gated")},
                          ServeSettings(**settings))
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)

@@ -104,6 +104,8 @@ class OpenVinoBackend:
                           "(this CPU lacks it)", PrecisionFallbackWarning, stacklevel=4)
             self.precision = compiled
         self._local = threading.local()
+        # read once: get_property waits for a running inference to end, and describe() is called per result
+        self._threads = int(self.compiled.get_property("INFERENCE_NUM_THREADS"))
 
     def _request(self) -> Any:
         request = getattr(self._local, "request", None)
@@ -131,7 +133,7 @@ class OpenVinoBackend:
 
     def describe(self) -> dict[str, Any]:
         return {"backend": "openvino", "device": "cpu", "providers": None, "precision": self.precision,
-                "threads": int(self.compiled.get_property("INFERENCE_NUM_THREADS")), "graph": str(self.path),
+                "threads": self._threads, "graph": str(self.path),
                 "dynamic": self.fixed_size is None,
                 **{k: self.meta.get(k) for k in ("variant", "iters", "weights_sha256", "random_init")}}
 

@@ -2,7 +2,9 @@
 
 Serving path: request -> `StereoMatcher` (loaded once at start-up) -> backend -> model/graph.
 Everything CPU-heavy (decoding, the network, encoding) runs on the `InferencePool`; the event
-loop only checks headers and limits, so a full pool never blocks health probes or metrics.
+loop only checks headers and limits, and reads model facts cached at start-up (never the
+matcher's live `info`, which a backend may make wait for a running inference), so a full pool
+never blocks health probes, metrics or a 503.
 """
 from __future__ import annotations
 
@@ -92,8 +94,8 @@ def _pick(kind: str, served: dict[str, Any], name: str | None, hint: str) -> tup
     return name, served[name]
 
 
-def _check_options(name: str, matcher: StereoMatcher, form: PairForm) -> None:
-    served = matcher.info.get("iters")
+def _check_options(name: str, served: int | None, form: PairForm) -> None:
+    """Refuse options the served model (`served`: its iteration count) cannot honour."""
     if form.iters is not None and served is None:
         raise ApiError(422, "invalid_option", f"model {name!r} has no iterations (iters is for the ir variant)")
     if form.iters is not None and form.iters != served:
@@ -169,7 +171,10 @@ def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | Non
     rigs = rigs or {}
     pool = InferencePool(settings.workers, settings.queue)
     metrics = Metrics(pool, ROUTES)
+    # read once here: a backend's facts may wait for a running inference (OpenVINO's did), and
+    # nothing on the event loop may wait
     catalogue = [describe(name, m) for name, m in matchers.items()]
+    served_iters = {d["name"]: d["iters"] for d in catalogue}
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -192,7 +197,7 @@ def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | Non
                      rig: "StereoRig | None" = None) -> Response:
         """Check everything that is cheap, then run the pair on the pool under the request's deadline."""
         name, matcher = _pick("model", matchers, form.model, "start it with --model")
-        _check_options(name, matcher, form)
+        _check_options(name, served_iters[name], form)
         left, right = await form.left.read(), await form.right.read()
         size = image_size("left", left, settings.max_image_pixels)
         image_size("right", right, settings.max_image_pixels)
