@@ -237,6 +237,21 @@ def test_pixel_limits_refuse_before_decoding(matcher: StereoMatcher) -> None:
     assert backend.runs == 0
 
 
+def test_pixels_decoded_per_request_are_bounded_from_the_headers() -> None:
+    """A 4000x4000 pair (a few KB as PNGs; 15 s and +560 MB to decode and answer on 2 cores even
+    with max_side=128) passes the per-image limit but not the request's, from its headers."""
+    backend = GatedBackend()
+    gated = StereoMatcher.from_backend(backend, model="gated")
+    big = claimed_size_png(4000, 4000)
+    with client({"gated": gated}) as c:
+        error(c.post("/v1/disparity", files=files(big, big), data={"max_side": "128"}), 422, "too_many_pixels",
+              "32000000 pixels", "--max-request-pixels")
+        assert c.get("/v1/models").json()["limits"]["max_request_pixels"] == 16_000_000
+    with client({"gated": gated}, max_request_pixels=2 * 64 * 96 - 1) as c:
+        error(c.post("/v1/disparity", files=files(*pair(64, 96))), 422, "too_many_pixels", "12288")
+    assert backend.runs == 0
+
+
 def test_body_limit_is_413_before_parsing(api: TestClient, matcher: StereoMatcher) -> None:
     left, right = pair()
     with client({"tiny": matcher}, max_body_bytes=4096) as c:

@@ -149,6 +149,24 @@ def test_upload_cut_off_or_too_slow_takes_no_slot(running: Callable[..., Running
     assert results[0].status_code == 200
 
 
+def test_work_whose_client_has_gone_stops(running: Callable[..., Running], monkeypatch: pytest.MonkeyPatch) -> None:
+    """After the 504, the running job stops at its next stage: the network's result is never encoded."""
+    import litematch_sdk.serve.app as app_module
+
+    rendered: list[str] = []
+    real = app_module.render
+    monkeypatch.setattr(app_module, "render", lambda name, *a, **kw: (rendered.append(name), real(name, *a, **kw))[1])
+    srv = running(timeout_s=0.5)
+    results: list[httpx.Response] = []
+    post(srv.url, results)
+    assert results[0].status_code == 504
+    srv.backend.gate.set()
+    wait_for(lambda: srv.stats()["running"] == 0, "the abandoned job to end")
+    assert srv.backend.runs == 1 and rendered == []
+    post(srv.url, results)
+    assert results[1].status_code == 200 and rendered == ["gated"]
+
+
 # --------------------------------------------------------------------------- the CLI
 
 def test_exposed_bind_without_key_warns() -> None:

@@ -37,6 +37,8 @@ from .infer_cmd import USER_ERRORS, _messages_to_stderr
               help="Largest network input (padded height x width) after scale / max_side.")
 @click.option("--max-image-pixels", type=click.IntRange(min=1), default=16_000_000, show_default=True,
               help="Largest uploaded image (checked from its header, before decoding).")
+@click.option("--max-request-pixels", type=click.IntRange(min=1), default=16_000_000, show_default=True,
+              help="Largest left + right pixel count of one request (from the headers, before decoding).")
 @click.option("--max-body-mb", type=click.FloatRange(min=0, min_open=True), default=32.0, show_default=True,
               help="Largest request body in MiB.")
 @click.option("--timeout", type=click.FloatRange(min=0, min_open=True), default=60.0, show_default=True,
@@ -47,7 +49,8 @@ from .infer_cmd import USER_ERRORS, _messages_to_stderr
 def command(host: str, port: int, models: tuple[str, ...], iters: int | None, rigs: tuple[str, ...],
             rig_unit: str | None, backend: str, device: str,
             threads: int | None, workers: int, queue: int, api_key: str | None, max_pixels: int,
-            max_image_pixels: int, max_body_mb: float, timeout: float, random_weights: bool, log_level: str) -> None:
+            max_image_pixels: int, max_request_pixels: int, max_body_mb: float, timeout: float, random_weights: bool,
+            log_level: str) -> None:
     """Serve disparity (and depth with --rig) over HTTP: a page at /, POST /v1/disparity, /v1/depth,
     GET /v1/models, /healthz, /readyz, /metrics."""
     try:
@@ -58,6 +61,7 @@ def command(host: str, port: int, models: tuple[str, ...], iters: int | None, ri
     try:
         settings = ServeSettings(host=host, port=port, workers=workers, queue=queue, api_key=api_key or None,
                                  max_pixels=max_pixels, max_image_pixels=max_image_pixels,
+                                 max_request_pixels=max_request_pixels,
                                  max_body_bytes=int(max_body_mb * 2**20), timeout_s=timeout)
     except ValueError as e:
         raise click.UsageError(str(e)) from None

@@ -9,6 +9,7 @@ never blocks health probes, metrics or a 503.
 from __future__ import annotations
 
 import asyncio
+import threading
 import time
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
@@ -122,12 +123,39 @@ def _check_pixels(matcher: StereoMatcher, size: tuple[int, int], form: PairForm,
                        f"limit of {limit} (--max-pixels); pass max_side (e.g. max_side=1280) or a smaller scale")
 
 
+def _check_decoded(sizes: list[tuple[int, int]], limit: int) -> None:
+    """Refuse a request whose images hold more than `limit` pixels together (from their headers):
+    decoding, resizing and answering cost time and memory in proportion to them, whatever max_side is."""
+    total = sum(h * w for h, w in sizes)
+    if total > limit:
+        raise ApiError(422, "too_many_pixels", f"the two images hold {total} pixels together, over the limit of "
+                       f"{limit} per request (--max-request-pixels); shrink them before uploading")
+
+
+class _Abandoned(Exception):
+    """The request's client has gone or its deadline passed: the job stops at its next stage."""
+
+
 def _predict(name: str, matcher: StereoMatcher, metrics: Metrics, left: bytes, right: bytes, form: PairForm,
-             quantity: Callable[[StereoResult], Quantity], rig: "StereoRig | None") -> Rendered:
-    """Decode, predict and encode one pair (runs on a pool thread)."""
+             quantity: Callable[[StereoResult], Quantity], rig: "StereoRig | None",
+             abandoned: threading.Event | None = None) -> Rendered:
+    """Decode, predict and encode one pair (runs on a pool thread). Once `abandoned` is set (the
+    answer went out as 499 / 504) the job stops between stages; the network run itself cannot be
+    interrupted."""
+    def alive() -> None:
+        if abandoned is not None and abandoned.is_set():
+            raise _Abandoned
+
     try:
-        result = matcher.predict(decode_image("left", left), decode_image("right", right), scale=form.scale,
-                                 max_side=form.max_side, bgr=True, **({} if rig is None else {"rig": rig}))
+        alive()
+        l_img = decode_image("left", left)
+        alive()
+        r_img = decode_image("right", right)
+        alive()
+        result = matcher.predict(l_img, r_img, scale=form.scale, max_side=form.max_side, bgr=True,
+                                 **({} if rig is None else {"rig": rig}))
+        del l_img, r_img
+        alive()
         q = quantity(result)
     except MemoryError:
         raise ApiError(503, "out_of_memory", "the server ran out of memory for this pair; retry with a "
@@ -135,6 +163,7 @@ def _predict(name: str, matcher: StereoMatcher, metrics: Metrics, left: bytes, r
     except ValueError as e:                       # the SDK's input errors (sizes, channels, ranges, rig)
         raise ApiError(422, "invalid_input", str(e)) from None
     metrics.inference.labels(name).observe(result.metadata["latency_ms"]["model"] / 1e3)
+    alive()
     return render(name, result, q, form.output, cmap=form.cmap.lower(), colorbar=form.colorbar,
                   confidence=form.confidence)
 
@@ -144,8 +173,10 @@ async def _until_disconnect(request: Request) -> None:
         pass
 
 
-async def _result(request: Request, job: "asyncio.Future[Rendered]", timeout_s: float) -> Rendered:
-    """The job's result; cancels it (freeing a waiting slot) when the client leaves or the deadline passes."""
+async def _result(request: Request, job: "asyncio.Future[Rendered]", timeout_s: float,
+                  abandoned: threading.Event) -> Rendered:
+    """The job's result; cancels it (freeing a waiting slot) when the client leaves or the deadline passes,
+    and sets `abandoned` so a job already running stops at its next stage."""
     remaining = request.scope["state"][DEADLINE_KEY] - time.monotonic()
     gone = asyncio.ensure_future(_until_disconnect(request))
     try:
@@ -154,6 +185,7 @@ async def _result(request: Request, job: "asyncio.Future[Rendered]", timeout_s: 
         gone.cancel()
     if job in done:
         return job.result()
+    abandoned.set()
     job.cancel()
     if gone in done:
         raise ApiError(499, "client_closed", "the client closed the connection")
@@ -200,20 +232,22 @@ def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | Non
         _check_options(name, served_iters[name], form)
         left, right = await form.left.read(), await form.right.read()
         size = image_size("left", left, settings.max_image_pixels)
-        image_size("right", right, settings.max_image_pixels)
+        _check_decoded([size, image_size("right", right, settings.max_image_pixels)], settings.max_request_pixels)
         if rig is not None:
             try:
                 rig.check_size((size[1], size[0]))
             except ValueError as e:
                 raise ApiError(422, "invalid_input", str(e)) from None
         _check_pixels(matcher, size, form, settings.max_pixels)
+        abandoned = threading.Event()
         try:
-            running = pool.submit(partial(_predict, name, matcher, metrics, left, right, form, quantity, rig))
+            running = pool.submit(partial(_predict, name, matcher, metrics, left, right, form, quantity, rig,
+                                          abandoned))
         except QueueFull as e:
             raise ApiError(503, "queue_full", f"all {pool.capacity} inference slots are busy "
                            f"({settings.workers} running, {settings.queue} waiting); retry after "
                            f"{e.retry_after} s", {"Retry-After": str(e.retry_after)}) from None
-        out = await _result(request, running, settings.timeout_s)
+        out = await _result(request, running, settings.timeout_s, abandoned)
         return Response(out.body, media_type=out.media_type, headers=out.headers)
 
     @app.get("/", include_in_schema=False)
@@ -240,7 +274,8 @@ def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | Non
         return {"default": catalogue[0]["name"], "models": catalogue,
                 "rigs": [{"name": n, **r.describe()} for n, r in rigs.items()],
                 "limits": {"max_body_bytes": settings.max_body_bytes, "max_image_pixels": settings.max_image_pixels,
-                           "max_pixels": settings.max_pixels, "timeout_s": settings.timeout_s}}
+                           "max_request_pixels": settings.max_request_pixels, "max_pixels": settings.max_pixels,
+                           "timeout_s": settings.timeout_s}}
 
     @app.post("/v1/disparity", summary="Disparity of a rectified pair", response_class=Response,
               responses={200: {"content": {t: {} for t in MEDIA_TYPES.values()},

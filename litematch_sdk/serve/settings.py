@@ -13,7 +13,8 @@ class ServeSettings:
 
     `workers` inference threads run at once and up to `queue` more requests wait; beyond that
     a request gets 503 with Retry-After. `max_body_bytes` caps a request body (413),
-    `max_image_pixels` each uploaded image (422, checked from the header before decoding) and
+    `max_image_pixels` each uploaded image and `max_request_pixels` the two together (422, checked
+    from the headers before decoding: what decoding and answering cost follows them) and
     `max_pixels` the network input after ``scale`` / ``max_side`` (422). `timeout_s` is the
     deadline of a whole request, upload included (408 while uploading, 504 after). With
     `api_key` set, /v1/* and /metrics need ``Authorization: Bearer KEY`` or ``X-API-Key: KEY``.
@@ -25,12 +26,13 @@ class ServeSettings:
     queue: int = 4
     max_body_bytes: int = 32 * MIB
     max_image_pixels: int = 16_000_000
+    max_request_pixels: int = 16_000_000
     max_pixels: int = 2_100_000
     timeout_s: float = 60.0
     api_key: str | None = None
 
     def __post_init__(self) -> None:
-        for name in ("workers", "max_body_bytes", "max_image_pixels", "max_pixels"):
+        for name in ("workers", "max_body_bytes", "max_image_pixels", "max_request_pixels", "max_pixels"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.queue < 0:
