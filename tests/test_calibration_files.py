@@ -250,3 +250,50 @@ def test_inconsistent_or_unknown_files_are_refused(tmp_path: Path) -> None:
     (tmp_path / "fisheye.yaml").write_text(yaml.safe_dump(doc))
     with pytest.raises(CalibrationError, match="distortion_model 'equidistant'; litematch reads radtan"):
         StereoRig.from_file(tmp_path / "fisheye.yaml")
+
+
+def saved_file(path: Path, **override: np.ndarray) -> Path:
+    """An OpenCV file of the raw rig with its saved rectification, some matrices replaced."""
+    rig = raw_rig()
+    g = rig.rectification()
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    for name, value in (("K1", K1), ("D1", D1), ("K2", K2), ("D2", D2), ("R", R), ("T", T),
+                        ("R1", g.R1), ("R2", g.R2), ("P1", g.P1), ("P2", g.P2)):
+        fs.write(name, np.asarray(override.get(name, value), np.float64))
+    fs.write("image_width", W)
+    fs.write("image_height", H)
+    fs.release()
+    return path
+
+
+def test_saved_rectifications_are_checked(tmp_path: Path) -> None:
+    """NaN in P1 gave an all-black image and "focal nan px"; 5·I passed as R1."""
+    g = raw_rig().rectification()
+    p1 = g.P1.copy()
+    p1[0, 0] = np.nan
+    with pytest.raises(CalibrationError, match=r"nan\.yaml: P1 has NaN or infinite values"):
+        StereoRig.from_file(saved_file(tmp_path / "nan.yaml", P1=p1))
+    with pytest.raises(CalibrationError, match=r"scaled\.yaml: R1 is not a rotation matrix"):
+        StereoRig.from_file(saved_file(tmp_path / "scaled.yaml", R1=5 * np.eye(3)))
+    with pytest.raises(CalibrationError, match=r"mirror\.yaml: R2 is not a rotation matrix"):
+        StereoRig.from_file(saved_file(tmp_path / "mirror.yaml", R2=np.diag([1.0, 1.0, -1.0])))
+    p2 = g.P2.copy()
+    p2[1, 1] = 0.0
+    with pytest.raises(CalibrationError, match=r"flat\.yaml: P2 has focal lengths fx=.*, fy=0"):
+        StereoRig.from_file(saved_file(tmp_path / "flat.yaml", P2=p2))
+    p1 = g.P1.copy()
+    p1[2] = (0, 0, 2, 0)
+    with pytest.raises(CalibrationError, match=r"row\.yaml: P1's last row is \[0.0, 0.0, 2.0, 0.0\]"):
+        StereoRig.from_file(saved_file(tmp_path / "row.yaml", P1=p1))
+    with pytest.raises(CalibrationError, match="R1 is not a rotation matrix"):   # in memory too
+        StereoRig(K1, D1, K2, D2, R, T, size=(W, H), saved={"R1": 5 * np.eye(3), "R2": g.R2, "P1": g.P1, "P2": g.P2})
+
+
+def test_rotations_written_with_four_decimals_are_accepted(tmp_path: Path) -> None:
+    """A 1.5° rotation rounded to 4 decimals (as ROS and many tools print it) is off orthonormal by ~1e-4."""
+    r4 = np.round(cv2.Rodrigues(np.array([0.0, np.radians(1.5), 0.0]))[0], 4)
+    assert np.abs(r4 @ r4.T - np.eye(3)).max() > 1e-6
+    g = raw_rig().rectification()
+    rig = StereoRig.from_file(saved_file(tmp_path / "rounded.yaml", R=r4, R1=np.round(g.R1, 4), R2=np.round(g.R2, 4)))
+    np.testing.assert_allclose(rig.R, r4)
+    assert rig.rectification().focal == pytest.approx(g.focal)

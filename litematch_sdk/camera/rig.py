@@ -21,6 +21,9 @@ from ..pointcloud import METRES_PER_UNIT
 PathLike = str | os.PathLike
 #: Distortion-vector lengths OpenCV's pinhole model takes (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1..s4 [tx ty]]]]).
 DISTORTION_LENGTHS = (0, 4, 5, 8, 12, 14)
+#: How far R Rᵀ may be from I for a stored rotation: files round to a few decimals (4 decimals of a
+#: 1.5° rotation leave it ~1e-4 off), while a scaled or sheared matrix (5·I) is far off.
+ROTATION_TOLERANCE = 1e-3
 
 
 class CalibrationError(ValueError):
@@ -47,6 +50,35 @@ def _intrinsics(name: str, value: Any, where: str) -> np.ndarray:
         raise CalibrationError(f"{where}: {name}'s last row is {k[2].tolist()}, not [0, 0, 1]; it is not an "
                                "intrinsic matrix (transposed or a projection matrix?)")
     return k
+
+
+def _rotation(name: str, value: Any, where: str) -> np.ndarray:
+    r = _matrix(name, value, (3, 3), where)
+    off = float(np.abs(r @ r.T - np.eye(3)).max())
+    if not (off <= ROTATION_TOLERANCE and np.linalg.det(r) > 0):
+        raise CalibrationError(f"{where}: {name} is not a rotation matrix (R Rᵀ is {off:.2g} off I, over "
+                               f"{ROTATION_TOLERANCE:g}, or det(R) ≤ 0): {r.tolist()}")
+    return r
+
+
+def _projection(name: str, value: Any, where: str) -> np.ndarray:
+    p = _matrix(name, value, (3, 4), where)
+    if not (p[0, 0] > 0 and p[1, 1] > 0):
+        raise CalibrationError(f"{where}: {name} has focal lengths fx={p[0, 0]:g}, fy={p[1, 1]:g}; both must be "
+                               "positive pixels (a projection matrix is [fx 0 cx Tx; 0 fy cy 0; 0 0 1 0])")
+    if not np.allclose(p[2], (0, 0, 1, 0)):
+        raise CalibrationError(f"{where}: {name}'s last row is {p[2].tolist()}, not [0, 0, 1, 0]; it is not a "
+                               "rectified projection matrix")
+    return p
+
+
+def check_rectification(saved: dict[str, Any], where: str) -> dict[str, np.ndarray]:
+    """R1, R2 (rotations) and P1, P2 (projections) as float arrays, or a `CalibrationError` naming `where`."""
+    missing = [k for k in ("R1", "R2", "P1", "P2") if k not in saved]
+    if missing:
+        raise CalibrationError(f"{where}: the saved rectification lacks {', '.join(missing)}")
+    return {"R1": _rotation("R1", saved["R1"], where), "R2": _rotation("R2", saved["R2"], where),
+            "P1": _projection("P1", saved["P1"], where), "P2": _projection("P2", saved["P2"], where)}
 
 
 def _distortion(name: str, value: Any, where: str) -> np.ndarray:
@@ -85,6 +117,9 @@ class Rectification:
     unit: str = "m"                             # the baseline's (the rig's) length unit
 
     def __post_init__(self) -> None:
+        checked = check_rectification({"R1": self.R1, "R2": self.R2, "P1": self.P1, "P2": self.P2}, "rectification")
+        for k, v in checked.items():
+            object.__setattr__(self, k, v)
         if abs(self.P2[1, 3]) > 1e-9 * max(1.0, abs(self.P2[0, 3])) or not self.P2[0, 3] < 0:
             raise CalibrationError(f"P2 = {self.P2.tolist()} is not a horizontal left-right rectification "
                                    "(need P2[0,3] = -focal * baseline < 0, P2[1,3] = 0)")
@@ -189,10 +224,7 @@ class StereoRig:
         set_("K2", _intrinsics("K2", self.K2, w))
         set_("D1", _distortion("D1", self.D1, w))
         set_("D2", _distortion("D2", self.D2, w))
-        r = _matrix("R", self.R, (3, 3), w)
-        if not (np.allclose(r @ r.T, np.eye(3), atol=1e-6) and np.linalg.det(r) > 0):
-            raise CalibrationError(f"{w}: R is not a rotation matrix (R Rᵀ ≠ I or det(R) ≤ 0): {r.tolist()}")
-        set_("R", r)
+        set_("R", _rotation("R", self.R, w))
         t = _matrix("T", self.T, (3,), w)
         if not abs(t[0]) > 0 or abs(t[0]) < max(abs(t[1]), abs(t[2])):
             raise CalibrationError(f"{w}: T = {t.tolist()} is not a horizontal baseline; LiteMatch needs a "
@@ -208,6 +240,8 @@ class StereoRig:
             set_("size", size)
         if self.unit not in METRES_PER_UNIT:
             raise CalibrationError(f"{w}: unknown length unit {self.unit!r}; use one of {', '.join(METRES_PER_UNIT)}")
+        if self.saved is not None:
+            set_("saved", check_rectification(self.saved, w))
         if self.rectified:
             self._check_rectified()
 
