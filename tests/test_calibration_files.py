@@ -297,3 +297,41 @@ def test_rotations_written_with_four_decimals_are_accepted(tmp_path: Path) -> No
     rig = StereoRig.from_file(saved_file(tmp_path / "rounded.yaml", R=r4, R1=np.round(g.R1, 4), R2=np.round(g.R2, 4)))
     np.testing.assert_allclose(rig.R, r4)
     assert rig.rectification().focal == pytest.approx(g.focal)
+
+
+def alias_bomb(levels: int = 9) -> str:
+    """YAML whose `levels` lines of 9 aliases each expand to 9**levels items (~1 KB of text)."""
+    lines = ['a0: &a0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 9)}]" for i in range(1, levels)]
+    return "\n".join(lines) + "\n"
+
+
+def test_yaml_aliases_are_refused(tmp_path: Path) -> None:
+    """Calibration files need no anchors or aliases; a 1 KB alias bomb took 63 s and 3 GB (ROS) or > 120 s (Kalibr)."""
+    cam = ros_camera(K1, D1, np.eye(3), np.hstack([K1, np.zeros((3, 1))]), "l")
+    text = yaml.safe_dump(cam)
+    (tmp_path / "l.yaml").write_text(alias_bomb(3) + text.replace("camera_matrix:\n", "camera_matrix: *a2\nx:\n"))
+    (tmp_path / "r.yaml").write_text(text)
+    with pytest.raises(CalibrationError, match=r"l\.yaml: line 2 uses a YAML alias \(\*a0\); YAML aliases are refused"):
+        StereoRig.from_file(tmp_path / "l.yaml", tmp_path / "r.yaml")
+    (tmp_path / "r2.yaml").write_text(text + "copy: &cam {a: 1}\nother: *cam\n")
+    with pytest.raises(CalibrationError, match=r"r2\.yaml.*YAML aliases"):     # the right camera's file too
+        StereoRig.from_file(tmp_path / "r.yaml", tmp_path / "r2.yaml")
+
+
+def test_alias_bombs_cost_nothing(tmp_path: Path) -> None:
+    """The real bombs, in a child process under a timeout so a regression cannot hang the suite."""
+    import subprocess
+    import sys
+
+    cam = ros_camera(K1, D1, np.eye(3), np.hstack([K1, np.zeros((3, 1))]), "l")
+    ros = yaml.safe_dump({"left": {**cam, "camera_matrix": "BOMB"}, "right": cam})
+    (tmp_path / "ros.yaml").write_text(alias_bomb() + ros.replace("BOMB", "{rows: 3, cols: 3, data: *a8}"))
+    doc = kalibr_doc()
+    doc["cam0"]["intrinsics"] = "BOMB"
+    (tmp_path / "camchain.yaml").write_text(alias_bomb() + yaml.safe_dump(doc).replace("BOMB", "*a8"))
+    code = ("import sys\nfrom litematch_sdk.camera import CalibrationError, StereoRig\nfor p in sys.argv[1:]:\n"
+            "    try:\n        StereoRig.from_file(p)\n    except CalibrationError as e:\n        print(e)\n")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "ros.yaml"), str(tmp_path / "camchain.yaml")],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.count("YAML aliases") == 2, (out.stdout, out.stderr[-2000:])

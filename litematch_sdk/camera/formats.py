@@ -88,12 +88,7 @@ def _detect(path: Path) -> tuple[str, Any]:
         return "kitti", None
     if re.search(r"^cam0\s*=", text, re.M):
         return "middlebury", None
-    import yaml
-
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise CalibrationError(f"{path} is not valid YAML ({str(e).splitlines()[0]}); litematch reads {FORMATS}") from None
+    doc = load_yaml(path, text)
     if isinstance(doc, dict):
         if "camera_matrix" in doc or ("left" in doc and "right" in doc):
             return "ros", doc
@@ -102,6 +97,34 @@ def _detect(path: Path) -> tuple[str, Any]:
         if any(k in doc for k in _OPENCV_KEYS["K1"]):
             return "opencv", None
     raise CalibrationError(f"{path}: unknown calibration format; litematch reads {FORMATS}")
+
+
+def load_yaml(path: Path, text: str | None = None) -> Any:
+    """The YAML document in `path` (or its `text`) with PyYAML's safe loader, aliases refused.
+
+    No calibration format uses anchors and aliases, and they let ~1 KB of YAML stand for billions
+    of items (an "alias bomb": 63 s and 3 GB once traversed), so the first alias is an error.
+    """
+    import yaml
+
+    class NoAliasLoader(yaml.SafeLoader):
+        def compose_node(self, parent: Any, index: Any) -> Any:
+            if self.check_event(yaml.AliasEvent):
+                event = self.peek_event()
+                raise CalibrationError(f"{path}: line {event.start_mark.line + 1} uses a YAML alias "
+                                       f"(*{event.anchor}); YAML aliases are refused: calibration files need "
+                                       "none, and they can expand a small file to gigabytes. Write the values out")
+            return super().compose_node(parent, index)
+
+    if text is None:
+        try:
+            text = path.read_text(errors="strict")
+        except (UnicodeDecodeError, OSError) as e:
+            raise CalibrationError(f"cannot read {path} as text ({e}); litematch reads {FORMATS}") from None
+    try:
+        return yaml.load(text, Loader=NoAliasLoader)        # noqa: S506 (a SafeLoader subclass)
+    except yaml.YAMLError as e:
+        raise CalibrationError(f"{path} is not valid YAML ({str(e).splitlines()[0]}); litematch reads {FORMATS}") from None
 
 
 # --------------------------------------------------------------------------- OpenCV FileStorage
@@ -233,10 +256,8 @@ def _read_ros(paths: list[Path], first: Any) -> dict[str, Any]:
         if len(paths) != 2:
             raise CalibrationError(f"{paths[0]} is one camera's ROS camera_info; also give the right camera's "
                                    "file (StereoRig.from_file(left, right) / --calib LEFT --calib RIGHT)")
-        import yaml
-
         left = _ros_camera(paths[0], first)
-        right = _ros_camera(paths[1], yaml.safe_load(paths[1].read_text()))
+        right = _ros_camera(paths[1], load_yaml(paths[1]))
         where = (paths[0], paths[1])
     if left["size"] != right["size"]:
         raise CalibrationError(f"mismatched image size: {where[0]} is {left['size'][0]}x{left['size'][1]} but "
