@@ -335,3 +335,35 @@ def test_alias_bombs_cost_nothing(tmp_path: Path) -> None:
     out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "ros.yaml"), str(tmp_path / "camchain.yaml")],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and out.stdout.count("YAML aliases") == 2, (out.stdout, out.stderr[-2000:])
+
+
+def test_malformed_files_get_clear_errors_not_tracebacks(tmp_path: Path) -> None:
+    rig = raw_rig()
+    text = write_opencv(tmp_path / "s.json", rig, rig.rectification()).read_text()
+    (tmp_path / "truncated.json").write_text(text[:200])
+    xml = write_opencv(tmp_path / "s.xml", rig, rig.rectification()).read_text()
+    (tmp_path / "doctype.xml").write_text(xml.replace("<opencv_storage>", '<!DOCTYPE s [<!ENTITY a "b">]>\n'
+                                                      "<opencv_storage>", 1))
+    doc = kalibr_doc()
+    doc["cam1"] = None
+    (tmp_path / "null.yaml").write_text(yaml.safe_dump(doc))
+    (tmp_path / "calib.txt").write_text("cam0=5\ncam1=[700 0 300; 0 700 200; 0 0 1]\nbaseline=100\n")
+    (tmp_path / "ros.yaml").write_text(yaml.safe_dump({"left": ros_camera(K1, D1, np.eye(3), np.eye(3, 4), "l")
+                                                       | {"image_width": "wide"},
+                                                       "right": ros_camera(K1, D1, np.eye(3), np.eye(3, 4), "r")}))
+    cases = {"truncated.json": "OpenCV cannot parse", "doctype.xml": "OpenCV cannot parse",
+             "null.yaml": "cam1 must be a mapping", "calib.txt": "cam0 must be a 3x3 matrix", "ros.yaml": "malformed"}
+    for name, words in cases.items():
+        with pytest.raises(CalibrationError, match=words) as e:
+            StereoRig.from_file(tmp_path / name)
+        assert str(tmp_path / name) in str(e.value), str(e.value)
+        assert e.value.__cause__ is None or isinstance(e.value.__cause__, CalibrationError)
+
+
+def test_a_vanishing_baseline_is_refused(tmp_path: Path) -> None:
+    """1e-300 mm read as a baseline of 0.0 and a Q of 1e300: depth meaningless."""
+    (tmp_path / "calib.txt").write_text(middlebury_text(baseline=1e-300))
+    with pytest.raises(CalibrationError, match=r"calib\.txt: the baseline is 1e-300 mm, under one micrometre"):
+        StereoRig.from_file(tmp_path / "calib.txt")
+    (tmp_path / "calib.txt").write_text(middlebury_text(baseline=0.5))          # half a millimetre still reads
+    assert StereoRig.from_file(tmp_path / "calib.txt").baseline == pytest.approx(0.5)

@@ -60,19 +60,27 @@ def read_rig(path: PathLike, path2: PathLike | None = None, *, cameras: tuple[st
         raise CalibrationError(f"{paths[0]}: cameras={cameras} only applies to KITTI and Kalibr files, not {fmt}")
     if len(paths) == 2 and fmt not in ("opencv", "ros"):
         raise CalibrationError(f"{paths[0]}: a {fmt} calibration is one file; drop the second ({paths[1]})")
-    if fmt == "opencv":
-        rig_kw = _read_opencv(paths)
-    elif fmt == "ros":
-        rig_kw = _read_ros(paths, first)
-    elif fmt == "kalibr":
-        rig_kw = _read_kalibr(paths[0], first, cameras or KALIBR_DEFAULT_CAMERAS)
-    elif fmt == "kitti":
-        rig_kw = _read_kitti(paths[0], cameras or KITTI_DEFAULT_CAMERAS)
-    else:
-        rig_kw = _read_middlebury(paths[0])
-    if unit is not None:
-        rig_kw["unit"] = unit
-    return StereoRig(source=" + ".join(map(str, paths)), **rig_kw)
+    source = " + ".join(map(str, paths))
+    try:
+        if fmt == "opencv":
+            rig_kw = _read_opencv(paths)
+        elif fmt == "ros":
+            rig_kw = _read_ros(paths, first)
+        elif fmt == "kalibr":
+            rig_kw = _read_kalibr(paths[0], first, cameras or KALIBR_DEFAULT_CAMERAS)
+        elif fmt == "kitti":
+            rig_kw = _read_kitti(paths[0], cameras or KITTI_DEFAULT_CAMERAS)
+        else:
+            rig_kw = _read_middlebury(paths[0])
+        if unit is not None:
+            rig_kw["unit"] = unit
+        return StereoRig(source=source, **rig_kw)
+    except CalibrationError:
+        raise
+    except (TypeError, ValueError, KeyError, IndexError, AttributeError, OverflowError, cv2.error) as e:
+        # a value of the wrong type or shape somewhere the reader did not check it: say so, not a traceback
+        raise CalibrationError(f"{source}: this {fmt} calibration is malformed ({type(e).__name__}: "
+                               f"{str(e)[:200]}); litematch reads {FORMATS}") from None
 
 
 def _detect(path: Path) -> tuple[str, Any]:
@@ -142,7 +150,13 @@ def _node_value(node: Any) -> Any:
 def _read_opencv(paths: list[Path]) -> dict[str, Any]:
     values: dict[str, Any] = {}
     for p in paths:
-        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+        try:
+            fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+        except (cv2.error, SystemError) as e:      # truncated JSON, an XML DOCTYPE, ...: OpenCV's parser gave up
+            cause = e if isinstance(e, cv2.error) else (e.__cause__ or e.__context__)
+            where = getattr(cause, "func", None) or str(p)       # OpenCV puts "file(line): reason" there
+            raise CalibrationError(f"OpenCV cannot parse {p}: {where}; check that the file is complete and "
+                                   "plain YAML/XML/JSON (no DOCTYPE)") from None
         try:
             if not fs.isOpened():
                 raise CalibrationError(f"OpenCV cannot open {p} as a FileStorage (YAML/XML/JSON) file")
@@ -280,6 +294,9 @@ def _kalibr_camera(path: Path, doc: dict[str, Any], name: str) -> dict[str, Any]
         cams = sorted(k for k in doc if re.fullmatch(r"cam\d+", str(k)))
         raise CalibrationError(f"{path}: no camera {name!r} in this Kalibr camchain; it has {', '.join(cams)}")
     cam = doc[name]
+    if not isinstance(cam, dict):
+        raise CalibrationError(f"{path}: Kalibr camera {name} must be a mapping (camera_model, intrinsics, ...), "
+                               f"got {type(cam).__name__}")
     for key in ("intrinsics", "resolution"):
         if key not in cam:
             raise _missing(path, "Kalibr", f"{name}.{key}")
@@ -298,7 +315,9 @@ def _kalibr_pose(path: Path, doc: dict[str, Any], index: int) -> np.ndarray:
     """The 4x4 transform from cam0's frame to cam<index>'s, chaining T_cn_cnm1."""
     pose = np.eye(4)
     for k in range(1, index + 1):
-        cam = doc.get(f"cam{k}", {})
+        cam = doc.get(f"cam{k}") or {}
+        if not isinstance(cam, dict):
+            raise CalibrationError(f"{path}: Kalibr camera cam{k} must be a mapping, got {type(cam).__name__}")
         if "T_cn_cnm1" not in cam:
             raise _missing(path, "Kalibr", f"cam{k}.T_cn_cnm1")
         pose = np.asarray(cam["T_cn_cnm1"], np.float64).reshape(4, 4) @ pose
@@ -360,7 +379,8 @@ def parse_calib(path: PathLike) -> dict[str, Any]:
     """Parse a Middlebury/ETH3D ``calib.txt`` (``key=value`` lines).
 
     Matrices (``cam0=[f 0 cx; 0 f cy; 0 0 1]``) become 3x3 float arrays, integers
-    int, other numbers float, anything else stays a string; ``fx`` is added as ``cam0[0, 0]``.
+    int, other numbers float, anything else stays a string; ``fx`` is added as ``cam0[0, 0]`` (when
+    cam0 is a 3x3 matrix).
     """
     calib: dict[str, Any] = {}
     for line in Path(path).read_text().splitlines():
@@ -368,7 +388,7 @@ def parse_calib(path: PathLike) -> dict[str, Any]:
         if not sep:
             continue
         calib[key] = _calib_value(value)
-    if "cam0" in calib:
+    if isinstance(calib.get("cam0"), np.ndarray) and calib["cam0"].shape == (3, 3):
         calib["fx"] = float(calib["cam0"][0, 0])
     return calib
 
@@ -379,6 +399,10 @@ def _read_middlebury(path: Path) -> dict[str, Any]:
         if key not in calib:
             raise _missing(path, "Middlebury/ETH3D", key)
     k1, k2 = calib["cam0"], calib["cam1"]
+    for key in ("cam0", "cam1"):
+        if not (isinstance(calib[key], np.ndarray) and calib[key].shape == (3, 3)):
+            raise CalibrationError(f"{path}: {key} must be a 3x3 matrix [fx 0 cx; 0 fy cy; 0 0 1], got "
+                                   f"{str(calib[key])[:80]!r}")
     if "doffs" in calib and not np.isclose(float(calib["doffs"]), k2[0, 2] - k1[0, 2], atol=1e-3):
         raise CalibrationError(f"{path}: doffs={calib['doffs']} but cam1 cx - cam0 cx = {k2[0, 2] - k1[0, 2]:g}; "
                                "the file is inconsistent")

@@ -24,6 +24,8 @@ DISTORTION_LENGTHS = (0, 4, 5, 8, 12, 14)
 #: How far R Rᵀ may be from I for a stored rotation: files round to a few decimals (4 decimals of a
 #: 1.5° rotation leave it ~1e-4 off), while a scaled or sheared matrix (5·I) is far off.
 ROTATION_TOLERANCE = 1e-3
+#: The shortest baseline taken for a camera (1 µm): below it depth is noise, and 1e-300 underflows to 0.
+MIN_BASELINE_M = 1e-6
 
 
 class CalibrationError(ValueError):
@@ -240,6 +242,9 @@ class StereoRig:
             set_("size", size)
         if self.unit not in METRES_PER_UNIT:
             raise CalibrationError(f"{w}: unknown length unit {self.unit!r}; use one of {', '.join(METRES_PER_UNIT)}")
+        if abs(t[0]) * METRES_PER_UNIT[self.unit] < MIN_BASELINE_M:
+            raise CalibrationError(f"{w}: the baseline is {abs(t[0]):g} {self.unit}, under one micrometre: no stereo "
+                                   "camera; check the file's baseline and its unit")
         if self.saved is not None:
             set_("saved", check_rectification(self.saved, w))
         if self.rectified:
