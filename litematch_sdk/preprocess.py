@@ -16,6 +16,9 @@ import cv2
 import numpy as np
 
 Size = tuple[int, int]          # (height, width)
+#: The longest network side a resize may ask for: far above any memory limit, below float overflow
+#: (scale=1e308 made the sides infinite and `round` raise OverflowError).
+MAX_NET_SIDE = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -72,6 +75,8 @@ def make_plan(size: Size, *, multiple: int, min_side: int, fixed: Size | None = 
         raise ValueError(f"image is {_fmt(size)} but each side must be at least {min_side} px; "
                          "use larger images")
     factor = resize_factor(size, scale=scale, max_side=max_side)
+    if max(size) * factor > MAX_NET_SIDE:
+        raise ValueError(f"resizing {_fmt(size)} by {factor:g} gives sides over {MAX_NET_SIDE} px; use a smaller scale")
     net = tuple(max(1, round(s * factor)) for s in size) if factor != 1.0 else size
     if min(net) < min_side:
         raise ValueError(f"resizing {_fmt(size)} by {factor:.3g} gives {_fmt(net)}, below the minimum side of "

@@ -93,3 +93,9 @@ def test_from_network_checks_the_shape():
     plan = make_plan((64, 96), multiple=M, min_side=S)
     with pytest.raises(ValueError, match=r"expected \(1, 1, 64, 96\)"):
         from_network(np.zeros((1, 1, 64, 64), np.float32), plan, disparity=True)
+
+
+def test_a_scale_that_overflows_is_a_clear_error():
+    """scale=1e308 made the network sides infinite: an OverflowError traceback (a 500 in serve)."""
+    with pytest.raises(ValueError, match=r"by 1e\+308 gives sides over 1048576 px; use a smaller scale"):
+        make_plan((64, 96), multiple=32, min_side=32, scale=1e308)

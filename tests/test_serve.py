@@ -396,3 +396,45 @@ def test_depth_equals_predict_with_the_rig(matcher: StereoMatcher, tmp_path: Pat
         assert c.get("/v1/models").json()["rigs"][0]["name"] == "cam"
         error(c.post("/v1/depth", files=files(*pair(64, 128))), 422, "invalid_input", "128x64", "96x64")
         error(c.post("/v1/depth", files=files(left, right), data={"rig": "other"}), 422, "unknown_rig", "cam")
+
+
+# --------------------------------------------------------------------------- hostile values
+
+def test_a_model_named_outside_ascii_is_served() -> None:
+    """The name goes into X-LiteMatch-Model, which HTTP carries in latin-1: every POST was a 500."""
+    backend = GatedBackend()
+    backend.gate.set()
+    name = "modèle-深度\r\nX-Injected: 1"
+    with client({name: StereoMatcher.from_backend(backend, model=name)}) as c:
+        r = c.post("/v1/disparity", files=files(*pair()))
+        assert r.status_code == 200, r.text
+        assert r.headers["x-litematch-model"] == "mod%C3%A8le-%E6%B7%B1%E5%BA%A6%0D%0AX-Injected: 1"
+        assert "x-injected" not in r.headers
+        assert c.post("/v1/disparity", files=files(*pair()), data={"output": "json"}).json()["model"] == name
+
+
+def test_absurd_values_are_422_and_never_echoed_whole() -> None:
+    backend = GatedBackend()
+    backend.gate.set()
+    with client({"gated": StereoMatcher.from_backend(backend, model="gated")}) as c:
+        error(c.post("/v1/disparity", files=files(*pair()), data={"scale": "1e308"}), 422, "invalid_input", "scale")
+        huge = "x" * 900_000
+        for field, code in (("cmap", "invalid_option"), ("model", "unknown_model")):
+            r = c.post("/v1/disparity", files=files(*pair()), data={field: huge})
+            error(r, 422, code)
+            assert len(r.content) < 2000, (field, len(r.content))
+    assert backend.runs == 0
+
+
+def test_depth_range_upside_down_is_422(tmp_path: Path) -> None:
+    from litematch_sdk.camera import StereoRig
+
+    k = np.array([[80.0, 0, 47.5], [0, 80.0, 31.5], [0, 0, 1]])
+    rig = StereoRig(k, np.zeros(5), k, np.zeros(5), np.eye(3), np.array([-0.12, 0.0, 0.0]), size=(96, 64),
+                    rectified=True)
+    backend = GatedBackend()
+    backend.gate.set()
+    with client({"gated": StereoMatcher.from_backend(backend, model="gated")}, rigs={"cam": rig}) as c:
+        error(c.post("/v1/depth", files=files(*pair()), data={"min_depth": "5", "max_depth": "1"}), 422,
+              "invalid_option", "min_depth 5 is not below max_depth 1")
+    assert backend.runs == 0

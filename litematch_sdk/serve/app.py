@@ -84,13 +84,22 @@ def pair_form(
     return PairForm(left, right, model, iters, scale, max_side, output, cmap, colorbar, confidence)
 
 
+#: The most characters of a client's value an error message repeats.
+ECHO_CHARS = 64
+
+
+def _echo(value: str) -> str:
+    """`value` for an error message: its repr, cut to ECHO_CHARS (a 900 KB field is not sent back whole)."""
+    return repr(value) if len(value) <= ECHO_CHARS else f"{value[:ECHO_CHARS]!r}... ({len(value)} characters)"
+
+
 def _pick(kind: str, served: dict[str, Any], name: str | None, hint: str) -> tuple[str, Any]:
     """The served `kind` ("model", "rig") called `name`, or the first when None."""
     if not served:
         raise ApiError(422, f"no_{kind}", f"this server holds no {kind}; {hint}")
     name = name or next(iter(served))
     if name not in served:
-        raise ApiError(422, f"unknown_{kind}", f"{kind} {name!r} is not served here; choose one of "
+        raise ApiError(422, f"unknown_{kind}", f"{kind} {_echo(name)} is not served here; choose one of "
                        f"{', '.join(served)} (GET /v1/models)")
     return name, served[name]
 
@@ -105,7 +114,7 @@ def _check_options(name: str, served: int | None, form: PairForm) -> None:
     if form.scale is not None and form.max_side is not None:
         raise ApiError(422, "invalid_option", "give either scale or max_side, not both")
     if form.cmap.lower() not in COLORMAPS:
-        raise ApiError(422, "invalid_option", f"unknown colour map {form.cmap!r}; choose one of "
+        raise ApiError(422, "invalid_option", f"unknown colour map {_echo(form.cmap)}; choose one of "
                        f"{', '.join(sorted(COLORMAPS))}")
     if form.confidence and form.output != "json":
         raise ApiError(422, "invalid_option", f"confidence=true needs output=json; the {form.output} body holds "
@@ -115,7 +124,7 @@ def _check_options(name: str, served: int | None, form: PairForm) -> None:
 def _check_pixels(matcher: StereoMatcher, size: tuple[int, int], form: PairForm, limit: int) -> None:
     try:
         plan = matcher.plan(size, scale=form.scale, max_side=form.max_side)
-    except ValueError as e:
+    except (ValueError, OverflowError) as e:
         raise ApiError(422, "invalid_input", str(e)) from None
     h, w = plan.padded_size
     if h * w > limit:
@@ -297,6 +306,9 @@ def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | Non
                     max_depth: Annotated[float | None, Form(gt=0, description="farther is invalid")] = None,
                     ) -> Response:
         _, chosen = _pick("rig", rigs, rig, "start it with --rig CALIBRATION_FILE")
+        if min_depth is not None and max_depth is not None and not min_depth < max_depth:
+            raise ApiError(422, "invalid_option", f"min_depth {min_depth:g} is not below max_depth {max_depth:g}; "
+                           "no depth could be valid")
         return await answer(request, form, partial(depth_of, unit=chosen.unit, min_depth=min_depth,
                                                    max_depth=max_depth), chosen)
 

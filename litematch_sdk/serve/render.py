@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import base64
 import json
+import string
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import cv2
 import numpy as np
@@ -26,6 +28,8 @@ MEDIA_TYPES = {"png": "image/png", "npy": "application/octet-stream", "pfm": "ap
                "json": "application/json"}
 #: Colour bar under the image: its height and the label band below it, in pixels.
 BAR_HEIGHT, LABEL_HEIGHT = 16, 22
+#: What a header value keeps as it is: printable ASCII but "%", which marks the percent-escapes.
+_HEADER_SAFE = "".join(c for c in string.printable if c not in "%\t\n\r\x0b\x0c")
 
 
 @dataclass(frozen=True)
@@ -112,8 +116,15 @@ def summary(name: str, result: StereoResult) -> dict[str, Any]:
             "latency_ms": {k: round(v, 2) for k, v in m["latency_ms"].items()}}
 
 
+def header_value(text: str) -> str:
+    """`text` as a header value: printable ASCII kept, anything else (non-ASCII, CR/LF, "%") percent-encoded
+    as UTF-8, so a model file named "modèle" neither fails every response (HTTP headers are latin-1)
+    nor injects a header."""
+    return quote(text, safe=_HEADER_SAFE)
+
+
 def _headers(info: dict[str, Any]) -> dict[str, str]:
-    return {"X-LiteMatch-Model": info["model"], "X-LiteMatch-Backend": str(info["backend"]),
+    return {"X-LiteMatch-Model": header_value(info["model"]), "X-LiteMatch-Backend": str(info["backend"]),
             "X-LiteMatch-Random-Init": str(info["random_init"]).lower(),
             "X-LiteMatch-Size": f"{info['width']}x{info['height']}",
             "X-LiteMatch-Latency-Ms": f"{info['latency_ms']['total']:.2f}"}
