@@ -118,6 +118,20 @@ def test_rectify_writes_the_pair_the_overlay_and_the_rectification(work: Path) -
     assert StereoRig.from_file("rect_mm/rectified.yaml").unit == "mm"
 
 
+def test_rectify_never_overwrites_its_inputs(work: Path) -> None:
+    """-o the folder of raw frames named left.png / right.png, or a calibration named rectified.yaml."""
+    Path("raw").mkdir()
+    for name in ("left.png", "right.png"):
+        Path("raw", name).write_bytes(Path("l.png" if name == "left.png" else "r.png").read_bytes())
+    Path("rectified.yaml").symlink_to("calib.txt")               # a link to the calibration, in the -o folder
+    before = {p: p.read_bytes() for p in (Path("raw/left.png"), Path("raw/right.png"), Path("calib.txt"))}
+    res = run("rectify", "raw/left.png", "raw/right.png", "--calib", "calib.txt", "-o", "raw")
+    assert res.exit_code == 1 and "would overwrite its input raw/left.png" in res.output, res.output
+    res = run("rectify", "l.png", "r.png", "--calib", "calib.txt", "-o", ".")
+    assert res.exit_code == 1 and "would overwrite its input calib.txt" in res.output, res.output
+    assert {p: p.read_bytes() for p in before} == before and not Path("left.png").exists()
+
+
 def test_camera_rig_example_goes_from_raw_frames_and_yaml_to_a_cloud(work: Path) -> None:
     example = Path(__file__).resolve().parent.parent / "examples" / "camera_rig.py"
     out = subprocess.run([sys.executable, str(example), "--demo", "demo", "--random-weights", "--backend", "torch",

@@ -5,10 +5,12 @@
 Writes DIR/left.png and DIR/right.png (rectified), DIR/epipolar.png (both side by side with a
 horizontal line every --step rows: matching points must sit on one line) and DIR/rectified.yaml
 (the rig with its rectification R1 R2 P1 P2 Q, OpenCV FileStorage), and prints the rectified
-focal length, baseline and doffs.
+focal length, baseline and doffs. It refuses an output directory where one of those would
+replace an input (the raw frames, the calibration).
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import click
@@ -18,6 +20,28 @@ from ..camera import FORMATS, CalibrationError, StereoRig, write_opencv
 from ..camera.overlay import epipolar_overlay
 from ..io import load_image, save_image
 from ..pointcloud import METRES_PER_UNIT
+
+
+OUTPUT_NAMES = ("left.png", "right.png", "epipolar.png", "rectified.yaml")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether writing `a` would replace `b`: one path once resolved, or one file by inode (hard links)."""
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:                  # `a` does not exist yet
+        return False
+
+
+def check_outputs(output: Path, inputs: list[Path]) -> None:
+    """Refuse an output directory where a file written would replace one of `inputs`."""
+    for name in OUTPUT_NAMES:
+        for source in inputs:
+            if _same_file(output / name, source):
+                raise click.ClickException(f"-o {output}: writing {name} there would overwrite its input {source}; "
+                                           "choose another output directory")
 
 
 @click.command("rectify")
@@ -40,6 +64,7 @@ def command(left: Path, right: Path, calib: tuple[Path, ...], calib_cameras: str
     if len(calib) > 2:
         raise click.UsageError("give --calib once, or twice for a left and a right ROS camera_info file")
     cameras = None if calib_cameras is None else tuple(c.strip() for c in calib_cameras.split(","))
+    check_outputs(output, [left, right, *calib])
     try:
         rig = StereoRig.from_file(*calib, cameras=cameras, unit=calib_unit)
         l_img, r_img = load_image(left), load_image(right)
