@@ -17,6 +17,7 @@ import hashlib
 import json
 import os
 import shutil
+import stat
 import warnings
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,8 @@ ENV_HOME = "LITEMATCH_HOME"
 #: What a cached graph must say about itself: in its metadata and in its record.
 IDENTITY_KEYS = ("weights_sha256", "variant", "iters", "sdk_version", "random_init")
 BLOB_RECORD = "record.json"
+#: The largest record read: ours are a few hundred bytes.
+RECORD_MAX_BYTES = 1 << 20
 
 
 class CacheWarning(UserWarning):
@@ -42,8 +45,36 @@ def home_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache").expanduser() / "litematch"
 
 
+def open_regular(path: str | os.PathLike) -> Any:
+    """`path` opened for binary reading, or OSError unless it is a regular file (after links).
+
+    Opened non-blocking and checked on the open descriptor, so a FIFO (which would block the
+    open or the read forever) or a device such as /dev/zero (endless bytes) put at a cache path is
+    refused, even one swapped in after an earlier check.
+    """
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise OSError(f"{path} is not a regular file ({_kind(mode)}); refusing to read it")
+        if hasattr(os, "set_blocking"):
+            os.set_blocking(fd, True)
+        return os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+def _kind(mode: int) -> str:
+    for test, name in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket"), (stat.S_ISDIR, "a directory")):
+        if test(mode):
+            return name
+    return "not a plain file"
+
+
 def sha256_of(path: str | os.PathLike) -> str:
-    with open(path, "rb") as f:
+    with open_regular(path) as f:
         return hashlib.file_digest(f, "sha256").hexdigest()
 
 
@@ -57,8 +88,13 @@ def discard(*paths: Path) -> None:
 
 
 def _read_json(path: Path) -> Any:
+    """The JSON in regular file `path` (at most RECORD_MAX_BYTES), else None."""
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        with open_regular(path) as f:
+            data = f.read(RECORD_MAX_BYTES + 1)
+        if len(data) > RECORD_MAX_BYTES:
+            return None
+        return json.loads(data.decode("utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError):
         return None
 
@@ -108,8 +144,12 @@ def graph_problem(graph: Path, identity: dict[str, Any]) -> str | None:
     if not isinstance(record, dict) or not isinstance(record.get("sha256"), str):
         return f"its integrity record {record_path(graph).name} is missing or unreadable"
     if not graph.is_file():
-        return "the graph file is missing"
-    if sha256_of(graph) != record["sha256"]:
+        return "the graph file is missing or not a regular file"
+    try:
+        digest = sha256_of(graph)
+    except OSError as e:
+        return f"it cannot be read ({e})"
+    if digest != record["sha256"]:
         return "its sha256 differs from the one recorded at export: the file is corrupt or was replaced"
     wrong = _mismatch(record, identity)
     if wrong:
@@ -130,7 +170,15 @@ def openvino_cache_dir(graph_sha256: str) -> Path:
 
 
 def _blobs(folder: Path) -> dict[str, str]:
-    return {p.name: sha256_of(p) for p in sorted(folder.iterdir()) if p.is_file() and p.name != BLOB_RECORD}
+    """sha256 of each blob in `folder`; anything there but regular files is marked so it never matches."""
+    out = {}
+    for p in sorted(folder.iterdir()):
+        if p.name != BLOB_RECORD and not p.is_dir():
+            try:
+                out[p.name] = sha256_of(p)
+            except OSError:
+                out[p.name] = "not a regular file"
+    return out
 
 
 def blobs_problem(folder: Path) -> str | None:

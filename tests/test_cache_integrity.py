@@ -9,6 +9,7 @@ Exports are faked with the echo graph (real metadata) so each test takes millise
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -190,3 +191,55 @@ def test_a_tampered_compiled_cache_is_discarded_and_recompiled(tmp_path: Path, d
 def test_identity_names_this_sdk_version() -> None:
     assert graph_identity("ab" * 32, "ir", 4) == {"weights_sha256": "ab" * 32, "variant": "ir", "iters": 4,
                                                   "sdk_version": __version__, "random_init": False}
+
+
+SPECIAL_FILES = r"""
+import os, sys
+from pathlib import Path
+from litematch_sdk.cache import BLOB_RECORD, blobs_problem, graph_identity, graph_problem, record_path, sha256_of
+
+root = Path(sys.argv[1])
+identity = graph_identity("ab" * 32, "base", None)
+for case in ("graph-fifo", "graph-zero", "record-fifo", "record-zero", "blob-record-fifo", "blob-zero"):
+    d = root / case
+    d.mkdir()
+    graph = d / "g.onnx"
+    if case.startswith("graph"):
+        record_path(graph).write_text('{"sha256": "00"}')
+        os.mkfifo(graph) if case.endswith("fifo") else graph.symlink_to("/dev/zero")
+        print(case, "->", graph_problem(graph, identity), flush=True)
+    elif case.startswith("record"):
+        graph.write_bytes(b"not a graph")
+        os.mkfifo(record_path(graph)) if case.endswith("fifo") else record_path(graph).symlink_to("/dev/zero")
+        print(case, "->", graph_problem(graph, identity), flush=True)
+    else:
+        (d / "blob").write_bytes(b"blob")
+        os.mkfifo(d / BLOB_RECORD) if case.endswith("fifo") else (d / "zero").symlink_to("/dev/zero")
+        print(case, "->", blobs_problem(d), flush=True)
+try:
+    sha256_of(root / "graph-fifo" / "g.onnx")
+except OSError as e:
+    print("sha256_of ->", e)
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs FIFOs")
+def test_fifos_and_devices_in_the_cache_are_refused_not_read(tmp_path: Path) -> None:
+    """A FIFO or a /dev/zero link at a cache path hung the matcher (or read zeros forever): only
+    regular files are opened, so each is a problem to discard. A child process under a timeout
+    and a memory cap, so a regression cannot hang or exhaust the machine."""
+    import resource
+    import subprocess
+    import sys
+
+    def cap() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
+
+    out = subprocess.run([sys.executable, "-c", SPECIAL_FILES, str(tmp_path)], capture_output=True, text=True,
+                         timeout=60, preexec_fn=cap)
+    assert out.returncode == 0, out.stdout + out.stderr[-2000:]
+    lines = dict(line.split(" -> ", 1) for line in out.stdout.splitlines())
+    assert set(lines) == {"graph-fifo", "graph-zero", "record-fifo", "record-zero", "blob-record-fifo", "blob-zero",
+                          "sha256_of"}, out.stdout
+    assert all(v != "None" for v in lines.values()), out.stdout
+    assert "not a regular file" in lines["sha256_of"]
