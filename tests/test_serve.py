@@ -438,3 +438,16 @@ def test_depth_range_upside_down_is_422(tmp_path: Path) -> None:
         error(c.post("/v1/depth", files=files(*pair()), data={"min_depth": "5", "max_depth": "1"}), 422,
               "invalid_option", "min_depth 5 is not below max_depth 1")
     assert backend.runs == 0
+
+
+@pytest.mark.parametrize("key", [" " + KEY, KEY + " ", KEY + "\t", "ключ-" + KEY, KEY + "\x7f"])
+def test_keys_that_can_never_match_are_refused_at_start_up(key: str) -> None:
+    """Headers arrive stripped and latin-1 decoded: such a key could never be presented."""
+    from click.testing import CliRunner
+
+    from litematch_sdk.cli import main
+
+    with pytest.raises(ValueError, match="printable ASCII"):
+        ServeSettings(api_key=key)
+    r = CliRunner().invoke(main, ["serve", "--api-key", key])
+    assert r.exit_code == 2 and "printable ASCII" in r.output, r.output

@@ -41,6 +41,11 @@ class ServeSettings:
             raise ValueError(f"port must be in 0..65535, got {self.port}")
         if not self.timeout_s > 0:
             raise ValueError(f"timeout_s must be positive, got {self.timeout_s}")
+        if self.api_key is not None and not (self.api_key.isascii() and self.api_key.isprintable()
+                                             and self.api_key == self.api_key.strip()):
+            raise ValueError("the API key must be printable ASCII without leading or trailing spaces: a client's "
+                             "key arrives stripped and latin-1 decoded, so this one could never match; make one "
+                             "with `python -c 'import secrets; print(secrets.token_urlsafe(32))'`")
         if self.api_key is not None and len(self.api_key) < 16:
             raise ValueError("the API key must be at least 16 characters; make one with "
                              "`python -c 'import secrets; print(secrets.token_urlsafe(32))'`")
