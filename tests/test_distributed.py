@@ -264,3 +264,32 @@ def test_ray_writes_the_bytes_of_single_process_infer_with_a_rig_colorbar_and_pr
     bf16 = [read_disparity(tmp_path / "ray" / f"{n}_disp.npy")[0] for n in NAMES]       # not the f32 predictions
     assert not all(np.array_equal(d, np.where(data["ref"][n].valid, data["ref"][n].disparity, 0))
                    for d, n in zip(bf16, NAMES))
+
+
+def test_a_rerun_with_other_options_redoes_the_pairs(data: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A rerun with --cmap bone said "4 already complete" and kept the turbo pictures; now only a
+    rerun with the same options resumes, and another redoes (overwrites) every pair. Ray's part is
+    faked: what is planned is what this checks."""
+    from litematch_sdk.viz import Style
+
+    ran: list[list[str]] = []
+
+    def fake_run(todo, batch, matcher, log, summary, on_result, **kw) -> None:
+        ran.append([p.name for p in todo])
+        for p in todo:
+            for path in batch.targets(p.name).paths():
+                path.write_bytes(b"x")
+            log.append({"name": p.name, "left": str(p.left), "right": str(p.right), "status": "ok",
+                        "options": kw.get("options")})
+            summary.ok += 1
+
+    monkeypatch.setattr("litematch_sdk.distributed.job._run", fake_run)
+    out = tmp_path / "out"
+    turbo, bone = BatchSpec(out, raw=".npy"), BatchSpec(out, raw=".npy", style=Style(cmap="bone"))
+    assert infer_pairs(data["pairs"], turbo, spec(data)).ok == 4
+    assert infer_pairs(data["pairs"], turbo, spec(data)).skipped == 4                  # same options: resumes
+    again = infer_pairs(data["pairs"], bone, spec(data))
+    assert (again.ok, again.skipped) == (4, 0)
+    other_model = infer_pairs(data["pairs"], bone, MatcherSpec(str(data["ckpt"]), backend="torch", iters=3))
+    assert (other_model.ok, other_model.skipped) == (4, 0)
+    assert ran == [list(NAMES)] * 3

@@ -1,19 +1,23 @@
 """The driver of a distributed batch: plan, run on a Ray Data actor pool, record, summarise.
 
-Resumable and loss-free: a pair whose files all exist is done (every file is written
-atomically) and is skipped; the rest run through ``map_batches`` over a fixed pool of
+Resumable and loss-free: a pair whose files all exist and whose last result was recorded with
+the same options (`options_key`: model, backend, precision, outputs, picture, predict options)
+is done (every file is written atomically) and is skipped; one written with other options is
+redone, its files overwritten, as the single-process batch does; the rest run through ``map_batches`` over a fixed pool of
 `PairPredictor` actors. Ray restarts a dead actor (``max_restarts``) and reruns the batches it
 held (``max_task_retries``); a retried pair rewrites the same files, atomically, so each output
 exists once and whole. Pairs that fail on bad input are recorded and the job goes on.
 """
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import os
 import time
 import warnings
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +26,7 @@ from ..outputs import batch_suffix
 from ..pairing import Pair, check_names, dir_pairs, read_manifest
 from ..pointcloud import DEPTH_EXTENSIONS
 from .ray_import import import_ray
-from .results import ResultsLog, last_status, normalise
+from .results import ResultsLog, last_options, last_status, normalise
 from .worker import RESULT_COLUMNS, BatchSpec, MatcherSpec, PairPredictor
 
 #: Pairs per Ray Data block at most: a block is what a dead worker's retry redoes.
@@ -75,11 +79,30 @@ def _checked(batch: BatchSpec, out_dir: Path) -> BatchSpec:
                    depth=batch_suffix(batch.depth, DEPTH_EXTENSIONS, "depth"))
 
 
-def plan_pairs(pairs: Sequence[Pair], batch: BatchSpec) -> tuple[list[Pair], list[Pair]]:
-    """(to do, already complete): a pair is complete when every file it writes exists."""
+def options_key(batch: BatchSpec, matcher: MatcherSpec) -> str:
+    """A digest of everything that decides a pair's files but the folder: the matcher's arguments,
+    the outputs asked for, the picture's style, predict's options and the rig's geometry."""
+    opts: dict[str, Any] = {"matcher": {f.name: getattr(matcher, f.name) for f in fields(matcher)},
+                            "batch": {f.name: getattr(batch, f.name) for f in fields(batch)
+                                      if f.name not in ("out_dir", "rig", "style")},
+                            "style": {f.name: getattr(batch.style, f.name) for f in fields(batch.style)}}
+    if batch.rig is not None:
+        r = batch.rig
+        opts["rig"] = {"unit": r.unit, "size": r.size, "rectified": r.rectified,
+                       **{k: getattr(r, k).tolist() for k in ("K1", "D1", "K2", "D2", "R", "T")},
+                       "saved": None if r.saved is None else {k: v.tolist() for k, v in sorted(r.saved.items())}}
+    text = json.dumps(opts, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def plan_pairs(pairs: Sequence[Pair], batch: BatchSpec, recorded: dict[str, str | None] | None = None,
+               options: str | None = None) -> tuple[list[Pair], list[Pair]]:
+    """(to do, already complete): a pair is complete when every file it writes exists and, when
+    `options` is given, `recorded` (name -> the options key of its last result) has that key."""
     todo, done = [], []
     for p in pairs:
-        (done if batch.targets(p.name).complete() else todo).append(p)
+        same = options is None or (recorded or {}).get(p.name) == options
+        (done if same and batch.targets(p.name).complete() else todo).append(p)
     return todo, done
 
 
@@ -144,28 +167,30 @@ def infer_pairs(source: PairSource, batch: BatchSpec, matcher: MatcherSpec = Mat
     batch = _checked(batch, out_dir)
     pairs, unpaired = _as_pairs(source)
     check_names(pairs, out_dir)
-    todo, done = plan_pairs(pairs, batch)
-    summary = JobSummary(total=len(pairs), skipped=len(done), results=results or out_dir / "results.jsonl",
-                         unpaired=unpaired)
+    results = results or out_dir / "results.jsonl"
+    key = options_key(batch, matcher)
+    todo, done = plan_pairs(pairs, batch, last_options(results), key)
+    summary = JobSummary(total=len(pairs), skipped=len(done), results=results, unpaired=unpaired)
     previous = last_status(summary.results)
     t0 = time.perf_counter()
     with ResultsLog(summary.results) as log:
         for p in done:
-            record = {"name": p.name, "left": str(p.left), "right": str(p.right), "status": "skipped"}
+            record = {"name": p.name, "left": str(p.left), "right": str(p.right), "status": "skipped",
+                      "options": key}
             if previous.get(p.name) not in ("ok", "skipped"):     # complete on disk, but never recorded
                 log.append(record)
             if on_result:
                 on_result(record)
         if todo:
             _run(todo, batch, matcher, log, summary, on_result, workers=workers, cpus_per_worker=cpus_per_worker,
-                 address=address, max_restarts=max_restarts, max_task_retries=max_task_retries)
+                 address=address, max_restarts=max_restarts, max_task_retries=max_task_retries, options=key)
     summary.seconds = time.perf_counter() - t0
     return summary
 
 
 def _run(todo: list[Pair], batch: BatchSpec, matcher: MatcherSpec, log: ResultsLog, summary: JobSummary,
          on_result: Callable[[dict[str, Any]], None] | None, *, workers: int, cpus_per_worker: int,
-         address: str | None, max_restarts: int, max_task_retries: int) -> None:
+         address: str | None, max_restarts: int, max_task_retries: int, options: str | None = None) -> None:
     ray = import_ray()
     started = _connect(ray, address)
     try:
@@ -173,7 +198,7 @@ def _run(todo: list[Pair], batch: BatchSpec, matcher: MatcherSpec, log: ResultsL
         ds = _dataset(ray, todo, batch, matcher, workers, cpus_per_worker, max_restarts, max_task_retries)
         try:
             for row in ds.iter_rows():
-                record = normalise({c: row[c] for c in RESULT_COLUMNS})
+                record = {**normalise({c: row[c] for c in RESULT_COLUMNS}), "options": options}
                 log.append(record)
                 if record["status"] == "ok":
                     summary.ok += 1

@@ -2,7 +2,8 @@
 
 A line has the pair's name, left, right, status (``ok``, ``failed``, or ``skipped`` for a pair a
 later run found complete on disk), error, latency_ms (read + predict + write), model_ms, backend,
-weights_sha256, the worker (host:pid) and the files written. The last line of a name is its
+weights_sha256, the worker (host:pid), the files written and the options key of the run
+(`job.options_key`: a rerun with other options redoes the pair). The last line of a name is its
 current state. A line cut short by a killed driver is ignored when the file is read back.
 """
 from __future__ import annotations
@@ -29,19 +30,30 @@ def normalise(row: dict[str, Any]) -> dict[str, Any]:
     return record
 
 
-def last_status(path: Path) -> dict[str, str]:
-    """name -> status of its last readable line (empty when the file does not exist)."""
-    status: dict[str, str] = {}
+def _last(path: Path, field: str) -> dict[str, Any]:
+    """name -> `field` of its last readable line (empty when the file does not exist)."""
+    out: dict[str, Any] = {}
     if not path.is_file():
-        return status
+        return out
     with path.open(encoding="utf-8") as f:
         for line in f:
             try:
                 record = json.loads(line)
-                status[str(record["name"])] = str(record["status"])
-            except (json.JSONDecodeError, KeyError, TypeError):
+                out[str(record["name"])] = record[field] if field == "status" else record.get(field)
+            except (json.JSONDecodeError, KeyError, TypeError, AttributeError):
                 continue                            # a torn last line, or a foreign one
-    return status
+    return out
+
+
+def last_status(path: Path) -> dict[str, str]:
+    """name -> status of its last readable line (empty when the file does not exist)."""
+    return {k: str(v) for k, v in _last(path, "status").items()}
+
+
+def last_options(path: Path) -> dict[str, str | None]:
+    """name -> the options key its last ok or skipped line was written with (None: unknown, or not ok)."""
+    status, options = last_status(path), _last(path, "options")
+    return {k: (options.get(k) if status.get(k) in ("ok", "skipped") else None) for k in status}
 
 
 class ResultsLog:
