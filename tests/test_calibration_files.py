@@ -250,3 +250,120 @@ def test_inconsistent_or_unknown_files_are_refused(tmp_path: Path) -> None:
     (tmp_path / "fisheye.yaml").write_text(yaml.safe_dump(doc))
     with pytest.raises(CalibrationError, match="distortion_model 'equidistant'; litematch reads radtan"):
         StereoRig.from_file(tmp_path / "fisheye.yaml")
+
+
+def saved_file(path: Path, **override: np.ndarray) -> Path:
+    """An OpenCV file of the raw rig with its saved rectification, some matrices replaced."""
+    rig = raw_rig()
+    g = rig.rectification()
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    for name, value in (("K1", K1), ("D1", D1), ("K2", K2), ("D2", D2), ("R", R), ("T", T),
+                        ("R1", g.R1), ("R2", g.R2), ("P1", g.P1), ("P2", g.P2)):
+        fs.write(name, np.asarray(override.get(name, value), np.float64))
+    fs.write("image_width", W)
+    fs.write("image_height", H)
+    fs.release()
+    return path
+
+
+def test_saved_rectifications_are_checked(tmp_path: Path) -> None:
+    """NaN in P1 gave an all-black image and "focal nan px"; 5·I passed as R1."""
+    g = raw_rig().rectification()
+    p1 = g.P1.copy()
+    p1[0, 0] = np.nan
+    with pytest.raises(CalibrationError, match=r"nan\.yaml: P1 has NaN or infinite values"):
+        StereoRig.from_file(saved_file(tmp_path / "nan.yaml", P1=p1))
+    with pytest.raises(CalibrationError, match=r"scaled\.yaml: R1 is not a rotation matrix"):
+        StereoRig.from_file(saved_file(tmp_path / "scaled.yaml", R1=5 * np.eye(3)))
+    with pytest.raises(CalibrationError, match=r"mirror\.yaml: R2 is not a rotation matrix"):
+        StereoRig.from_file(saved_file(tmp_path / "mirror.yaml", R2=np.diag([1.0, 1.0, -1.0])))
+    p2 = g.P2.copy()
+    p2[1, 1] = 0.0
+    with pytest.raises(CalibrationError, match=r"flat\.yaml: P2 has focal lengths fx=.*, fy=0"):
+        StereoRig.from_file(saved_file(tmp_path / "flat.yaml", P2=p2))
+    p1 = g.P1.copy()
+    p1[2] = (0, 0, 2, 0)
+    with pytest.raises(CalibrationError, match=r"row\.yaml: P1's last row is \[0.0, 0.0, 2.0, 0.0\]"):
+        StereoRig.from_file(saved_file(tmp_path / "row.yaml", P1=p1))
+    with pytest.raises(CalibrationError, match="R1 is not a rotation matrix"):   # in memory too
+        StereoRig(K1, D1, K2, D2, R, T, size=(W, H), saved={"R1": 5 * np.eye(3), "R2": g.R2, "P1": g.P1, "P2": g.P2})
+
+
+def test_rotations_written_with_four_decimals_are_accepted(tmp_path: Path) -> None:
+    """A 1.5° rotation rounded to 4 decimals (as ROS and many tools print it) is off orthonormal by ~1e-4."""
+    r4 = np.round(cv2.Rodrigues(np.array([0.0, np.radians(1.5), 0.0]))[0], 4)
+    assert np.abs(r4 @ r4.T - np.eye(3)).max() > 1e-6
+    g = raw_rig().rectification()
+    rig = StereoRig.from_file(saved_file(tmp_path / "rounded.yaml", R=r4, R1=np.round(g.R1, 4), R2=np.round(g.R2, 4)))
+    np.testing.assert_allclose(rig.R, r4)
+    assert rig.rectification().focal == pytest.approx(g.focal)
+
+
+def alias_bomb(levels: int = 9) -> str:
+    """YAML whose `levels` lines of 9 aliases each expand to 9**levels items (~1 KB of text)."""
+    lines = ['a0: &a0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 9)}]" for i in range(1, levels)]
+    return "\n".join(lines) + "\n"
+
+
+def test_yaml_aliases_are_refused(tmp_path: Path) -> None:
+    """Calibration files need no anchors or aliases; a 1 KB alias bomb took 63 s and 3 GB (ROS) or > 120 s (Kalibr)."""
+    cam = ros_camera(K1, D1, np.eye(3), np.hstack([K1, np.zeros((3, 1))]), "l")
+    text = yaml.safe_dump(cam)
+    (tmp_path / "l.yaml").write_text(alias_bomb(3) + text.replace("camera_matrix:\n", "camera_matrix: *a2\nx:\n"))
+    (tmp_path / "r.yaml").write_text(text)
+    with pytest.raises(CalibrationError, match=r"l\.yaml: line 2 uses a YAML alias \(\*a0\); YAML aliases are refused"):
+        StereoRig.from_file(tmp_path / "l.yaml", tmp_path / "r.yaml")
+    (tmp_path / "r2.yaml").write_text(text + "copy: &cam {a: 1}\nother: *cam\n")
+    with pytest.raises(CalibrationError, match=r"r2\.yaml.*YAML aliases"):     # the right camera's file too
+        StereoRig.from_file(tmp_path / "r.yaml", tmp_path / "r2.yaml")
+
+
+def test_alias_bombs_cost_nothing(tmp_path: Path) -> None:
+    """The real bombs, in a child process under a timeout so a regression cannot hang the suite."""
+    import subprocess
+    import sys
+
+    cam = ros_camera(K1, D1, np.eye(3), np.hstack([K1, np.zeros((3, 1))]), "l")
+    ros = yaml.safe_dump({"left": {**cam, "camera_matrix": "BOMB"}, "right": cam})
+    (tmp_path / "ros.yaml").write_text(alias_bomb() + ros.replace("BOMB", "{rows: 3, cols: 3, data: *a8}"))
+    doc = kalibr_doc()
+    doc["cam0"]["intrinsics"] = "BOMB"
+    (tmp_path / "camchain.yaml").write_text(alias_bomb() + yaml.safe_dump(doc).replace("BOMB", "*a8"))
+    code = ("import sys\nfrom litematch_sdk.camera import CalibrationError, StereoRig\nfor p in sys.argv[1:]:\n"
+            "    try:\n        StereoRig.from_file(p)\n    except CalibrationError as e:\n        print(e)\n")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "ros.yaml"), str(tmp_path / "camchain.yaml")],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.count("YAML aliases") == 2, (out.stdout, out.stderr[-2000:])
+
+
+def test_malformed_files_get_clear_errors_not_tracebacks(tmp_path: Path) -> None:
+    rig = raw_rig()
+    text = write_opencv(tmp_path / "s.json", rig, rig.rectification()).read_text()
+    (tmp_path / "truncated.json").write_text(text[:200])
+    xml = write_opencv(tmp_path / "s.xml", rig, rig.rectification()).read_text()
+    (tmp_path / "doctype.xml").write_text(xml.replace("<opencv_storage>", '<!DOCTYPE s [<!ENTITY a "b">]>\n'
+                                                      "<opencv_storage>", 1))
+    doc = kalibr_doc()
+    doc["cam1"] = None
+    (tmp_path / "null.yaml").write_text(yaml.safe_dump(doc))
+    (tmp_path / "calib.txt").write_text("cam0=5\ncam1=[700 0 300; 0 700 200; 0 0 1]\nbaseline=100\n")
+    (tmp_path / "ros.yaml").write_text(yaml.safe_dump({"left": ros_camera(K1, D1, np.eye(3), np.eye(3, 4), "l")
+                                                       | {"image_width": "wide"},
+                                                       "right": ros_camera(K1, D1, np.eye(3), np.eye(3, 4), "r")}))
+    cases = {"truncated.json": "OpenCV cannot parse", "doctype.xml": "OpenCV cannot parse",
+             "null.yaml": "cam1 must be a mapping", "calib.txt": "cam0 must be a 3x3 matrix", "ros.yaml": "malformed"}
+    for name, words in cases.items():
+        with pytest.raises(CalibrationError, match=words) as e:
+            StereoRig.from_file(tmp_path / name)
+        assert str(tmp_path / name) in str(e.value), str(e.value)
+        assert e.value.__cause__ is None or isinstance(e.value.__cause__, CalibrationError)
+
+
+def test_a_vanishing_baseline_is_refused(tmp_path: Path) -> None:
+    """1e-300 mm read as a baseline of 0.0 and a Q of 1e300: depth meaningless."""
+    (tmp_path / "calib.txt").write_text(middlebury_text(baseline=1e-300))
+    with pytest.raises(CalibrationError, match=r"calib\.txt: the baseline is 1e-300 mm, under one micrometre"):
+        StereoRig.from_file(tmp_path / "calib.txt")
+    (tmp_path / "calib.txt").write_text(middlebury_text(baseline=0.5))          # half a millimetre still reads
+    assert StereoRig.from_file(tmp_path / "calib.txt").baseline == pytest.approx(0.5)

@@ -237,6 +237,21 @@ def test_pixel_limits_refuse_before_decoding(matcher: StereoMatcher) -> None:
     assert backend.runs == 0
 
 
+def test_pixels_decoded_per_request_are_bounded_from_the_headers() -> None:
+    """A 4000x4000 pair (a few KB as PNGs; 15 s and +560 MB to decode and answer on 2 cores even
+    with max_side=128) passes the per-image limit but not the request's, from its headers."""
+    backend = GatedBackend()
+    gated = StereoMatcher.from_backend(backend, model="gated")
+    big = claimed_size_png(4000, 4000)
+    with client({"gated": gated}) as c:
+        error(c.post("/v1/disparity", files=files(big, big), data={"max_side": "128"}), 422, "too_many_pixels",
+              "32000000 pixels", "--max-request-pixels")
+        assert c.get("/v1/models").json()["limits"]["max_request_pixels"] == 16_000_000
+    with client({"gated": gated}, max_request_pixels=2 * 64 * 96 - 1) as c:
+        error(c.post("/v1/disparity", files=files(*pair(64, 96))), 422, "too_many_pixels", "12288")
+    assert backend.runs == 0
+
+
 def test_body_limit_is_413_before_parsing(api: TestClient, matcher: StereoMatcher) -> None:
     left, right = pair()
     with client({"tiny": matcher}, max_body_bytes=4096) as c:
@@ -381,3 +396,58 @@ def test_depth_equals_predict_with_the_rig(matcher: StereoMatcher, tmp_path: Pat
         assert c.get("/v1/models").json()["rigs"][0]["name"] == "cam"
         error(c.post("/v1/depth", files=files(*pair(64, 128))), 422, "invalid_input", "128x64", "96x64")
         error(c.post("/v1/depth", files=files(left, right), data={"rig": "other"}), 422, "unknown_rig", "cam")
+
+
+# --------------------------------------------------------------------------- hostile values
+
+def test_a_model_named_outside_ascii_is_served() -> None:
+    """The name goes into X-LiteMatch-Model, which HTTP carries in latin-1: every POST was a 500."""
+    backend = GatedBackend()
+    backend.gate.set()
+    name = "modèle-深度\r\nX-Injected: 1"
+    with client({name: StereoMatcher.from_backend(backend, model=name)}) as c:
+        r = c.post("/v1/disparity", files=files(*pair()))
+        assert r.status_code == 200, r.text
+        assert r.headers["x-litematch-model"] == "mod%C3%A8le-%E6%B7%B1%E5%BA%A6%0D%0AX-Injected: 1"
+        assert "x-injected" not in r.headers
+        assert c.post("/v1/disparity", files=files(*pair()), data={"output": "json"}).json()["model"] == name
+
+
+def test_absurd_values_are_422_and_never_echoed_whole() -> None:
+    backend = GatedBackend()
+    backend.gate.set()
+    with client({"gated": StereoMatcher.from_backend(backend, model="gated")}) as c:
+        error(c.post("/v1/disparity", files=files(*pair()), data={"scale": "1e308"}), 422, "invalid_input", "scale")
+        huge = "x" * 900_000
+        for field, code in (("cmap", "invalid_option"), ("model", "unknown_model")):
+            r = c.post("/v1/disparity", files=files(*pair()), data={field: huge})
+            error(r, 422, code)
+            assert len(r.content) < 2000, (field, len(r.content))
+    assert backend.runs == 0
+
+
+def test_depth_range_upside_down_is_422(tmp_path: Path) -> None:
+    from litematch_sdk.camera import StereoRig
+
+    k = np.array([[80.0, 0, 47.5], [0, 80.0, 31.5], [0, 0, 1]])
+    rig = StereoRig(k, np.zeros(5), k, np.zeros(5), np.eye(3), np.array([-0.12, 0.0, 0.0]), size=(96, 64),
+                    rectified=True)
+    backend = GatedBackend()
+    backend.gate.set()
+    with client({"gated": StereoMatcher.from_backend(backend, model="gated")}, rigs={"cam": rig}) as c:
+        error(c.post("/v1/depth", files=files(*pair()), data={"min_depth": "5", "max_depth": "1"}), 422,
+              "invalid_option", "min_depth 5 is not below max_depth 1")
+    assert backend.runs == 0
+
+
+@pytest.mark.parametrize("key", [" " + KEY, KEY + " ", KEY + "\t", "ключ-" + KEY, KEY + "\x7f"])
+def test_keys_that_can_never_match_are_refused_at_start_up(key: str) -> None:
+    """Headers arrive stripped and latin-1 decoded: such a key could never be presented."""
+    from click.testing import CliRunner
+
+    from litematch_sdk.cli import main
+
+    with pytest.raises(ValueError, match="printable ASCII"):
+        ServeSettings(api_key=key)
+    r = CliRunner().invoke(main, ["serve", "--api-key", key])
+    assert r.exit_code == 2 and "printable ASCII" in r.output, r.output

@@ -45,8 +45,8 @@ def wait_for(cond: Callable[[], bool], what: str, timeout: float = 10.0) -> None
 class Running:
     """A uvicorn server in a thread over a gated backend; `url` is http://127.0.0.1:PORT."""
 
-    def __init__(self, **settings: object):
-        self.backend = GatedBackend()
+    def __init__(self, backend: GatedBackend | None = None, **settings: object):
+        self.backend = backend or GatedBackend()
         app = create_app({"gated": StereoMatcher.from_backend(self.backend, model="gated")},
                          ServeSettings(**settings))
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -147,6 +147,24 @@ def test_upload_cut_off_or_too_slow_takes_no_slot(running: Callable[..., Running
     results: list[httpx.Response] = []
     post(srv.url, results)
     assert results[0].status_code == 200
+
+
+def test_work_whose_client_has_gone_stops(running: Callable[..., Running], monkeypatch: pytest.MonkeyPatch) -> None:
+    """After the 504, the running job stops at its next stage: the network's result is never encoded."""
+    import litematch_sdk.serve.app as app_module
+
+    rendered: list[str] = []
+    real = app_module.render
+    monkeypatch.setattr(app_module, "render", lambda name, *a, **kw: (rendered.append(name), real(name, *a, **kw))[1])
+    srv = running(timeout_s=0.5)
+    results: list[httpx.Response] = []
+    post(srv.url, results)
+    assert results[0].status_code == 504
+    srv.backend.gate.set()
+    wait_for(lambda: srv.stats()["running"] == 0, "the abandoned job to end")
+    assert srv.backend.runs == 1 and rendered == []
+    post(srv.url, results)
+    assert results[1].status_code == 200 and rendered == ["gated"]
 
 
 # --------------------------------------------------------------------------- the CLI

@@ -20,6 +20,12 @@ from . import PRECISIONS, BackendError, GraphLoadError, check_precision
 from .graph import first_line, graph_facts, run_error
 
 DEVICE = "CPU"
+#: OpenVINO's binding initialises pybind11's numpy API once per process, on the first call that
+#: converts an array, inside a C++ static guard that then takes the GIL: two threads' first
+#: ``infer`` calls deadlock (one holds the GIL waiting for the guard, the other the guard waiting
+#: for the GIL). So until one inference has finished in this process, inferences run one at a time.
+_FIRST_INFER = threading.Lock()
+_numpy_ready = False
 INSTALL = "pip install 'litematch-sdk[openvino]' (or pip install openvino)"
 
 
@@ -98,6 +104,8 @@ class OpenVinoBackend:
                           "(this CPU lacks it)", PrecisionFallbackWarning, stacklevel=4)
             self.precision = compiled
         self._local = threading.local()
+        # read once: get_property waits for a running inference to end, and describe() is called per result
+        self._threads = int(self.compiled.get_property("INFERENCE_NUM_THREADS"))
 
     def _request(self) -> Any:
         request = getattr(self._local, "request", None)
@@ -106,6 +114,15 @@ class OpenVinoBackend:
         return request
 
     def run(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        global _numpy_ready
+        if _numpy_ready:
+            return self._infer(left, right)
+        with _FIRST_INFER:                    # see _FIRST_INFER: the first call of the process runs alone
+            out = self._infer(left, right)
+            _numpy_ready = True
+        return out
+
+    def _infer(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         request = self._request()
         try:
             result = request.infer({self._inputs[0]: left, self._inputs[1]: right})
@@ -116,7 +133,7 @@ class OpenVinoBackend:
 
     def describe(self) -> dict[str, Any]:
         return {"backend": "openvino", "device": "cpu", "providers": None, "precision": self.precision,
-                "threads": int(self.compiled.get_property("INFERENCE_NUM_THREADS")), "graph": str(self.path),
+                "threads": self._threads, "graph": str(self.path),
                 "dynamic": self.fixed_size is None,
                 **{k: self.meta.get(k) for k in ("variant", "iters", "weights_sha256", "random_init")}}
 

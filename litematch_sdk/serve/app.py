@@ -2,11 +2,14 @@
 
 Serving path: request -> `StereoMatcher` (loaded once at start-up) -> backend -> model/graph.
 Everything CPU-heavy (decoding, the network, encoding) runs on the `InferencePool`; the event
-loop only checks headers and limits, so a full pool never blocks health probes or metrics.
+loop only checks headers and limits, and reads model facts cached at start-up (never the
+matcher's live `info`, which a backend may make wait for a running inference), so a full pool
+never blocks health probes, metrics or a 503.
 """
 from __future__ import annotations
 
 import asyncio
+import threading
 import time
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
@@ -81,19 +84,28 @@ def pair_form(
     return PairForm(left, right, model, iters, scale, max_side, output, cmap, colorbar, confidence)
 
 
+#: The most characters of a client's value an error message repeats.
+ECHO_CHARS = 64
+
+
+def _echo(value: str) -> str:
+    """`value` for an error message: its repr, cut to ECHO_CHARS (a 900 KB field is not sent back whole)."""
+    return repr(value) if len(value) <= ECHO_CHARS else f"{value[:ECHO_CHARS]!r}... ({len(value)} characters)"
+
+
 def _pick(kind: str, served: dict[str, Any], name: str | None, hint: str) -> tuple[str, Any]:
     """The served `kind` ("model", "rig") called `name`, or the first when None."""
     if not served:
         raise ApiError(422, f"no_{kind}", f"this server holds no {kind}; {hint}")
     name = name or next(iter(served))
     if name not in served:
-        raise ApiError(422, f"unknown_{kind}", f"{kind} {name!r} is not served here; choose one of "
+        raise ApiError(422, f"unknown_{kind}", f"{kind} {_echo(name)} is not served here; choose one of "
                        f"{', '.join(served)} (GET /v1/models)")
     return name, served[name]
 
 
-def _check_options(name: str, matcher: StereoMatcher, form: PairForm) -> None:
-    served = matcher.info.get("iters")
+def _check_options(name: str, served: int | None, form: PairForm) -> None:
+    """Refuse options the served model (`served`: its iteration count) cannot honour."""
     if form.iters is not None and served is None:
         raise ApiError(422, "invalid_option", f"model {name!r} has no iterations (iters is for the ir variant)")
     if form.iters is not None and form.iters != served:
@@ -102,7 +114,7 @@ def _check_options(name: str, matcher: StereoMatcher, form: PairForm) -> None:
     if form.scale is not None and form.max_side is not None:
         raise ApiError(422, "invalid_option", "give either scale or max_side, not both")
     if form.cmap.lower() not in COLORMAPS:
-        raise ApiError(422, "invalid_option", f"unknown colour map {form.cmap!r}; choose one of "
+        raise ApiError(422, "invalid_option", f"unknown colour map {_echo(form.cmap)}; choose one of "
                        f"{', '.join(sorted(COLORMAPS))}")
     if form.confidence and form.output != "json":
         raise ApiError(422, "invalid_option", f"confidence=true needs output=json; the {form.output} body holds "
@@ -112,7 +124,7 @@ def _check_options(name: str, matcher: StereoMatcher, form: PairForm) -> None:
 def _check_pixels(matcher: StereoMatcher, size: tuple[int, int], form: PairForm, limit: int) -> None:
     try:
         plan = matcher.plan(size, scale=form.scale, max_side=form.max_side)
-    except ValueError as e:
+    except (ValueError, OverflowError) as e:
         raise ApiError(422, "invalid_input", str(e)) from None
     h, w = plan.padded_size
     if h * w > limit:
@@ -120,12 +132,39 @@ def _check_pixels(matcher: StereoMatcher, size: tuple[int, int], form: PairForm,
                        f"limit of {limit} (--max-pixels); pass max_side (e.g. max_side=1280) or a smaller scale")
 
 
+def _check_decoded(sizes: list[tuple[int, int]], limit: int) -> None:
+    """Refuse a request whose images hold more than `limit` pixels together (from their headers):
+    decoding, resizing and answering cost time and memory in proportion to them, whatever max_side is."""
+    total = sum(h * w for h, w in sizes)
+    if total > limit:
+        raise ApiError(422, "too_many_pixels", f"the two images hold {total} pixels together, over the limit of "
+                       f"{limit} per request (--max-request-pixels); shrink them before uploading")
+
+
+class _Abandoned(Exception):
+    """The request's client has gone or its deadline passed: the job stops at its next stage."""
+
+
 def _predict(name: str, matcher: StereoMatcher, metrics: Metrics, left: bytes, right: bytes, form: PairForm,
-             quantity: Callable[[StereoResult], Quantity], rig: "StereoRig | None") -> Rendered:
-    """Decode, predict and encode one pair (runs on a pool thread)."""
+             quantity: Callable[[StereoResult], Quantity], rig: "StereoRig | None",
+             abandoned: threading.Event | None = None) -> Rendered:
+    """Decode, predict and encode one pair (runs on a pool thread). Once `abandoned` is set (the
+    answer went out as 499 / 504) the job stops between stages; the network run itself cannot be
+    interrupted."""
+    def alive() -> None:
+        if abandoned is not None and abandoned.is_set():
+            raise _Abandoned
+
     try:
-        result = matcher.predict(decode_image("left", left), decode_image("right", right), scale=form.scale,
-                                 max_side=form.max_side, bgr=True, **({} if rig is None else {"rig": rig}))
+        alive()
+        l_img = decode_image("left", left)
+        alive()
+        r_img = decode_image("right", right)
+        alive()
+        result = matcher.predict(l_img, r_img, scale=form.scale, max_side=form.max_side, bgr=True,
+                                 **({} if rig is None else {"rig": rig}))
+        del l_img, r_img
+        alive()
         q = quantity(result)
     except MemoryError:
         raise ApiError(503, "out_of_memory", "the server ran out of memory for this pair; retry with a "
@@ -133,6 +172,7 @@ def _predict(name: str, matcher: StereoMatcher, metrics: Metrics, left: bytes, r
     except ValueError as e:                       # the SDK's input errors (sizes, channels, ranges, rig)
         raise ApiError(422, "invalid_input", str(e)) from None
     metrics.inference.labels(name).observe(result.metadata["latency_ms"]["model"] / 1e3)
+    alive()
     return render(name, result, q, form.output, cmap=form.cmap.lower(), colorbar=form.colorbar,
                   confidence=form.confidence)
 
@@ -142,8 +182,10 @@ async def _until_disconnect(request: Request) -> None:
         pass
 
 
-async def _result(request: Request, job: "asyncio.Future[Rendered]", timeout_s: float) -> Rendered:
-    """The job's result; cancels it (freeing a waiting slot) when the client leaves or the deadline passes."""
+async def _result(request: Request, job: "asyncio.Future[Rendered]", timeout_s: float,
+                  abandoned: threading.Event) -> Rendered:
+    """The job's result; cancels it (freeing a waiting slot) when the client leaves or the deadline passes,
+    and sets `abandoned` so a job already running stops at its next stage."""
     remaining = request.scope["state"][DEADLINE_KEY] - time.monotonic()
     gone = asyncio.ensure_future(_until_disconnect(request))
     try:
@@ -152,6 +194,7 @@ async def _result(request: Request, job: "asyncio.Future[Rendered]", timeout_s: 
         gone.cancel()
     if job in done:
         return job.result()
+    abandoned.set()
     job.cancel()
     if gone in done:
         raise ApiError(499, "client_closed", "the client closed the connection")
@@ -169,7 +212,10 @@ def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | Non
     rigs = rigs or {}
     pool = InferencePool(settings.workers, settings.queue)
     metrics = Metrics(pool, ROUTES)
+    # read once here: a backend's facts may wait for a running inference (OpenVINO's did), and
+    # nothing on the event loop may wait
     catalogue = [describe(name, m) for name, m in matchers.items()]
+    served_iters = {d["name"]: d["iters"] for d in catalogue}
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -192,23 +238,25 @@ def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | Non
                      rig: "StereoRig | None" = None) -> Response:
         """Check everything that is cheap, then run the pair on the pool under the request's deadline."""
         name, matcher = _pick("model", matchers, form.model, "start it with --model")
-        _check_options(name, matcher, form)
+        _check_options(name, served_iters[name], form)
         left, right = await form.left.read(), await form.right.read()
         size = image_size("left", left, settings.max_image_pixels)
-        image_size("right", right, settings.max_image_pixels)
+        _check_decoded([size, image_size("right", right, settings.max_image_pixels)], settings.max_request_pixels)
         if rig is not None:
             try:
                 rig.check_size((size[1], size[0]))
             except ValueError as e:
                 raise ApiError(422, "invalid_input", str(e)) from None
         _check_pixels(matcher, size, form, settings.max_pixels)
+        abandoned = threading.Event()
         try:
-            running = pool.submit(partial(_predict, name, matcher, metrics, left, right, form, quantity, rig))
+            running = pool.submit(partial(_predict, name, matcher, metrics, left, right, form, quantity, rig,
+                                          abandoned))
         except QueueFull as e:
             raise ApiError(503, "queue_full", f"all {pool.capacity} inference slots are busy "
                            f"({settings.workers} running, {settings.queue} waiting); retry after "
                            f"{e.retry_after} s", {"Retry-After": str(e.retry_after)}) from None
-        out = await _result(request, running, settings.timeout_s)
+        out = await _result(request, running, settings.timeout_s, abandoned)
         return Response(out.body, media_type=out.media_type, headers=out.headers)
 
     @app.get("/", include_in_schema=False)
@@ -235,7 +283,8 @@ def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | Non
         return {"default": catalogue[0]["name"], "models": catalogue,
                 "rigs": [{"name": n, **r.describe()} for n, r in rigs.items()],
                 "limits": {"max_body_bytes": settings.max_body_bytes, "max_image_pixels": settings.max_image_pixels,
-                           "max_pixels": settings.max_pixels, "timeout_s": settings.timeout_s}}
+                           "max_request_pixels": settings.max_request_pixels, "max_pixels": settings.max_pixels,
+                           "timeout_s": settings.timeout_s}}
 
     @app.post("/v1/disparity", summary="Disparity of a rectified pair", response_class=Response,
               responses={200: {"content": {t: {} for t in MEDIA_TYPES.values()},
@@ -257,6 +306,9 @@ def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | Non
                     max_depth: Annotated[float | None, Form(gt=0, description="farther is invalid")] = None,
                     ) -> Response:
         _, chosen = _pick("rig", rigs, rig, "start it with --rig CALIBRATION_FILE")
+        if min_depth is not None and max_depth is not None and not min_depth < max_depth:
+            raise ApiError(422, "invalid_option", f"min_depth {min_depth:g} is not below max_depth {max_depth:g}; "
+                           "no depth could be valid")
         return await answer(request, form, partial(depth_of, unit=chosen.unit, min_depth=min_depth,
                                                    max_depth=max_depth), chosen)
 
