@@ -23,9 +23,20 @@ MIN_SIDE = 32
 DISPARITY_CONVENTION = "positive pixels at input resolution; x_right = x_left - disparity"
 
 VARIANTS = ("base", "ir")
+#: The IR head's two forms: "raft", RAFT-Stereo's multi-level update block at hidden 128 (the size
+#: Table 3 and Table S1 price, issue 26), and "gated", the light head of the v3 checkpoints (kept
+#: only while a shipped checkpoint uses it).
+IR_HEADS = ("raft", "gated")
 #: IR iterations run (the graph unrolls them, training backpropagates through them): 4 by default
 #: (supplement Table S3: converged at 4), up to the 32 that Table S3 reports.
 MAX_IR_ITERS = 32
+#: Values a STORED config (checkpoint, manifest entry, graph metadata) takes for a key it lacks: the
+#: behaviour the SDK had before the key existed, so every file written before keeps its meaning.
+#: A config built in code takes the dataclass default instead (the new behaviour).
+#: - ir_head: the v3 checkpoints predate the RAFT-sized head (issue 26) and carry the gated one.
+LEGACY_VALUES: dict[str, Any] = {"ir_head": "gated"}
+#: Fields that may be 0 (every other whole-number field must be >= 1).
+ZERO_ALLOWED = ("ir_context_blocks",)
 #: Largest channel width and maximum disparity a config may ask for: far above the paper's
 #: (96 channels, 192 px), low enough that a typo cannot ask for terabytes.
 MAX_WIDTH = 4096
@@ -64,15 +75,19 @@ class LiteMatchConfig:
     corr_disp_dims: tuple[int, int] = (16, 16)
     corr_feat_dim: int = 32
     corr_dim: int = 64
-    # Iterative refinement head (eq. 12): context once per image, a light update per iteration
-    ir_hidden_dims: tuple[int, int, int] = (16, 32, 64)
-    ir_context_dims: tuple[int, int, int] = (32, 128, 280)
-    ir_context_blocks: tuple[int, int, int] = (1, 1, 3)
-    ir_motion_cost_dims: tuple[int, int] = (24, 16)
-    ir_motion_disp_dims: tuple[int, int] = (8, 8)
-    ir_motion_dim: int = 16
+    # Iterative refinement head (eq. 12): context once per image outside the loop, a multi-level
+    # ConvGRU update per iteration. Defaults: RAFT-Stereo's evaluation sizes (hidden 128 at 1/4, 1/8,
+    # 1/16; 4 lookup levels of radius 4; motion encoder 64/64 -> 128); the v3 checkpoints store
+    # their own (gated head, hidden 16/32/64, a 32/128/280 residual context pyramid, 2 levels).
+    ir_head: str = "raft"
+    ir_hidden_dims: tuple[int, int, int] = (128, 128, 128)      # at 1/4, 1/8, 1/16
+    ir_context_dims: tuple[int, int, int] = (128, 128, 128)
+    ir_context_blocks: tuple[int, int, int] = (0, 0, 0)
+    ir_motion_cost_dims: tuple[int, int] = (64, 64)
+    ir_motion_disp_dims: tuple[int, int] = (64, 64)
+    ir_motion_dim: int = 128
     ir_corr_radius: int = 4
-    ir_corr_levels: int = 2
+    ir_corr_levels: int = 4
     ir_iters: int = 4
 
     def __post_init__(self) -> None:
@@ -90,12 +105,13 @@ class LiteMatchConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "LiteMatchConfig":
+        """A stored config; a key it lacks takes its `LEGACY_VALUES` value (else the default)."""
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
             raise ValueError(f"unknown LiteMatch config keys {unknown}; this SDK knows {sorted(names)}")
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-        return cls(**kw)
+        return cls(**{**LEGACY_VALUES, **kw})
 
 
 def check_iters(iters: Any) -> int:
@@ -119,8 +135,9 @@ def _field_error(name: str, value: Any, kind: Any) -> str | None:
         return f"{name} must be a list of {length} whole numbers, got {value!r}"
     what = "a whole number" if length is None else "whole numbers"
     for v in items:
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            return f"{name} must be {what} >= 1, got {value!r}"
+        low = 0 if name in ZERO_ALLOWED else 1
+        if isinstance(v, bool) or not isinstance(v, int) or v < low:
+            return f"{name} must be {what} >= {low}, got {value!r}"
         if limit is not None and v > limit:
             return f"{name} must be {what} of at most {limit} channels, got {value!r}"
     return None
@@ -133,6 +150,8 @@ def config_errors(cfg: "LiteMatchConfig") -> list[str]:
         return errors
     if cfg.variant not in VARIANTS:
         errors.append(f"variant must be one of {', '.join(VARIANTS)}, got {cfg.variant!r}")
+    if cfg.ir_head not in IR_HEADS:
+        errors.append(f"ir_head must be one of {', '.join(IR_HEADS)}, got {cfg.ir_head!r}")
     if cfg.downsample != DOWNSAMPLE:
         errors.append(f"downsample must be {DOWNSAMPLE} (the encoders reach 1/4 resolution), got {cfg.downsample}")
     if cfg.max_disp % DOWNSAMPLE or cfg.max_disp > MAX_MAX_DISP:

@@ -10,6 +10,7 @@ the same loop runs on every rank (`train_ddp`); --batch is then the global batch
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import queue
 import threading
@@ -23,7 +24,7 @@ import numpy as np
 import torch
 
 from . import provenance
-from .config import variant_config
+from .config import LiteMatchConfig, variant_config
 from .data.sample import StereoSample
 from .data.synthetic import heldout_set, render_pair
 from .data.textures import TexturePool
@@ -66,6 +67,15 @@ JOINT_STAGE = 3
 def forward_stage(stage: int) -> int:
     """The model's forward `stage` a trainer stage runs: the joint stage runs the whole model, as stage 2."""
     return 1 if stage == 1 else 2
+
+
+def grown_config(start: LiteMatchConfig, variant: str) -> LiteMatchConfig:
+    """The config of a `variant` model grown from a checkpoint of another: the checkpoint's fields,
+    except the IR head's (``ir_*``), which take today's defaults (base -> ir: a new RAFT-sized head,
+    trained from scratch over the checkpoint's weights; see `IterativeRefinementHead`)."""
+    fresh = variant_config(variant)
+    kept = {f.name: getattr(start, f.name) for f in dataclasses.fields(start) if not f.name.startswith("ir_")}
+    return dataclasses.replace(fresh, **{**kept, "variant": variant})
 
 
 def resolve_precision(precision: str, device: str) -> str:
@@ -252,7 +262,7 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
         model, init_info = load_model(cfg.init)
         init_meta = read_checkpoint(init_info.path).meta if init_info.path else None
         if model.cfg.variant != cfg.variant:                      # base -> ir: keep what exists
-            new = build_model(cfg.variant)
+            new = build_model(cfg.variant, config=grown_config(model.cfg, cfg.variant))
             missing = new.load_state_dict(model.state_dict(), strict=False).missing_keys
             if any(not k.startswith("ir.") for k in missing):
                 raise ValueError(f"cannot initialise {cfg.variant} from this checkpoint: missing {missing[:5]}")

@@ -34,6 +34,9 @@ REPO = Path(__file__).resolve().parents[1]
 def _export(tmp_path_factory: pytest.TempPathFactory, variant: str, iters: int | None):
     torch.manual_seed(0)
     model = build_model(variant, iters).eval()
+    if model.ir is not None:             # its dD and mask-residual convs start at zero: make the head act
+        for conv in (model.ir.disp_head.conv2, model.ir.mask_head.conv2):
+            torch.nn.init.normal_(conv.weight, std=0.05)
     path = tmp_path_factory.mktemp(variant) / f"{variant}.onnx"
     report = export_onnx(model, path, height=EXPORT_SIZE[0], width=EXPORT_SIZE[1], iters=iters)
     return model, report

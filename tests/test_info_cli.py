@@ -54,6 +54,12 @@ def test_ir_iterations_add_macs():
     assert two["params"] == four["params"] == sum(p.numel() for p in build_model("ir").parameters())
     assert (two["iters"], four["iters"]) == (2, 4)
     assert four["gmacs_64x96"] > two["gmacs_64x96"] > _info("--variant", "base", "--size", "64x96")["gmacs_64x96"]
+    # one iteration (what Table 3 counts) and the cost of each further one, beside the default's
+    assert two["gmacs_64x96_at_1_iter"] == four["gmacs_64x96_at_1_iter"] < two["gmacs_64x96"]
+    assert two["gmacs_64x96"] == pytest.approx(two["gmacs_64x96_at_1_iter"] + two["gmacs_64x96_per_iter"], abs=2e-3)
+    assert four["gmacs_64x96"] == pytest.approx(four["gmacs_64x96_at_1_iter"] + 3 * four["gmacs_64x96_per_iter"],
+                                                abs=4e-3)
+    assert two["paper_gmacs_384x1248"] == 179.0
 
 
 @pytest.mark.parametrize("args, message", [

@@ -4,12 +4,14 @@ import torch
 
 from litematch_sdk.config import LiteMatchConfig, variant_config
 from litematch_sdk.bench import count_macs
-from litematch_sdk.model.budget import COMPONENTS, COMPONENT_TOLERANCE, PAPER_TOTALS, TOTAL_TOLERANCE, count_params
+from litematch_sdk.model.budget import (COMPONENTS, COMPONENT_TOLERANCE, GMACS_SIZE, GMACS_TOLERANCE, IR_ITER_GMACS_BAND,
+                                        PAPER_GMACS, PAPER_TOTALS, TOTAL_TOLERANCE, count_params)
 from litematch_sdk.model import STAGE1_MODULES, build_model
 from litematch_sdk.model.cost_volume import correlation_volume, soft_argmax
 from litematch_sdk.model.fusion import GatedFusion
 from litematch_sdk.model.highpass import highpass, highpass_fft_reference, lowpass_matrix
-from litematch_sdk.model.ir_head import lookup_cost
+from litematch_sdk.model.cost_lookup import lookup_cost
+from litematch_sdk.model.ir_gates import SelectiveGate
 from litematch_sdk.model.upsample import convex_upsample
 
 
@@ -62,14 +64,23 @@ def test_each_component_is_sized_as_table5_implies(component):
     assert abs(n / (component.paper_params * 1e6) - 1) < COMPONENT_TOLERANCE, (component.name, n)
 
 
-def test_compute_budget_matches_table3():
-    # Table 3: base 79.8 G (+-10 %); IR 179 G at its 32-iteration default (+-20 %), ~3 G per iteration.
-    size = (384, 1248)
-    base = count_macs("base", None, size) / 1e9
-    ir4, ir32 = (count_macs("ir", n, size) / 1e9 for n in (4, 32))
-    assert abs(base / 79.8 - 1) < 0.10, base
-    assert abs(ir32 / 179.0 - 1) < 0.20, ir32
-    assert 2.0 < (ir32 - ir4) / 28 < 3.5, (ir4, ir32)
+def test_compute_budget_matches_table3_at_one_iteration():
+    # Table 3 counts MACs at ONE iteration (its RAFT-Stereo row is RAFT-Stereo at one): base 79.8 G,
+    # IR 179 G, each within 10 %; each further iteration (no mask) 60-95 G, RAFT-Stereo-sized.
+    base = count_macs("base", None, GMACS_SIZE) / 1e9
+    ir1, ir2, ir4 = (count_macs("ir", n, GMACS_SIZE) / 1e9 for n in (1, 2, 4))
+    assert abs(base / PAPER_GMACS["base"] - 1) < GMACS_TOLERANCE, base
+    assert abs(ir1 / PAPER_GMACS["ir"] - 1) < GMACS_TOLERANCE, ir1
+    lo, hi = IR_ITER_GMACS_BAND
+    assert lo < ir2 - ir1 < hi, (ir1, ir2)
+    assert (ir4 - ir2) / 2 == pytest.approx(ir2 - ir1, rel=1e-6)      # every extra step costs the same: one mask
+
+
+def test_ir_head_is_raft_stereo_sized():
+    # hidden 128 at 1/4, 1/8, 1/16; 4 look-up levels of radius 4 over C2's pyramid (36 planes).
+    head = build_model("ir").ir
+    assert [g.convz.out_channels for g in (head.gru4, head.gru8, head.gru16)] == [128, 128, 128]
+    assert head.motion.cost1.in_channels == 4 * 9 and head.levels == 4
 
 
 def test_cost_refinement_is_eq9_as_written():
@@ -93,27 +104,84 @@ def test_cost_refinement_is_eq9_as_written():
     assert torch.allclose(out - cost, torch.nn.functional.leaky_relu(pre, 0.1), atol=1e-6)
 
 
-def test_ir_gate_keeps_confident_pixels():
-    # The selective update: with the gate closed (large negative bias) every D_t stays at D'2;
-    # open, the same head moves it.
+def test_selective_gate_never_falls_as_uncertainty_rises():
+    # Monotone by construction, for any learned weights: raising any of 1 - p_max, entropy or |dD|
+    # never lowers g (and with random weights strictly raises it); a closed gate keeps D'2.
+    torch.manual_seed(0)
+    gate = SelectiveGate()
+    with torch.no_grad():
+        gate.raw_weight.normal_()
+        gate.bias.normal_()
+    maps = torch.rand(1, 2, 8, 8)
+    delta = torch.randn(1, 1, 8, 8)
+    g = gate(None, maps, delta)
+    for k in range(3):
+        up = torch.cat([maps, delta.abs()], 1).clone()
+        up[:, k] += 0.5
+        assert (gate(None, up[:, :2], up[:, 2:]) > g).all(), k
+    # fresh gate: a sure pixel (peaked C2, no step) gets < 0.15, a flat C2 > 0.75
+    fresh = SelectiveGate()
+    sure, flat = torch.tensor([0.0, 0.0]).view(1, 2, 1, 1), torch.tensor([0.9, 0.9]).view(1, 2, 1, 1)
+    zero = torch.zeros(1, 1, 1, 1)
+    assert fresh(None, sure, zero).item() < 0.15 and fresh(None, flat, zero).item() > 0.75
+
+
+def test_closed_gate_keeps_d2_refined_and_open_gate_moves_it():
     torch.manual_seed(0)
     head = build_model("ir").ir.eval()
+    torch.nn.init.normal_(head.disp_head.conv2.weight, std=0.05)      # a head that has learned something
     f_l, cost = torch.randn(1, 96, 16, 32), torch.randn(1, 48, 16, 32)
-    d0 = torch.rand(1, 1, 16, 32) * 20
+    d0, m = torch.rand(1, 1, 16, 32) * 20, torch.randn(1, 144, 16, 32)
     with torch.no_grad():
         head.gate.bias.fill_(-60.0)
-        closed = head(f_l, cost, d0, 3)
+        closed = head(f_l, cost, d0, 3, all_masks=False, base_mask=m)
         head.gate.bias.fill_(60.0)
-        opened = head(f_l, cost, d0, 3)
-    assert all(torch.allclose(d, d0, atol=1e-5) for d, _ in closed)
-    assert (opened[-1][0] - d0).abs().max() > 1e-3
-    assert [m is None for _, m in closed] == [False, False, False]      # all_masks defaults to True
+        opened = head(f_l, cost, d0, 3, all_masks=False, base_mask=m)
+    assert all(torch.allclose(s.disp, d0, atol=1e-5) for s in closed)
+    assert (opened[-1].disp - d0).abs().max() > 1e-3
+    assert [s.mask is None for s in closed] == [True, True, False]      # the mask at the last step only
+
+
+def test_fresh_ir_head_over_base_weights_returns_base_exactly_at_every_iteration():
+    # Warm start: dD and the mask residual start at zero, so every D_t is base's disparity.
+    torch.manual_seed(0)
+    base_model = build_model("base").eval()
+    ir_model = build_model("ir", iters=3).eval()
+    missing = ir_model.load_state_dict(base_model.state_dict(), strict=False).missing_keys
+    assert missing and all(k.startswith("ir.") for k in missing)
+    left, right = pair(h=64, w=96)
+    with torch.no_grad():
+        want = base_model(left, right)
+        out = ir_model(left, right, intermediates=True)
+        final, _ = ir_model.infer(left, right)
+    assert len(out["D_iters"]) == 3 and all(torch.equal(d, want) for d in out["D_iters"])
+    assert torch.equal(final, want) and torch.equal(out["D_base"], want)
+
+
+@pytest.mark.parametrize("name", ["base", "ir"])
+def test_shipped_v3_checkpoints_give_their_v3_outputs(name):
+    # The v3 starters (gated IR head, fused Q/K/V weights) load as they are and give what they gave
+    # before Q/K selection and the head rebuild (tests/data/v3_outputs.npz, from the code at 6a00d4a).
+    import numpy as np
+    from pathlib import Path
+    from litematch_sdk.weights import load_model
+    from litematch_sdk.io import load_image
+
+    root = Path(__file__).resolve().parents[1]
+    model, _ = load_model(root / f"weights_manifest/files/litematch-{name}-synth-v3.pt")
+    assert model.cfg.ir_head == "gated"
+    crop = [torch.from_numpy(np.ascontiguousarray(load_image(root / f"examples/data/{s}.png")[96:160, 192:320]))
+            .permute(2, 0, 1)[None].float() for s in ("left", "right")]
+    with torch.no_grad():
+        got = model.infer(*crop)[0][0, 0].numpy()
+    assert np.abs(got - np.load(root / "tests/data/v3_outputs.npz")[name]).max() < 1e-4
 
 
 @pytest.mark.parametrize("h,w", [(64, 128), (61, 93), (32, 250), (96, 160)])
 def test_highpass_matches_fft_reference(h, w):
-    img = torch.rand(2, 3, h, w, dtype=torch.float32) * 255
-    assert (highpass(img) - highpass_fft_reference(img)).abs().max() < 1e-4
+    img = torch.rand(2, 3, h, w, generator=torch.Generator().manual_seed(h * w)) * 255
+    # float32 rounding on 0..255 values: ~1e-4 at 96x160 (measured up to 1.2e-4 over 30 draws)
+    assert (highpass(img) - highpass_fft_reference(img)).abs().max() < 5e-4
 
 
 def test_highpass_removes_the_low_rectangle_exactly():
@@ -208,3 +276,11 @@ def test_config_round_trip_and_variant_errors():
         variant_config("large")
     with pytest.raises(ValueError, match="unknown LiteMatch config keys"):
         LiteMatchConfig.from_dict({"feat_dim": 8, "bogus": 1})
+
+
+def test_a_stored_config_without_ir_head_is_the_legacy_gated_head():
+    stored = {k: v for k, v in variant_config("ir").to_dict().items() if k != "ir_head"}
+    assert LiteMatchConfig.from_dict(stored).ir_head == "gated"
+    assert variant_config("ir").ir_head == "raft" == LiteMatchConfig().ir_head
+    with pytest.raises(ValueError, match="ir_head must be one of"):
+        LiteMatchConfig(ir_head="lstm")

@@ -13,7 +13,7 @@ from litematch_sdk.data.textures import TexturePool
 from litematch_sdk.io import save_image
 from litematch_sdk.model import build_model
 from litematch_sdk.losses import own_count, stage1_loss, stage2_loss
-from litematch_sdk.train import TrainConfig, is_stage1_param, one_cycle, to_tensors, train, training_loss
+from litematch_sdk.train import TrainConfig, grown_config, is_stage1_param, one_cycle, to_tensors, train, training_loss
 from litematch_sdk.weights import load_model, read_checkpoint, save_checkpoint
 
 TINY = dict(batch=1, crop=(64, 96), val_pairs=1, val_every=2, ckpt_every=2, threads=1)
@@ -80,8 +80,20 @@ def test_ir_stage2_from_a_base_checkpoint_trains_the_ir_head(tmp_path: Path, ini
     ckpt = train(TrainConfig(stage=2, variant="ir", iters=2, steps=1, init=str(init_ckpt), out=str(tmp_path / "ir"),
                              **TINY), log=lambda s: None)
     model, _ = load_model(ckpt)
-    assert model.cfg.variant == "ir"
+    assert model.cfg.variant == "ir" and model.cfg.ir_head == "raft"
     assert changed(build_model("ir").state_dict(), model.state_dict()) & {k for k in model.state_dict() if k.startswith("ir.")}
+
+
+def test_ir_grown_from_the_shipped_base_gets_the_raft_head_and_all_base_weights():
+    # `--stage 2 --variant ir --init <base>`: the base checkpoint's config stores v3's IR fields
+    # (hidden 16/32/64, no ir_head key -> "gated"); the grown IR model takes today's head instead.
+    base, _ = load_model(Path(__file__).resolve().parents[1] / "weights_manifest/files/litematch-base-synth-v3.pt")
+    assert base.cfg.ir_head == "gated" and base.cfg.ir_hidden_dims == (16, 32, 64)
+    cfg = grown_config(base.cfg, "ir")
+    assert (cfg.variant, cfg.ir_head, cfg.ir_hidden_dims) == ("ir", "raft", (128, 128, 128))
+    ir = build_model("ir", config=cfg)
+    missing = ir.load_state_dict(base.state_dict(), strict=False).missing_keys
+    assert missing and all(k.startswith("ir.") for k in missing)
 
 
 def test_resume_continues_from_the_saved_step(tmp_path: Path, init_ckpt: Path):

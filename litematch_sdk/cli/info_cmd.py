@@ -17,9 +17,9 @@ from ..config import MIN_SIDE, PAD_MULTIPLE, VARIANTS
 
 #: The paper's evaluation size (KITTI, padded), at which GMACs are reported by default.
 DEFAULT_SIZE = "384x1248"
-#: Table 3's IR cost is "under default iterative settings", which its accuracy figures tie to
-#: Table S3's 32-iteration row; info reports IR's GMACs at this count too.
-PAPER_IR_ITERS = 32
+#: Table 3's "GFLOPs" count MACs at ONE refinement iteration (its RAFT-Stereo row is RAFT-Stereo at
+#: one), so info reports IR's GMACs at 1 iteration, per further iteration, and at the default.
+PAPER_IR_ITERS = 1
 
 
 def parse_size(value: str) -> tuple[int, int]:
@@ -36,12 +36,13 @@ def parse_size(value: str) -> tuple[int, int]:
 
 def model_info(variant: str, iters: int | None, size: tuple[int, int]) -> dict[str, Any]:
     """Parameters (total and per paper component, beside the paper's figure) of a variant and its
-    GMACs at 1x3xHxW (FlopCounterMode, MACs = FLOPs/2); IR also at the paper's 32 iterations."""
+    GMACs at 1x3xHxW (FlopCounterMode, MACs = FLOPs/2) beside Table 3's; IR at its iteration count,
+    at one iteration (what Table 3 counts) and per further iteration."""
     import torch
 
     from ..bench import count_macs
     from ..model import build_model
-    from ..model.budget import PAPER_TOTALS, component_table
+    from ..model.budget import PAPER_GMACS, PAPER_TOTALS, component_table
 
     with torch.device("meta"):
         model = build_model(variant, iters)
@@ -50,8 +51,11 @@ def model_info(variant: str, iters: int | None, size: tuple[int, int]) -> dict[s
             "params": sum(p.numel() for p in model.parameters()),
             "paper_params": int(PAPER_TOTALS[variant] * 1e6),
             f"gmacs_{h}x{w}": round(count_macs(variant, iters, size) / 1e9, 3)}
-    if variant == "ir" and info["iters"] != PAPER_IR_ITERS:
-        info[f"gmacs_{h}x{w}_at_{PAPER_IR_ITERS}_iters"] = round(count_macs(variant, PAPER_IR_ITERS, size) / 1e9, 3)
+    if variant == "ir":
+        one, two = (count_macs(variant, n, size) / 1e9 for n in (PAPER_IR_ITERS, PAPER_IR_ITERS + 1))
+        info[f"gmacs_{h}x{w}_at_{PAPER_IR_ITERS}_iter"] = round(one, 3)
+        info[f"gmacs_{h}x{w}_per_iter"] = round(two - one, 3)
+    info["paper_gmacs_384x1248"] = PAPER_GMACS[variant]
     info["components"] = component_table(model)
     return info
 

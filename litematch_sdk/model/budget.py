@@ -33,6 +33,16 @@ PAPER_TOTALS = {"base": 3.36, "ir": 9.58}
 COMPONENT_TOLERANCE = 0.15
 TOTAL_TOLERANCE = 0.02
 
+#: Table 3's "GFLOPs" at 384x1248, which count MACs at ONE refinement iteration: its RAFT-Stereo row
+#: (525.9) is RAFT-Stereo's evaluation configuration at one iteration (526.0 GMACs; 2,915 at 32).
+PAPER_GMACS = {"base": 79.8, "ir": 179.0}
+GMACS_SIZE = (384, 1248)
+#: The IR model is held to PAPER_GMACS["ir"] at one iteration, base to PAPER_GMACS["base"], +-10 %.
+GMACS_TOLERANCE = 0.10
+#: Each iteration beyond the first (the update without the convex mask), GMACs at GMACS_SIZE:
+#: RAFT-Stereo's multi-level update at hidden 128 costs 67 of its 77 G per call outside the mask.
+IR_ITER_GMACS_BAND = (60.0, 95.0)
+
 
 def count_params(model: nn.Module, prefixes: tuple[str, ...]) -> int:
     return sum(p.numel() for n, p in model.named_parameters()

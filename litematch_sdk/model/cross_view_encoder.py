@@ -31,12 +31,13 @@ class CrossViewAttentionBlock(TransformerBlock):
     Q = phi3(psi1(LN(X_L))), K = phi3(psi1(LN(X_R))), V_{L/R} likewise (shared weights for both
     views); A = Softmax(Q K^T / sqrt(alpha)); X_L_out = psi1(A V_L) + X_L and
     X_R_out = psi1(A^T V_R) + X_R; then a Restormer FFN with its own residual on each view.
-    Same layers as the self-attention `TransformerBlock`; only the pairing of Q, K, V differs.
+    Same layers as the self-attention `TransformerBlock`; only the pairing of Q, K, V differs, and
+    each view computes only the two of them it uses.
     """
 
     def forward(self, x_l: torch.Tensor, x_r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        q_l, _, v_l = self.qkv(x_l)
-        _, k_r, v_r = self.qkv(x_r)
+        q_l, v_l = self.qkv.select(x_l, "qv")           # K of the left and Q of the right are unused
+        k_r, v_r = self.qkv.select(x_r, "kv")
         a = self.attn.attention_map(q_l, k_r)                       # eq. 3, left-to-right
         out_l = x_l + self.proj(self.attn.apply(a, self.attn.split(v_l), x_l))              # eq. 4
         out_r = x_r + self.proj(self.attn.apply(a.transpose(-2, -1), self.attn.split(v_r), x_r))

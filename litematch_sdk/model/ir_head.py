@@ -1,100 +1,44 @@
-"""Iterative-refinement (IR) head (section 3.3, eq. 12): a RAFT-Stereo-style multi-level ConvGRU.
+"""Iterative-refinement (IR) head (section 3.3, eq. 12): RAFT-Stereo's multi-level update block.
 
-D_{t+1} = IR(D_t, f_L4, C2), started at D'2. Each step looks C2 up around the current estimate,
-encodes the motion, updates GRUs at 1/16, 1/8 and 1/4, and adds a gated residual: a per-pixel
-gate from the 1/4 hidden state and the confidence of C2 lets confident pixels keep their estimate
-(our reading of "selectively refines uncertain regions"). Context terms are computed once from
-f_L4, outside the loop; the convex-upsampling mask only where an output is upsampled.
+D_{t+1} = IR(D_t, f_L4, C2), started at D'2. The context network runs once per image, outside
+the loop. Each step looks C2's disparity pyramid up around D_t, encodes the motion, updates the
+ConvGRUs at 1/16, 1/8 and 1/4 (RAFT-Stereo's order), predicts dD and adds it through a per-pixel
+gate. The convex mask is computed only where a D_t is upsampled: every step in training, the
+last at inference.
+
+Two configurations (`cfg.ir_head`): "raft" (default) is RAFT-Stereo-sized, hidden 128 at all
+three levels, 4 look-up levels of radius 4: 6.2M parameters and ≈100 GMACs for context plus one
+update at 384x1248, the IR share of Tables 3 and S1 (issue 26). Its dD and mask-residual convs
+start at zero, so a fresh head over trained base weights returns base's disparity exactly; its
+mask is a residual on the base model's mask logits M. "gated" is the v3 checkpoint's light head
+(hidden 16/32/64, own mask, `ConfidenceGate`), kept only while litematch-ir-synth-v3 ships.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 from ..config import LiteMatchConfig
-from .layers import ResidualBlock, conv3x3, lrelu
-from .cost_volume import peak_probability
+from .conv_gru import ConvGRU, pool2x, resize_to
+from .cost_lookup import cost_pyramid, lookup_pyramid
+from .ir_context import ContextEncoder
+from .ir_gates import ConfidenceGate, SelectiveGate
 from .refinement import DisparityHead, MotionEncoder, UpsampleMaskHead
 
 
-def cost_pyramid(cost: torch.Tensor, levels: int) -> list[torch.Tensor]:
-    """C2 and copies average-pooled by 2 along the disparity axis."""
-    pyramid = [cost]
-    for _ in range(levels - 1):
-        b, d, h, w = cost.shape
-        cost = cost[:, : d - d % 2].reshape(b, d // 2, 2, h, w).mean(2)
-        pyramid.append(cost)
-    return pyramid
+class IRStep(NamedTuple):
+    """One iteration's output: D_t at 1/4 resolution, its mask logits (None where not upsampled)
+    and the gate g_t (B, 1, H/4, W/4)."""
 
-
-def lookup_cost(cost: torch.Tensor, disp: torch.Tensor, radius: int) -> torch.Tensor:
-    """Linear interpolation of `cost` (B,D,H,W) at disp + k, k = -radius..radius; 0 outside [0, D-1]."""
-    d = cost.shape[1]
-    offsets = torch.arange(-radius, radius + 1, device=disp.device, dtype=disp.dtype).view(1, -1, 1, 1)
-    pos = disp + offsets
-    lo = torch.floor(pos)
-    frac = pos - lo
-    out = 0
-    for idx, weight in ((lo, 1 - frac), (lo + 1, frac)):
-        inside = (idx >= 0) & (idx <= d - 1)
-        gathered = torch.gather(cost, 1, idx.clamp(0, d - 1).long())
-        out = out + torch.where(inside, gathered * weight, torch.zeros_like(gathered))
-    return out
-
-
-class ConvGRU(nn.Module):
-    """ConvGRU whose gates take precomputed context terms (cz, cr, cq), as in RAFT-Stereo."""
-
-    def __init__(self, hidden: int, inp: int):
-        super().__init__()
-        self.convz = conv3x3(hidden + inp, hidden)
-        self.convr = conv3x3(hidden + inp, hidden)
-        self.convq = conv3x3(hidden + inp, hidden)
-
-    def forward(self, h: torch.Tensor, ctx: tuple[torch.Tensor, ...], x: torch.Tensor) -> torch.Tensor:
-        cz, cr, cq = ctx
-        hx = torch.cat([h, x], dim=1)
-        z = torch.sigmoid(self.convz(hx) + cz)
-        r = torch.sigmoid(self.convr(hx) + cr)
-        q = torch.tanh(self.convq(torch.cat([r * h, x], dim=1)) + cq)
-        return (1 - z) * h + z * q
-
-
-class ContextEncoder(nn.Module):
-    """From f_L4: the initial hidden state and the GRU context terms at 1/4, 1/8 and 1/16 (run once)."""
-
-    def __init__(self, cfg: LiteMatchConfig):
-        super().__init__()
-        dims, hidden = cfg.ir_context_dims, cfg.ir_hidden_dims
-        self.inp = conv3x3(cfg.feat_dim, dims[0])
-        self.downs = nn.ModuleList([nn.Identity()] + [conv3x3(a, b, 2) for a, b in zip(dims[:-1], dims[1:])])
-        self.levels = nn.ModuleList(
-            nn.Sequential(*(ResidualBlock(d) for _ in range(n))) for d, n in zip(dims, cfg.ir_context_blocks)
-        )
-        self.to_hidden = nn.ModuleList(conv3x3(d, h) for d, h in zip(dims, hidden))
-        self.to_context = nn.ModuleList(conv3x3(d, 3 * h) for d, h in zip(dims, hidden))
-
-    def forward(self, f_l: torch.Tensor) -> tuple[list[torch.Tensor], list[tuple[torch.Tensor, ...]]]:
-        x = lrelu(self.inp(f_l))
-        hidden, context = [], []
-        for down, level, to_h, to_c in zip(self.downs, self.levels, self.to_hidden, self.to_context):
-            x = level(lrelu(down(x)))
-            hidden.append(torch.tanh(to_h(x)))
-            context.append(tuple(to_c(x).chunk(3, dim=1)))
-        return hidden, context
-
-
-def pool2x(x: torch.Tensor) -> torch.Tensor:
-    return F.avg_pool2d(x, 3, stride=2, padding=1)
-
-
-def resize_to(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    return F.interpolate(x, size=like.shape[-2:], mode="bilinear", align_corners=False)
+    disp: torch.Tensor
+    mask: torch.Tensor | None
+    gate: torch.Tensor
 
 
 class IterativeRefinementHead(nn.Module):
-    """The IR head: `iters` gated GRU updates of the 1/4-resolution disparity."""
+    """The IR head: `iters` gated multi-level GRU updates of the 1/4-resolution disparity."""
 
     def __init__(self, cfg: LiteMatchConfig):
         super().__init__()
@@ -102,6 +46,7 @@ class IterativeRefinementHead(nn.Module):
         self.bins = cfg.disp_bins
         self.radius = cfg.ir_corr_radius
         self.levels = cfg.ir_corr_levels
+        self.residual_mask = cfg.ir_head == "raft"
         self.context = ContextEncoder(cfg)
         self.motion = MotionEncoder(cfg.ir_corr_levels * (2 * cfg.ir_corr_radius + 1), cfg.ir_motion_cost_dims,
                                     cfg.ir_motion_disp_dims, cfg.ir_motion_dim)
@@ -109,30 +54,42 @@ class IterativeRefinementHead(nn.Module):
         self.gru8 = ConvGRU(h8, h4 + h16)
         self.gru4 = ConvGRU(h4, cfg.ir_motion_dim + h8)
         self.disp_head = DisparityHead(h4, 2 * h4)
-        self.gate = nn.Conv2d(h4 + 1, 1, 1)
-        self.mask_head = UpsampleMaskHead(h4, 4 * h4, cfg.downsample)
+        self.gate = SelectiveGate() if cfg.ir_head == "raft" else ConfidenceGate(h4)
+        self.mask_head = UpsampleMaskHead(h4, 2 * h4 if cfg.ir_head == "raft" else 4 * h4, cfg.downsample)
+        if cfg.ir_head == "raft":           # warm start: D_t = D'2 and M_t = M until the head learns
+            for conv in (self.disp_head.conv2, self.mask_head.conv2):
+                nn.init.zeros_(conv.weight)
+                nn.init.zeros_(conv.bias)
 
-    def lookup(self, pyramid: list[torch.Tensor], disp: torch.Tensor) -> torch.Tensor:
-        return torch.cat([lookup_cost(c, disp / 2 ** i, self.radius) for i, c in enumerate(pyramid)], dim=1)
+    @property
+    def uses_base_mask(self) -> bool:
+        """Whether the head's masks are residuals on the base model's mask logits."""
+        return self.residual_mask
 
     def forward(self, f_l: torch.Tensor, cost: torch.Tensor, disp: torch.Tensor, iters: int,
-                all_masks: bool = True) -> list[tuple[torch.Tensor, torch.Tensor | None]]:
-        """Returns [(D_t at 1/4, mask_t)] for t = 1..iters; mask_t is None before the last step
-        unless `all_masks` (training upsamples every D_t for L_stage2)."""
+                all_masks: bool = True, base_mask: torch.Tensor | None = None) -> list[IRStep]:
+        """[IRStep] for t = 1..iters; a step's mask is None before the last unless `all_masks`
+        (training upsamples every D_t for L_stage2). `base_mask`: M, needed when `uses_base_mask`."""
+        if self.residual_mask and base_mask is None:
+            raise ValueError("the raft IR head's masks are residuals on the base mask: pass base_mask")
         (net4, net8, net16), (ctx4, ctx8, ctx16) = self.context(f_l)
         pyramid = cost_pyramid(cost, self.levels)
-        conf = peak_probability(cost)
+        maps = self.gate.image_maps(cost)
         out = []
         for t in range(iters):
             if self.training:
                 disp = disp.detach()          # as RAFT: each step is supervised, not back-propagated through
-            corr = self.lookup(pyramid, disp)
+            corr = lookup_pyramid(pyramid, disp, self.radius)
             net16 = self.gru16(net16, ctx16, pool2x(net8))
             net8 = self.gru8(net8, ctx8, torch.cat([pool2x(net4), resize_to(net16, net8)], dim=1))
             motion = self.motion(corr, disp / self.bins)
             net4 = self.gru4(net4, ctx4, torch.cat([motion, resize_to(net8, net4)], dim=1))
-            gate = torch.sigmoid(self.gate(torch.cat([net4, conf], dim=1)))
-            disp = disp + gate * self.disp_head(net4)
-            last = t == iters - 1
-            out.append((disp, self.mask_head(net4) if all_masks or last else None))
+            delta = self.disp_head(net4)
+            gate = self.gate(net4, maps, delta)
+            disp = disp + gate * delta
+            mask = None
+            if all_masks or t == iters - 1:
+                mask = self.mask_head(net4)
+                mask = mask + base_mask if self.residual_mask else mask
+            out.append(IRStep(disp, mask, gate))
         return out

@@ -59,6 +59,20 @@ class QKVProjection(nn.Module):
         q, k, v = self.dw(self.pw(self.norm(x))).chunk(3, dim=1)
         return q, k, v
 
+    def select(self, x: torch.Tensor, parts: str) -> tuple[torch.Tensor, ...]:
+        """Only the named parts of (Q, K, V), e.g. "qv": the same layers run on their rows of the
+        fused weights alone, so what a view does not use is never computed (the stored weights keep
+        their fused shape: checkpoints load unchanged)."""
+        c = self.pw.out_channels // 3
+        picks = [slice(i * c, (i + 1) * c) for i in ("qkv".index(p) for p in parts)]
+
+        def rows(t: torch.Tensor) -> torch.Tensor:
+            return torch.cat([t[s] for s in picks])
+
+        y = F.conv2d(self.norm(x), rows(self.pw.weight), rows(self.pw.bias))
+        y = F.conv2d(y, rows(self.dw.weight), rows(self.dw.bias), padding=1, groups=len(parts) * c)
+        return y.chunk(len(parts), dim=1)
+
 
 class ChannelAttention(nn.Module):
     """Softmax(Q K^T / sqrt(alpha)) over channels, per head (eq. 3), with learnable alpha.

@@ -75,8 +75,15 @@ class LiteMatch(nn.Module):
 
     def forward(self, left: torch.Tensor, right: torch.Tensor, *, iters: int | None = None,
                 intermediates: bool | None = None, stage: int = 2):
-        check_pair(left, right)
         want_all = self.training if intermediates is None else intermediates
+        out = self._run(left, right, iters, stage, every_step=want_all)
+        return out if want_all else out["disparity"]
+
+    def _run(self, left: torch.Tensor, right: torch.Tensor, iters: int | None, stage: int,
+             every_step: bool) -> dict:
+        """The outputs as a dict. `every_step`: D_base and every D_t upsampled (``D_iters``, ``G_iters``);
+        otherwise only the final disparity is, and an IR model skips D_base and unused masks."""
+        check_pair(left, right)
         f_l, f_r = self.features(left, right)
         c0, c2 = self.cost_volumes(f_l, f_r)
         d2 = soft_argmax(c2)
@@ -84,32 +91,33 @@ class LiteMatch(nn.Module):
         if stage == 1:
             return out
         # -- section 3.3 ---------------------------------------------------------------------
-        d2r, mask = self.refine(f_l, c2, d2)
+        need_mask = every_step or self.ir is None or self.ir.uses_base_mask
+        d2r, mask = self.refine(f_l, c2, d2, with_mask=need_mask)
         factor = self.cfg.downsample
         out["D2_refined"] = d2r
-        out["D_base"] = convex_upsample(d2r, mask, factor)
-        final = out["D_base"]
+        if every_step or self.ir is None:
+            out["D_base"] = convex_upsample(d2r, mask, factor)
+            out["disparity"] = out["D_base"]
         if self.ir is not None:
             n = self.cfg.ir_iters if iters is None else iters
-            steps = self.ir(f_l, c2, d2r, n, all_masks=want_all)
-            if want_all:
-                out["D_iters"] = [convex_upsample(d, m, factor) for d, m in steps]
-                final = out["D_iters"][-1]
+            steps = self.ir(f_l, c2, d2r, n, all_masks=every_step, base_mask=mask)
+            if every_step:
+                out["D_iters"] = [convex_upsample(s.disp, s.mask, factor) for s in steps]
+                out["G_iters"] = [s.gate for s in steps]
+                out["disparity"] = out["D_iters"][-1]
             else:
-                final = convex_upsample(*steps[-1], factor)
-        if want_all:
-            out["disparity"] = final
-            return out
-        return final
+                out["disparity"] = convex_upsample(steps[-1].disp, steps[-1].mask, factor)
+        return out
 
     def infer(self, left: torch.Tensor, right: torch.Tensor, iters: int | None = None
               ) -> tuple[torch.Tensor, torch.Tensor]:
         """Deployment form: (disparity (B,1,H,W) in pixels, confidence (B,1,H,W) in [0,1]).
 
         Confidence is the peak probability of Softmax_d(C2), the distribution the CVC loss
-        sharpens, upsampled bilinearly to full resolution.
+        sharpens, upsampled bilinearly to full resolution. Only the final disparity is upsampled
+        (one convex mask), as in `forward` in eval mode.
         """
-        out = self.forward(left, right, iters=iters, intermediates=True)
+        out = self._run(left, right, iters, 2, every_step=False)
         conf = F.interpolate(peak_probability(out["C2"]), size=left.shape[-2:], mode="bilinear",
                              align_corners=False)
         return out["disparity"], conf

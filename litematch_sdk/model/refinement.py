@@ -151,10 +151,12 @@ class NonIterativeRefinement(nn.Module):
         self.disp_head = DisparityHead(d0, d0)
         self.mask_head = UpsampleMaskHead(d0, 2 * d0, cfg.downsample)
 
-    def forward(self, f_l: torch.Tensor, cost: torch.Tensor, disp: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, f_l: torch.Tensor, cost: torch.Tensor, disp: torch.Tensor, with_mask: bool = True
+                ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(D'2, M), M None unless `with_mask` (an IR model at inference that does not use it)."""
         disp_n = disp / self.bins
         geo = self.geo(f_l, disp_n)
         corr = self.corr(cost, disp_n, f_l)
         fused = [psi(torch.cat([g, c], dim=1)) for psi, g, c in zip(self.psi, geo, corr)]
         x = self.decoder(fused)
-        return disp + self.disp_head(x), self.mask_head(x)
+        return disp + self.disp_head(x), self.mask_head(x) if with_mask else None
