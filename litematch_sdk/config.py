@@ -34,7 +34,12 @@ MAX_IR_ITERS = 32
 #: behaviour the SDK had before the key existed, so every file written before keeps its meaning.
 #: A config built in code takes the dataclass default instead (the new behaviour).
 #: - ir_head: the v3 checkpoints predate the RAFT-sized head (issue 26) and carry the gated one.
-LEGACY_VALUES: dict[str, Any] = {"ir_head": "gated"}
+#: - e_corr: every checkpoint before issue 26 item 2 has the convolutional E_corr.
+LEGACY_VALUES: dict[str, Any] = {"ir_head": "gated", "e_corr": "conv"}
+#: E_corr's two forms: "conv", RAFT's motion encoder average-pooled to 1/8 and 1/16 (the shipped
+#: checkpoints, and the default: the base model is trained on it), and "transformer", the figure's
+#: convolution block then transformer blocks at 1/4, 1/8, 1/16 (opt-in, `E_CORR_TRANSFORMER`).
+E_CORR_FORMS = ("conv", "transformer")
 #: Fields that may be 0 (every other whole-number field must be >= 1).
 ZERO_ALLOWED = ("ir_context_blocks",)
 #: Largest channel width and maximum disparity a config may ask for: far above the paper's
@@ -75,6 +80,11 @@ class LiteMatchConfig:
     corr_disp_dims: tuple[int, int] = (16, 16)
     corr_feat_dim: int = 32
     corr_dim: int = 64
+    # e_corr = "transformer": the motion block above (its output corr_level_dims[0]) feeds one
+    # transformer block per level at corr_level_dims, each projected 1x1 to refine_dims so Psi
+    # fuses 2C -> C as the figure labels it
+    e_corr: str = "conv"
+    corr_level_dims: tuple[int, int, int] = (16, 32, 48)
     # Iterative refinement head (eq. 12): context once per image outside the loop, a multi-level
     # ConvGRU update per iteration. Defaults: RAFT-Stereo's evaluation sizes (hidden 128 at 1/4, 1/8,
     # 1/16; 4 lookup levels of radius 4; motion encoder 64/64 -> 128); the v3 checkpoints store
@@ -150,6 +160,11 @@ def config_errors(cfg: "LiteMatchConfig") -> list[str]:
         return errors
     if cfg.variant not in VARIANTS:
         errors.append(f"variant must be one of {', '.join(VARIANTS)}, got {cfg.variant!r}")
+    if cfg.e_corr not in E_CORR_FORMS:
+        errors.append(f"e_corr must be one of {', '.join(E_CORR_FORMS)}, got {cfg.e_corr!r}")
+    if any(d % 16 for d in cfg.corr_level_dims):
+        errors.append(f"corr_level_dims must be multiples of 16 (one attention head per 16 channels), "
+                      f"got {cfg.corr_level_dims}")
     if cfg.ir_head not in IR_HEADS:
         errors.append(f"ir_head must be one of {', '.join(IR_HEADS)}, got {cfg.ir_head!r}")
     if cfg.downsample != DOWNSAMPLE:
@@ -165,11 +180,21 @@ def config_errors(cfg: "LiteMatchConfig") -> list[str]:
     return errors
 
 
-def variant_config(variant: str, iters: int | None = None) -> LiteMatchConfig:
-    """The paper's configuration of a variant: ``base`` (3.36M) or ``ir`` (9.58M)."""
+#: The fields of the figure's E_corr (issue 26 item 2): a slimmer motion block (cost 32/32,
+#: disparity 8/8, f_L4 16 -> 16 channels) before the transformer pyramid, 0.10M with its
+#: projections (Table 5: 0.11M).
+E_CORR_TRANSFORMER: dict[str, Any] = {"e_corr": "transformer", "corr_cost_dims": (32, 32),
+                                      "corr_disp_dims": (8, 8), "corr_feat_dim": 16}
+
+
+def variant_config(variant: str, iters: int | None = None, e_corr: str = "conv") -> LiteMatchConfig:
+    """The paper's configuration of a variant: ``base`` (3.36M) or ``ir`` (9.58M); `e_corr`
+    "transformer" takes `E_CORR_TRANSFORMER` (not the default: the base model trains on "conv")."""
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r}; choose one of {', '.join(VARIANTS)}")
-    cfg = LiteMatchConfig(variant=variant)
+    if e_corr not in E_CORR_FORMS:
+        raise ValueError(f"unknown e_corr {e_corr!r}; choose one of {', '.join(E_CORR_FORMS)}")
+    cfg = LiteMatchConfig(variant=variant, **(E_CORR_TRANSFORMER if e_corr == "transformer" else {}))
     if iters is not None:
         if variant != "ir":
             raise ValueError("iters applies only to the 'ir' variant; the base model is single-pass")

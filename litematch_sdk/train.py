@@ -50,6 +50,7 @@ class TrainConfig:
     device: str = "cpu"
     seed: int = 0
     iters: int | None = None         # IR iterations during training
+    e_corr: str | None = None        # switch an --init checkpoint's E_corr ("conv" | "transformer"); trained afresh
     val_every: int = 250
     ckpt_every: int = 250
     val_pairs: int = 8
@@ -69,13 +70,29 @@ def forward_stage(stage: int) -> int:
     return 1 if stage == 1 else 2
 
 
-def grown_config(start: LiteMatchConfig, variant: str) -> LiteMatchConfig:
-    """The config of a `variant` model grown from a checkpoint of another: the checkpoint's fields,
-    except the IR head's (``ir_*``), which take today's defaults (base -> ir: a new RAFT-sized head,
-    trained from scratch over the checkpoint's weights; see `IterativeRefinementHead`)."""
-    fresh = variant_config(variant)
-    kept = {f.name: getattr(start, f.name) for f in dataclasses.fields(start) if not f.name.startswith("ir_")}
-    return dataclasses.replace(fresh, **{**kept, "variant": variant})
+def grown_config(start: LiteMatchConfig, variant: str, e_corr: str | None = None) -> LiteMatchConfig:
+    """The config of a `variant` model grown from a checkpoint's config `start`: its fields, except
+    the IR head's (``ir_*``, today's defaults when the variant changes: base -> ir gets a new
+    RAFT-sized head, trained from scratch) and, when `e_corr` is given, E_corr's (that form's)."""
+    fresh = variant_config(variant, e_corr=e_corr or "conv")
+    renewed = {"variant"} | ({f for f in fresh.to_dict() if f.startswith("ir_")} if variant != start.variant else set())
+    if e_corr is not None and e_corr != start.e_corr:
+        renewed |= {"e_corr", "corr_cost_dims", "corr_disp_dims", "corr_feat_dim", "corr_dim", "corr_level_dims"}
+    kept = {f.name: getattr(start, f.name) for f in dataclasses.fields(start) if f.name not in renewed}
+    return dataclasses.replace(fresh, **kept)
+
+
+def grow(model: LiteMatch, cfg: LiteMatchConfig) -> LiteMatch:
+    """A model of `cfg` holding every weight of `model` that fits; only a new IR head, E_corr and
+    Psi (whose input width follows E_corr's form) may start fresh."""
+    new = build_model(cfg.variant, config=cfg)
+    want = new.state_dict()
+    fits = {k: v for k, v in model.state_dict().items() if k in want and want[k].shape == v.shape}
+    missing = new.load_state_dict(fits, strict=False).missing_keys
+    may = ("ir.",) + (("refine.corr.", "refine.psi.") if cfg.e_corr != model.cfg.e_corr else ())
+    if any(not k.startswith(may) for k in missing):
+        raise ValueError(f"cannot initialise {cfg.variant} from this checkpoint: missing {missing[:5]}")
+    return new
 
 
 def resolve_precision(precision: str, device: str) -> str:
@@ -261,16 +278,12 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
     if cfg.init:
         model, init_info = load_model(cfg.init)
         init_meta = read_checkpoint(init_info.path).meta if init_info.path else None
-        if model.cfg.variant != cfg.variant:                      # base -> ir: keep what exists
-            new = build_model(cfg.variant, config=grown_config(model.cfg, cfg.variant))
-            missing = new.load_state_dict(model.state_dict(), strict=False).missing_keys
-            if any(not k.startswith("ir.") for k in missing):
-                raise ValueError(f"cannot initialise {cfg.variant} from this checkpoint: missing {missing[:5]}")
-            model = new
+        if model.cfg.variant != cfg.variant or cfg.e_corr not in (None, model.cfg.e_corr):
+            model = grow(model, grown_config(model.cfg, cfg.variant, cfg.e_corr))   # keep what exists
     elif cfg.stage != 1:
         raise ValueError(f"stage {cfg.stage} needs trained weights to start from: pass --init CKPT")
     else:
-        model = build_model(cfg.variant)
+        model = build_model(cfg.variant, config=variant_config(cfg.variant, e_corr=cfg.e_corr or "conv"))
     model.to(device, memory_format=torch.channels_last).train()
     params = trainable_parameters(model, cfg.stage)
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=1e-5)

@@ -278,6 +278,27 @@ def test_config_round_trip_and_variant_errors():
         LiteMatchConfig.from_dict({"feat_dim": 8, "bogus": 1})
 
 
+def test_transformer_e_corr_is_the_figures_and_fits_table5():
+    # a convolution block, then one transformer block at each of 1/4, 1/8, 1/16, Psi fusing 2C -> C;
+    # within 15 % of Table 5's 0.11M, and opt-in: the default (and every stored config) is "conv"
+    from litematch_sdk.model.layers import TransformerBlock
+
+    cfg = variant_config("base", e_corr="transformer")
+    model = build_model("base", config=cfg)
+    corr = model.refine.corr
+    assert [type(b) for level in corr.pyramid.levels for b in level] == [TransformerBlock] * 3
+    assert [p.in_channels for p in model.refine.psi] == [2 * d for d in cfg.refine_dims]
+    assert abs(count_params(model, ("refine.corr",)) / 0.11e6 - 1) < COMPONENT_TOLERANCE
+    assert abs(sum(p.numel() for p in model.parameters()) / (PAPER_TOTALS["base"] * 1e6) - 1) < TOTAL_TOLERANCE
+    left, right = pair(h=64, w=96)
+    with torch.no_grad():
+        out = model.eval()(left, right, intermediates=True)
+    assert out["D_base"].shape == (1, 1, 64, 96)
+    assert variant_config("base").e_corr == "conv"
+    stored = {k: v for k, v in variant_config("base").to_dict().items() if k != "e_corr"}
+    assert LiteMatchConfig.from_dict(stored).e_corr == "conv"
+
+
 def test_a_stored_config_without_ir_head_is_the_legacy_gated_head():
     stored = {k: v for k, v in variant_config("ir").to_dict().items() if k != "ir_head"}
     assert LiteMatchConfig.from_dict(stored).ir_head == "gated"

@@ -96,6 +96,19 @@ def test_ir_grown_from_the_shipped_base_gets_the_raft_head_and_all_base_weights(
     assert missing and all(k.startswith("ir.") for k in missing)
 
 
+def test_stage2_can_switch_e_corr_to_the_transformer_form(tmp_path: Path, init_ckpt: Path):
+    # --e-corr transformer over a conv-E_corr base: everything but E_corr and Psi is kept
+    start = load_model(init_ckpt)[0].state_dict()
+    ckpt = train(TrainConfig(stage=2, steps=1, init=str(init_ckpt), e_corr="transformer", out=str(tmp_path / "t"),
+                             **TINY), log=lambda s: None)
+    model, _ = load_model(ckpt)
+    assert model.cfg.e_corr == "transformer" and model.cfg.ir_head == "raft"
+    after = model.state_dict()
+    assert all(torch.equal(v, after[k]) for k, v in start.items() if is_stage1_param(k))
+    assert {k for k in after if k not in start or start[k].shape != after[k].shape} <= \
+        {k for k in after if k.startswith(("refine.corr.", "refine.psi."))}
+
+
 def test_resume_continues_from_the_saved_step(tmp_path: Path, init_ckpt: Path):
     out = tmp_path / "s1"
     train(TrainConfig(stage=1, steps=2, init=str(init_ckpt), out=str(out), **TINY), log=lambda s: None)

@@ -55,6 +55,9 @@ def _check_resume(path: str | None) -> None:
 @click.option("--init", "init", default=None, help="Checkpoint to start from (required for stages 2 and 3).")
 @click.option("--resume", default=None, help="A trainer_state.pt to continue an interrupted run.")
 @click.option("--iters", type=click.IntRange(1, config.MAX_IR_ITERS), default=None, help="IR iterations during training.")
+@click.option("--e-corr", "e_corr", type=click.Choice(config.E_CORR_FORMS), default=None,
+              help="E_corr's form for a model grown from --init: 'transformer' is the figure's (issue 26 item 2; "
+                   "E_corr and Psi then train from scratch); default: the checkpoint's.")
 @click.option("--device", default="cpu", show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--val-every", type=click.IntRange(1), default=250, show_default=True)
@@ -67,8 +70,8 @@ def _check_resume(path: str | None) -> None:
 @click.option("--ddp-timeout", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Under torchrun: seconds a rank waits for the others in a collective before the job fails "
                    "(a rank that died or stalled); default torch's 30 minutes.")
-def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, init, resume, iters, device, seed, val_every,
-            threads, minutes, precision, ddp_timeout):
+def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, init, resume, iters, e_corr, device, seed,
+            val_every, threads, minutes, precision, ddp_timeout):
     """Train LiteMatch on procedural data or a dataset you point at.
 
     \b
@@ -90,7 +93,7 @@ def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, ini
     if steps is None:
         steps = 10 ** 12 if minutes else 1000      # a wall-clock budget alone decides when to stop
     cfg = TrainConfig(stage=stage, variant=variant, data=data, textures=textures, steps=steps, batch=batch, crop=_crop(crop), lr=lr,
-                      out=out_dir, init=init, resume=resume, device=device, seed=seed, iters=iters,
+                      out=out_dir, init=init, resume=resume, device=device, seed=seed, iters=iters, e_corr=e_corr,
                       val_every=val_every, ckpt_every=val_every, threads=threads, minutes=minutes,
                       precision=precision, **({"ddp_timeout": ddp_timeout} if ddp_timeout else {}))
     try:

@@ -12,14 +12,14 @@ from .layers import TransformerBlock, conv3x3, lrelu
 class PyramidEncoder(nn.Module):
     """Transformer blocks at 1/4, 1/8 and 1/16 with stride-2 convolutions in between."""
 
-    def __init__(self, cin: int, cfg: LiteMatchConfig):
+    def __init__(self, cin: int, dims: tuple[int, ...], heads: tuple[int, ...], blocks: tuple[int, ...],
+                 expansion: float):
         super().__init__()
-        dims = cfg.refine_dims
         self.inp = conv3x3(cin, dims[0])
         self.downs = nn.ModuleList(conv3x3(a, b, 2) for a, b in zip(dims[:-1], dims[1:]))
         self.levels = nn.ModuleList(
-            nn.Sequential(*(TransformerBlock(d, h, cfg.ffn_expansion) for _ in range(n)))
-            for d, h, n in zip(dims, cfg.refine_heads, cfg.refine_blocks)
+            nn.Sequential(*(TransformerBlock(d, h, expansion) for _ in range(n)))
+            for d, h, n in zip(dims, heads, blocks)
         )
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
@@ -35,7 +35,7 @@ class DisparityContextEncoder(PyramidEncoder):
     """E_geo: left features f_L4 concatenated with the coarse disparity D2."""
 
     def __init__(self, cfg: LiteMatchConfig):
-        super().__init__(cfg.feat_dim + 1, cfg)
+        super().__init__(cfg.feat_dim + 1, cfg.refine_dims, cfg.refine_heads, cfg.refine_blocks, cfg.ffn_expansion)
 
     def forward(self, f_l: torch.Tensor, disp_n: torch.Tensor) -> list[torch.Tensor]:
         return super().forward(torch.cat([f_l, disp_n], dim=1))
@@ -144,8 +144,14 @@ class NonIterativeRefinement(nn.Module):
         super().__init__()
         self.bins = cfg.disp_bins
         self.geo = DisparityContextEncoder(cfg)
-        self.corr = CorrespondenceEncoder(cfg)
-        self.psi = nn.ModuleList(nn.Conv2d(d + cfg.corr_dim, d, 1) for d in cfg.refine_dims)
+        if cfg.e_corr == "transformer":
+            from .corr_transformer import TransformerCorrespondenceEncoder   # it builds on this module
+            self.corr: nn.Module = TransformerCorrespondenceEncoder(cfg)
+            corr_dims = cfg.refine_dims                                      # Psi: 2C -> C
+        else:
+            self.corr = CorrespondenceEncoder(cfg)
+            corr_dims = (cfg.corr_dim,) * len(cfg.refine_dims)
+        self.psi = nn.ModuleList(nn.Conv2d(d + c, d, 1) for d, c in zip(cfg.refine_dims, corr_dims))
         self.decoder = HierarchicalDecoder(cfg)
         d0 = cfg.refine_dims[0]
         self.disp_head = DisparityHead(d0, d0)
