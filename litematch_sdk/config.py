@@ -30,13 +30,26 @@ READOUTS = ("subbin", "softargmax")
 #: CVC loss targets Y (`losses.cvc_target_volume`): the paper's one-hot of the quantised bin, or a
 #: two-hot at the two bins around the ground truth (`litematch train --cvc-target`).
 CVC_TARGETS = ("onehot", "twohot")
-#: The value a key takes when a STORED config (a checkpoint's, a graph's, a manifest entry's) lacks it:
-#: the behaviour of the models saved before the key existed. New configs take the dataclass default.
-#: Each entry stays while a shipped file relies on it.
-LEGACY_VALUES: dict[str, Any] = {"readout": "softargmax"}
+#: The IR head's two forms: "raft", RAFT-Stereo's multi-level update block at hidden 128 (the size
+#: Table 3 and Table S1 price, issue 26), and "gated", the light head of the v3 checkpoints (kept
+#: only while a shipped checkpoint uses it).
+IR_HEADS = ("raft", "gated")
 #: IR iterations run (the graph unrolls them, training backpropagates through them): 4 by default
 #: (supplement Table S3: converged at 4), up to the 32 that Table S3 reports.
 MAX_IR_ITERS = 32
+#: Values a STORED config (checkpoint, manifest entry, graph metadata) takes for a key it lacks: the
+#: behaviour the SDK had before the key existed, so every file written before keeps its meaning.
+#: A config built in code takes the dataclass default instead (the new behaviour).
+#: - ir_head: the v3 checkpoints predate the RAFT-sized head (issue 26) and carry the gated one.
+#: - e_corr: every checkpoint before issue 26 item 2 has the convolutional E_corr.
+#: - readout: the v3 checkpoints read D0/D2 out by soft-argmax (issue 25 made the sub-bin arg-max new).
+LEGACY_VALUES: dict[str, Any] = {"ir_head": "gated", "e_corr": "conv", "readout": "softargmax"}
+#: E_corr's two forms: "conv", RAFT's motion encoder average-pooled to 1/8 and 1/16 (the shipped
+#: checkpoints, and the default: the base model is trained on it), and "transformer", the figure's
+#: convolution block then transformer blocks at 1/4, 1/8, 1/16 (opt-in, `E_CORR_TRANSFORMER`).
+E_CORR_FORMS = ("conv", "transformer")
+#: Fields that may be 0 (every other whole-number field must be >= 1).
+ZERO_ALLOWED = ("ir_context_blocks",)
 #: Largest channel width and maximum disparity a config may ask for: far above the paper's
 #: (96 channels, 192 px), low enough that a typo cannot ask for terabytes.
 MAX_WIDTH = 4096
@@ -76,15 +89,24 @@ class LiteMatchConfig:
     corr_disp_dims: tuple[int, int] = (16, 16)
     corr_feat_dim: int = 32
     corr_dim: int = 64
-    # Iterative refinement head (eq. 12): context once per image, a light update per iteration
-    ir_hidden_dims: tuple[int, int, int] = (16, 32, 64)
-    ir_context_dims: tuple[int, int, int] = (32, 128, 280)
-    ir_context_blocks: tuple[int, int, int] = (1, 1, 3)
-    ir_motion_cost_dims: tuple[int, int] = (24, 16)
-    ir_motion_disp_dims: tuple[int, int] = (8, 8)
-    ir_motion_dim: int = 16
+    # e_corr = "transformer": the motion block above (its output corr_level_dims[0]) feeds one
+    # transformer block per level at corr_level_dims, each projected 1x1 to refine_dims so Psi
+    # fuses 2C -> C as the figure labels it
+    e_corr: str = "conv"
+    corr_level_dims: tuple[int, int, int] = (16, 32, 48)
+    # Iterative refinement head (eq. 12): context once per image outside the loop, a multi-level
+    # ConvGRU update per iteration. Defaults: RAFT-Stereo's evaluation sizes (hidden 128 at 1/4, 1/8,
+    # 1/16; 4 lookup levels of radius 4; motion encoder 64/64 -> 128); the v3 checkpoints store
+    # their own (gated head, hidden 16/32/64, a 32/128/280 residual context pyramid, 2 levels).
+    ir_head: str = "raft"
+    ir_hidden_dims: tuple[int, int, int] = (128, 128, 128)      # at 1/4, 1/8, 1/16
+    ir_context_dims: tuple[int, int, int] = (128, 128, 128)
+    ir_context_blocks: tuple[int, int, int] = (0, 0, 0)
+    ir_motion_cost_dims: tuple[int, int] = (64, 64)
+    ir_motion_disp_dims: tuple[int, int] = (64, 64)
+    ir_motion_dim: int = 128
     ir_corr_radius: int = 4
-    ir_corr_levels: int = 2
+    ir_corr_levels: int = 4
     ir_iters: int = 4
 
     def __post_init__(self) -> None:
@@ -102,13 +124,13 @@ class LiteMatchConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "LiteMatchConfig":
-        """A stored config; keys it lacks take their `LEGACY_VALUES` (what the file was saved with)."""
+        """A stored config; a key it lacks takes its `LEGACY_VALUES` value (else the default)."""
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
             raise ValueError(f"unknown LiteMatch config keys {unknown}; this SDK knows {sorted(names)}")
-        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in {**LEGACY_VALUES, **d}.items()}
-        return cls(**kw)
+        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        return cls(**{**LEGACY_VALUES, **kw})
 
 
 def check_iters(iters: Any) -> int:
@@ -132,8 +154,9 @@ def _field_error(name: str, value: Any, kind: Any) -> str | None:
         return f"{name} must be a list of {length} whole numbers, got {value!r}"
     what = "a whole number" if length is None else "whole numbers"
     for v in items:
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            return f"{name} must be {what} >= 1, got {value!r}"
+        low = 0 if name in ZERO_ALLOWED else 1
+        if isinstance(v, bool) or not isinstance(v, int) or v < low:
+            return f"{name} must be {what} >= {low}, got {value!r}"
         if limit is not None and v > limit:
             return f"{name} must be {what} of at most {limit} channels, got {value!r}"
     return None
@@ -148,6 +171,13 @@ def config_errors(cfg: "LiteMatchConfig") -> list[str]:
         errors.append(f"variant must be one of {', '.join(VARIANTS)}, got {cfg.variant!r}")
     if cfg.readout not in READOUTS:
         errors.append(f"readout must be one of {', '.join(READOUTS)}, got {cfg.readout!r}")
+    if cfg.e_corr not in E_CORR_FORMS:
+        errors.append(f"e_corr must be one of {', '.join(E_CORR_FORMS)}, got {cfg.e_corr!r}")
+    if any(d % 16 for d in cfg.corr_level_dims):
+        errors.append(f"corr_level_dims must be multiples of 16 (one attention head per 16 channels), "
+                      f"got {cfg.corr_level_dims}")
+    if cfg.ir_head not in IR_HEADS:
+        errors.append(f"ir_head must be one of {', '.join(IR_HEADS)}, got {cfg.ir_head!r}")
     if cfg.downsample != DOWNSAMPLE:
         errors.append(f"downsample must be {DOWNSAMPLE} (the encoders reach 1/4 resolution), got {cfg.downsample}")
     if cfg.max_disp % DOWNSAMPLE or cfg.max_disp > MAX_MAX_DISP:
@@ -161,11 +191,21 @@ def config_errors(cfg: "LiteMatchConfig") -> list[str]:
     return errors
 
 
-def variant_config(variant: str, iters: int | None = None) -> LiteMatchConfig:
-    """The paper's configuration of a variant: ``base`` (3.36M) or ``ir`` (9.58M)."""
+#: The fields of the figure's E_corr (issue 26 item 2): a slimmer motion block (cost 32/32,
+#: disparity 8/8, f_L4 16 -> 16 channels) before the transformer pyramid, 0.10M with its
+#: projections (Table 5: 0.11M).
+E_CORR_TRANSFORMER: dict[str, Any] = {"e_corr": "transformer", "corr_cost_dims": (32, 32),
+                                      "corr_disp_dims": (8, 8), "corr_feat_dim": 16}
+
+
+def variant_config(variant: str, iters: int | None = None, e_corr: str = "conv") -> LiteMatchConfig:
+    """The paper's configuration of a variant: ``base`` (3.36M) or ``ir`` (9.58M); `e_corr`
+    "transformer" takes `E_CORR_TRANSFORMER` (not the default: the base model trains on "conv")."""
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r}; choose one of {', '.join(VARIANTS)}")
-    cfg = LiteMatchConfig(variant=variant)
+    if e_corr not in E_CORR_FORMS:
+        raise ValueError(f"unknown e_corr {e_corr!r}; choose one of {', '.join(E_CORR_FORMS)}")
+    cfg = LiteMatchConfig(variant=variant, **(E_CORR_TRANSFORMER if e_corr == "transformer" else {}))
     if iters is not None:
         if variant != "ir":
             raise ValueError("iters applies only to the 'ir' variant; the base model is single-pass")

@@ -50,6 +50,7 @@ class TrainConfig:
     device: str = "cpu"
     seed: int = 0
     iters: int | None = None         # IR iterations during training
+    e_corr: str | None = None        # switch an --init checkpoint's E_corr ("conv" | "transformer"); trained afresh
     val_every: int = 250
     ckpt_every: int = 250
     val_pairs: int = 8
@@ -70,6 +71,36 @@ JOINT_STAGE = 3
 def forward_stage(stage: int) -> int:
     """The model's forward `stage` a trainer stage runs: the joint stage runs the whole model, as stage 2."""
     return 1 if stage == 1 else 2
+
+
+def grown_config(start: LiteMatchConfig, variant: str, e_corr: str | None = None,
+                 readout: str | None = None) -> LiteMatchConfig:
+    """The config of a `variant` model grown from a checkpoint's config `start`: its fields, except
+    the IR head's (``ir_*``, today's defaults when the variant changes: base -> ir gets a new
+    RAFT-sized head, trained from scratch), when `e_corr` is given, E_corr's (that form's), and
+    when `readout` is given, the read-out (which changes no weight)."""
+    fresh = variant_config(variant, e_corr=e_corr or "conv")
+    renewed = {"variant"} | ({f for f in fresh.to_dict() if f.startswith("ir_")} if variant != start.variant else set())
+    if e_corr is not None and e_corr != start.e_corr:
+        renewed |= {"e_corr", "corr_cost_dims", "corr_disp_dims", "corr_feat_dim", "corr_dim", "corr_level_dims"}
+    if readout is not None:
+        renewed.add("readout")
+        fresh = dataclasses.replace(fresh, readout=readout)
+    kept = {f.name: getattr(start, f.name) for f in dataclasses.fields(start) if f.name not in renewed}
+    return dataclasses.replace(fresh, **kept)
+
+
+def grow(model: LiteMatch, cfg: LiteMatchConfig) -> LiteMatch:
+    """A model of `cfg` holding every weight of `model` that fits; only a new IR head, E_corr and
+    Psi (whose input width follows E_corr's form) may start fresh."""
+    new = build_model(cfg.variant, config=cfg)
+    want = new.state_dict()
+    fits = {k: v for k, v in model.state_dict().items() if k in want and want[k].shape == v.shape}
+    missing = new.load_state_dict(fits, strict=False).missing_keys
+    may = ("ir.",) + (("refine.corr.", "refine.psi.") if cfg.e_corr != model.cfg.e_corr else ())
+    if any(not k.startswith(may) for k in missing):
+        raise ValueError(f"cannot initialise {cfg.variant} from this checkpoint: missing {missing[:5]}")
+    return new
 
 
 def resolve_precision(precision: str, device: str) -> str:
@@ -219,22 +250,6 @@ def validate(model: LiteMatch, pairs: list[StereoSample], stage: int, device: st
     return {"epe": float(np.mean(errs)), "d1": float(np.mean(d1s))}
 
 
-def reconfigured(model: LiteMatch, cfg: TrainConfig) -> LiteMatch:
-    """`model` as the run's variant and read-out, keeping every weight that exists in both.
-
-    base -> ir starts the IR head from scratch; a new --readout changes no weight."""
-    target: LiteMatchConfig = model.cfg if model.cfg.variant == cfg.variant else variant_config(cfg.variant)
-    if cfg.readout:
-        target = dataclasses.replace(target, readout=cfg.readout)
-    if target == model.cfg:
-        return model
-    new = LiteMatch(target)
-    missing = new.load_state_dict(model.state_dict(), strict=False).missing_keys
-    if any(not k.startswith("ir.") for k in missing):
-        raise ValueError(f"cannot initialise {cfg.variant} from this checkpoint: missing {missing[:5]}")
-    return new
-
-
 def training_loss(stage: int, outputs: dict, disp: torch.Tensor, valid: torch.Tensor, factor: int,
                   denominator: Callable[[torch.Tensor], torch.Tensor], cvc_target: str = "onehot") -> torch.Tensor:
     """L_stage1 (stage 1), L_stage2 (stage 2), or their sum (the joint stage 3 of supplement S3)."""
@@ -281,12 +296,15 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
     if cfg.init:
         model, init_info = load_model(cfg.init)
         init_meta = read_checkpoint(init_info.path).meta if init_info.path else None
-        model = reconfigured(model, cfg)
+        target = grown_config(model.cfg, cfg.variant, cfg.e_corr, cfg.readout)
+        model = grow(model, target) if target != model.cfg else model
     elif cfg.stage != 1:
         raise ValueError(f"stage {cfg.stage} needs trained weights to start from: pass --init CKPT")
     else:
-        model = build_model(cfg.variant)
-        model = reconfigured(model, cfg) if cfg.readout else model
+        # from scratch the soft-argmax's dense gradient trains the volume; the sub-bin arg-max's reaches
+        # three bins (docs/architecture.md item 18): switch with --readout subbin once it is trained
+        fresh = variant_config(cfg.variant, e_corr=cfg.e_corr or "conv")
+        model = build_model(cfg.variant, config=dataclasses.replace(fresh, readout=cfg.readout or "softargmax"))
     model.to(device, memory_format=torch.channels_last).train()
     params = trainable_parameters(model, cfg.stage)
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=1e-5)
