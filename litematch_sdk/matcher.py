@@ -120,11 +120,13 @@ class StereoResult:
         return None if self.rectification is None else DepthScale.of(self.rectification)
 
     def panel(self, left: ImageSource | None = None, cmap: str = "turbo", vmin: float | None = None,
-              vmax: float | None = None, *, fx: float | None = None, baseline: float | None = None) -> np.ndarray:
+              vmax: float | None = None, *, fx: float | None = None, baseline: float | None = None,
+              min_depth: float | None = None, max_depth: float | None = None) -> np.ndarray:
         """A report figure (uint8 RGB): the left image (`left`, else the result's `image`), the
         disparity with its bar (px, always), the confidence with its bar, and with metres (`fx`
         and `baseline`, or a rig: see `depth_scale`) the depth with its bar (m, near in the warm
-        colours); the ranges go into ``metadata["color_range"]`` / ``["depth_color_range"]``."""
+        colours; depths outside [`min_depth`, `max_depth`], in the rig's unit, are left out as
+        `to_depth` leaves them out); the ranges go into ``metadata["color_range"]`` / ``["depth_color_range"]``."""
         if left is None and self.image is None:
             raise ValueError("the panel shows the left image: pass left= (this result carries no image)")
         left_rgb = load_image(self.image if left is None else left)
@@ -135,18 +137,20 @@ class StereoResult:
         tiles = [("left", left_rgb), ("disparity (px)", self._colorized(cmap, vmin, vmax, True, None)),
                  ("confidence", with_colorbar(apply_range(self.confidence, CONFIDENCE_RANGE), CONFIDENCE_RANGE))]
         if scale is not None:
-            depth = scale.metres(self.disparity, self.valid)
+            depth = scale.metres(self.disparity, self.valid, min_depth=min_depth, max_depth=max_depth)
             near_far = color_range(depth, cmap=cmap)
             rng = ColorRange(near_far.vmax, near_far.vmin, cmap, "m", "depth")       # near gets the warm end
             self.metadata["depth_color_range"] = rng.as_dict()
             tiles.append(("depth (m)", with_colorbar(apply_range(depth, rng), rng)))
         return panel(tiles, columns=2 if len(tiles) == 4 else 3)
 
-    def render(self, style: Style, left: ImageSource | None = None) -> np.ndarray:
-        """The picture `style` asks for: the panel (of `left`, else the result's `image`) or the
-        coloured disparity."""
+    def render(self, style: Style, left: ImageSource | None = None,
+               depth_range: tuple[float | None, float | None] = (None, None)) -> np.ndarray:
+        """The picture `style` asks for: the panel (of `left`, else the result's `image`; its depth
+        tile keeps the depths in `depth_range`) or the coloured disparity."""
         if style.panel:
-            return self.panel(left, style.cmap, style.vmin, style.vmax, fx=style.fx, baseline=style.baseline)
+            return self.panel(left, style.cmap, style.vmin, style.vmax, fx=style.fx, baseline=style.baseline,
+                              min_depth=depth_range[0], max_depth=depth_range[1])
         return self.colorize(style.cmap, style.vmin, style.vmax, colorbar=style.colorbar, fx=style.fx,
                              baseline=style.baseline)
 

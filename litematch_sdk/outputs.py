@@ -65,9 +65,10 @@ def write_outputs(result: StereoResult, left: Path, targets: Targets, style: Sty
     view when it carries one, the rectified one with a rig, else `left`), then write the files
     together (`output_plan.write_together`: temporaries renamed only once all were written), a PNG
     with its colour range in a text chunk; returns the paths. Depth (in the rig's unit, see
-    `pointcloud.write_depth`) and the point cloud keep the depths inside `depth_range`."""
-    colored = result.render(style, left if result.image is None else None)
+    `pointcloud.write_depth`), the point cloud and the panel's depth tile keep the depths inside
+    `depth_range`."""
     lo, hi = depth_range
+    colored = result.render(style, left if result.image is None else None, (lo, hi))   # the panel's depth tile too
     writes: list[tuple[Path, Callable[[Path], object]]] = []
     if targets.raw is not None:
         writes.append((targets.raw, lambda tmp: result.save(tmp, kind="raw")))

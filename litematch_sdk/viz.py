@@ -263,10 +263,19 @@ class DepthScale:
         """The scale of a rectified geometry (`litematch_sdk.camera.Rectification`, in its rig's unit)."""
         return cls(geometry.focal, geometry.baseline, geometry.doffs, geometry.unit)
 
-    def metres(self, disparity: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
-        """Depth in metres (float32, NaN where invalid or d + doffs <= 0)."""
-        return disparity_to_depth(disparity, self.focal, self.baseline * METRES_PER_UNIT[self.unit], self.doffs,
-                                  valid=valid)
+    def metres(self, disparity: np.ndarray, valid: np.ndarray | None = None, *, min_depth: float | None = None,
+               max_depth: float | None = None) -> np.ndarray:
+        """Depth in metres (float32, NaN where invalid, d + doffs <= 0 or outside [`min_depth`,
+        `max_depth`], given in `unit` as ``--min-depth/--max-depth`` are). The range is decided on
+        the depth in `unit`, exactly as `StereoResult.to_depth` decides it for the depth file and
+        the point cloud, so the panel drops the same pixels they do."""
+        depth = disparity_to_depth(disparity, self.focal, self.baseline * METRES_PER_UNIT[self.unit], self.doffs,
+                                   valid=valid)
+        if min_depth is None and max_depth is None:
+            return depth
+        kept = disparity_to_depth(disparity, self.focal, self.baseline, self.doffs, valid=valid,
+                                  min_depth=min_depth, max_depth=max_depth)
+        return np.where(np.isfinite(kept), depth, np.nan).astype(np.float32)
 
 
 def depth_ticks(rng: ColorRange, scale: DepthScale, count: int = 7) -> list[Tick]:

@@ -194,3 +194,30 @@ def test_cli_calib_labels_the_bar_in_metres_and_the_panel_gets_depth(home: Path)
     assert np.asarray(Image.open("p.png")).shape[0] > 2 * 64                    # two rows: the depth tile is there
     res = infer("-o", "x.png", "--calib", "calib.txt", "--colorbar", "--fx", "80", "--baseline", "0.25")
     assert res.exit_code == 2 and "drop --fx/--baseline" in res.output and not Path("x.png").exists()
+
+
+def test_cli_panel_depth_tile_drops_what_min_and_max_depth_drop(home: Path) -> None:
+    # issue 28 item 2: the depth tile once ignored --min-depth/--max-depth (bar past the limit, pixels the depth
+    # file and the PLY dropped still coloured). Read the tile back: black exactly where the depth file is NaN.
+    Path("calib.txt").write_text(RIG_TXT)
+    res = infer("-o", "d.png", "--raw", "d.npy", "--calib", "calib.txt")
+    assert res.exit_code == 0, res.output
+    full = 20_000 / (np.load("d.npy") + 2)                                    # mm: 80 px * 250 mm / (d + 2)
+    lo, hi = np.nanpercentile(full, [20, 70])                                # drops some of both ends
+    res = infer("-o", "p.png", "--calib", "calib.txt", "--panel", "--depth", "z.npy", "--ply", "c.ply",
+                "--min-depth", f"{lo:.3f}", "--max-depth", f"{hi:.3f}")
+    assert res.exit_code == 0, res.output
+    depth = np.load("z.npy")                                                  # mm, NaN outside the range
+    kept = np.isfinite(depth)
+    assert 0.2 * kept.size < kept.sum() < 0.8 * kept.size
+    assert np.nanmin(depth) >= float(f"{lo:.3f}") and np.nanmax(depth) <= float(f"{hi:.3f}")
+    panel = np.asarray(Image.open("p.png").convert("RGB"))
+    strip = strip_guess(panel, 64)
+    conf_tile_w = 96 + colorbar(CONFIDENCE_RANGE, 64).shape[1]               # column 0: left, confidence
+    y, x = 2 * strip + 64 + 8, max(96, conf_tile_w) + 8                       # row 1, column 1: the depth tile
+    tile = panel[y:y + 64, x:x + 96]
+    np.testing.assert_array_equal(tile.max(axis=2) == 0, ~kept)              # black = left out, nothing else
+    z_m = depth / 1000                                # the colours (and the bar) span the kept depths' percentiles
+    near_far = np.percentile(z_m[kept], [1, 99])
+    want = apply_range(z_m, ColorRange(float(near_far[1]), float(near_far[0]), "turbo", "m", "depth"))
+    assert np.mean(np.abs(want[kept].astype(int) - tile[kept].astype(int)) <= 3) > 0.99   # the kept pixels' colours
