@@ -257,7 +257,7 @@ def test_add_entry_registers_a_user_checkpoint(base_ckpt: Path, env: SimpleNames
     assert entry["provenance"] == {"data": None, "steps": 10, "hardware": None, "command": None}
     assert entry["default_iters"] is None and LiteMatchConfig.from_dict(entry["config"]).feat_dim == 16
     assert list_entries() == [entry]
-    assert resolve("m") == env.home / "weights" / "tiny-base.pt"
+    assert resolve("m") == env.home / "weights" / "mine.pt"                      # stored by name, not base name
     assert resolve("m").read_bytes() == base_ckpt.read_bytes()
     model, info = load_model("mine")
     assert (info.name, info.sha256, info.entry) == ("mine", entry["sha256"], entry)
@@ -270,12 +270,40 @@ def test_add_entry_registers_a_user_checkpoint(base_ckpt: Path, env: SimpleNames
         add_entry(base_ckpt, name="ir", variant="ir")
 
 
-def test_add_entry_refuses_a_different_file_of_the_same_name(base_ckpt: Path, env: SimpleNamespace) -> None:
-    add_entry(base_ckpt, name="one", variant="base")
-    other = save_checkpoint(env.tmp / "b" / "tiny-base.pt", tiny_model("base", seed=1))
-    with pytest.raises(WeightsError, match="a different file named 'tiny-base.pt' is already at"):
-        add_entry(other, name="two", variant="base")
-    assert [e["name"] for e in list_entries()] == ["one"]
+def test_two_runs_last_pt_are_stored_by_name_never_by_base_name(env: SimpleNamespace) -> None:
+    # issue 28 item 5: `weights add runs/ftb/last.pt --name b` failed because another run's last.pt sat in the cache
+    run_a = save_checkpoint(env.tmp / "runs" / "fta" / "last.pt", tiny_model("base"))
+    run_b = save_checkpoint(env.tmp / "runs" / "ftb" / "last.pt", tiny_model("base", seed=1))
+    assert sha256_file(run_a) != sha256_file(run_b)
+    add_entry(run_a, name="a", variant="base")
+    add_entry(run_b, name="b", variant="base")
+    assert [(e["name"], e["file"]) for e in list_entries()] == [("a", "a.pt"), ("b", "b.pt")]
+    for name, src in (("a", run_a), ("b", run_b)):
+        assert resolve(name) == env.home / "weights" / f"{name}.pt" and resolve(name).read_bytes() == src.read_bytes()
+        assert load_model(name)[1].sha256 == sha256_file(src)
+    with pytest.raises(WeightsError, match="already exists; pass replace=True"):
+        add_entry(run_a, name="b", variant="base")
+    add_entry(run_a, name="b", variant="base", replace=True)            # --force: b is now run a's weights
+    assert resolve("b").read_bytes() == run_a.read_bytes() and resolve("a").read_bytes() == run_a.read_bytes()
+
+
+def test_add_entry_refuses_a_legacy_entry_s_file_name_and_a_foreign_cached_file(env: SimpleNamespace) -> None:
+    old = save_checkpoint(env.tmp / "x" / "last.pt", tiny_model("base"))
+    add_entry(old, name="old", variant="base")
+    legacy = env.home / "manifest" / "old.json"                   # as registered before: by the file's base name
+    entry = json.loads(legacy.read_text())
+    (env.home / "weights" / "old.pt").rename(env.home / "weights" / "last.pt")
+    legacy.write_text(json.dumps({**entry, "file": "last.pt"}))
+    assert resolve("old").name == "last.pt"                            # old entries still resolve
+    new = save_checkpoint(env.tmp / "y" / "last.pt", tiny_model("base", seed=1))
+    with pytest.raises(WeightsError, match="keeps another checkpoint as 'last.pt'; choose another name"):
+        add_entry(new, name="last", variant="base")                   # would be stored as last.pt: refused
+    add_entry(new, name="new", variant="base")
+    assert resolve("new").read_bytes() == new.read_bytes() and resolve("old").read_bytes() == old.read_bytes()
+    (env.home / "weights" / "other.pt").write_bytes(b"someone else's file")
+    with pytest.raises(WeightsError, match="a different file named 'other.pt' is already at .*--force"):
+        add_entry(new, name="other", variant="base")
+    assert [e["name"] for e in list_entries()] == ["new", "old"]
 
 
 def test_entry_config_must_match_the_checkpoint(base_ckpt: Path) -> None:

@@ -74,6 +74,18 @@ def test_add_registers_and_refuses_a_variant_mismatch(base_ckpt: Path, env: Simp
     assert run("add", str(env.tmp / "absent.pt"), "--name", "x", "--variant", "base").exit_code == 2
 
 
+def test_add_two_runs_last_pt_under_two_names(env: SimpleNamespace) -> None:
+    runs = [save_checkpoint(env.tmp / "runs" / run / "last.pt", tiny_model("base", seed=k))
+            for k, run in enumerate(("fta", "ftb"))]
+    for name, ckpt in zip("ab", runs):
+        result = run("add", str(ckpt), "--name", name, "--variant", "base")
+        assert result.exit_code == 0, result.output
+    for name, ckpt in zip("ab", runs):
+        assert cache_path(find_entry(name)) == env.home / "weights" / f"{name}.pt"
+        assert sha256_file(cache_path(find_entry(name))) == sha256_file(ckpt)
+    assert run("verify").exit_code == 0
+
+
 def test_fetch_prints_the_verified_path_or_explains(base_ckpt: Path, env: SimpleNamespace,
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     entry = released(base_ckpt, "tiny", urls=("https://example.org/tiny-base.pt",))

@@ -211,9 +211,20 @@ def find_entry(name: str) -> dict[str, Any]:
 
 # --------------------------------------------------------------------------- registration
 
+def stored_name(src: Path, name: str, manifest_dir: PathLike | None = None) -> str:
+    """The file name an entry `name` records for checkpoint `src`: ``<name>.pt``, never `src`'s own
+    base name (two runs' ``last.pt`` are different checkpoints; entry names are unique, so file
+    names are too). A file already in the ``files/`` folder of the manifest it is registered in
+    (a release) keeps its name: that is where `resolve` finds it."""
+    src_dir = src.resolve().parent
+    if any(src_dir == (Path(d) / "files").resolve() for d in {shipped_dir(), Path(manifest_dir or shipped_dir())}):
+        return src.name
+    return f"{name}.pt"
+
+
 def _new_entry(src: Path, *, name: str, variant: str, aliases: Iterable[str], urls: Iterable[str],
                license: str, provenance: dict[str, Any] | None,
-               metrics: dict[str, Any] | None) -> dict[str, Any]:
+               metrics: dict[str, Any] | None, file: str) -> dict[str, Any]:
     from .checkpoint import read_checkpoint
 
     ckpt = read_checkpoint(src)
@@ -224,7 +235,7 @@ def _new_entry(src: Path, *, name: str, variant: str, aliases: Iterable[str], ur
     return {
         "name": name, "aliases": list(aliases), "variant": variant,
         "default_iters": cfg.ir_iters if variant == "ir" else None,
-        "config": json.loads(json.dumps(cfg.to_dict())), "file": src.name,
+        "config": json.loads(json.dumps(cfg.to_dict())), "file": file,
         "size_bytes": src.stat().st_size, "sha256": sha256_file(src), "urls": list(urls),
         "format": FORMAT, "license": license,
         "provenance": provenance if provenance is not None else _provenance(ckpt.meta),
@@ -275,16 +286,20 @@ def _check_free(entry: dict[str, Any], dest: Path, replace: bool) -> None:
         clash = _names(other) & _names(entry)
         if clash and path.resolve() != dest.resolve():
             raise WeightsError(f"name(s) {sorted(clash)} already used by {path}; choose another name or alias")
+        if other["file"] == entry["file"] and other["sha256"] != entry["sha256"] and path.resolve() != dest.resolve():
+            raise WeightsError(f"{path} keeps another checkpoint as {entry['file']!r}; choose another name")
 
 
-def _place_file(src: Path, entry: dict[str, Any]) -> None:
-    """Copy `src` into the cache unless the same file is already where `resolve` looks."""
+def _place_file(src: Path, entry: dict[str, Any], replace: bool) -> None:
+    """Copy `src` into the cache unless the same file is already where `resolve` looks; with
+    `replace` a different cached file of this entry's name (an entry re-registered) is overwritten."""
     local = local_path(entry)
-    if local is None:
+    if local is None or (replace and local == cache_path(entry) and sha256_file(local) != entry["sha256"]):
         atomic_write(cache_path(entry), lambda tmp: shutil.copyfile(src, tmp))
     elif sha256_file(local) != entry["sha256"]:
-        raise WeightsError(f"a different file named {entry['file']!r} is already at {local}; "
-                           "rename your checkpoint file before adding it")
+        hint = ("pass replace=True (`litematch weights add --force`) to replace it" if local == cache_path(entry)
+                else "it is shipped with the package; register yours under another name")
+        raise WeightsError(f"a different file named {entry['file']!r} is already at {local}; {hint}")
 
 
 def add_entry(file: PathLike, *, name: str, variant: str, aliases: Iterable[str] = (),
@@ -295,15 +310,16 @@ def add_entry(file: PathLike, *, name: str, variant: str, aliases: Iterable[str]
 
     Size, sha256 and config come from the file; provenance defaults to the checkpoint's
     meta. The entry goes to the user manifest unless `manifest_dir` is given, and the file is
-    copied into the cache (``<home>/weights/``) unless it is already shipped or cached there.
+    copied into the cache as ``<home>/weights/<name>.pt`` (`stored_name`) unless it is already
+    shipped or cached there.
     """
     src = Path(file)
     entry = _new_entry(src, name=name, variant=variant, aliases=aliases, urls=urls, license=license,
-                       provenance=provenance, metrics=metrics)
+                       provenance=provenance, metrics=metrics, file=stored_name(src, name, manifest_dir))
     errs = entry_errors(entry)
     if errs:
         raise WeightsError(f"cannot register {src} as {name!r}: {'; '.join(errs)}")
     dest = Path(manifest_dir or user_manifest_dir()) / f"{name}.json"
     _check_free(entry, dest, replace)
-    _place_file(src, entry)
+    _place_file(src, entry, replace)
     return atomic_write(dest, lambda tmp: tmp.write_text(json.dumps(entry, indent=2) + "\n", encoding="utf-8"))
