@@ -256,6 +256,8 @@ def test_add_entry_registers_a_user_checkpoint(base_ckpt: Path, env: SimpleNames
     assert (entry["size_bytes"], entry["sha256"]) == (base_ckpt.stat().st_size, sha256_file(base_ckpt))
     assert entry["provenance"] == {"data": None, "steps": 10, "hardware": None, "command": None}
     assert entry["default_iters"] is None and LiteMatchConfig.from_dict(entry["config"]).feat_dim == 16
+    assert entry["params"] == sum(p.numel() for p in tiny_model().parameters())   # `weights list` needs no torch
+    assert entry_errors({k: v for k, v in entry.items() if k != "params"}, "mine") == []   # older entries: optional
     assert list_entries() == [entry]
     assert resolve("m") == env.home / "weights" / "mine.pt"                      # stored by name, not base name
     assert resolve("m").read_bytes() == base_ckpt.read_bytes()
@@ -516,3 +518,11 @@ def test_entry_without_urls_says_where_to_put_the_file(base_ckpt: Path) -> None:
     entry = released(base_ckpt, "tiny")
     with pytest.raises(WeightsError, match=f"lists no download URL; put the file at {cache_path(entry)}"):
         resolve("tiny")
+
+
+def test_shipped_entries_record_their_parameter_count() -> None:
+    from litematch_sdk.weights.manifest import param_count
+
+    for path in sorted((REPO / "weights_manifest").glob("litematch-*.json")):
+        entry = json.loads(path.read_text())
+        assert entry["params"] == param_count(LiteMatchConfig.from_dict(entry["config"])), path

@@ -132,3 +132,20 @@ def test_add_records_trainer_provenance_and_eval_metrics(base_ckpt: Path) -> Non
     report.write_text("{}")
     assert failed(run("add", str(ckpt), "--name", "other", "--variant", "base", "--metrics", str(report)),
                   "not a `litematch eval --json` report")
+
+
+def test_list_params_come_from_the_manifest_without_torch(base_ckpt: Path, env: SimpleNamespace,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    dest = add_entry(base_ckpt, name="mine", variant="base")
+    old = json.loads(dest.read_text())
+    params = old["params"]
+    add_entry(base_ckpt.rename(base_ckpt.with_name("older.pt")), name="older", variant="base")
+    older = env.home / "manifest" / "older.json"                       # registered before entries recorded params
+    older.write_text(json.dumps({k: v for k, v in json.loads(older.read_text()).items() if k != "params"}))
+    with_torch = json.loads(run("list", "--json").output)
+    assert [(r["name"], r["params"]) for r in with_torch] == [("mine", params), ("older", params)]
+    monkeypatch.setitem(sys.modules, "torch", None)                    # a light install: torch cannot be imported
+    rows = {line.split()[0]: line.split()[3] for line in run("list").output.splitlines()[1:]}
+    assert rows == {"mine": f"{params / 1e6:.2f}M", "older": "-"}

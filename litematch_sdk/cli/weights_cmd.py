@@ -14,6 +14,7 @@ from ..config import VARIANTS, LiteMatchConfig
 from ..extras import is_missing
 from ..weights import (WeightsError, add_entry, add_graph, fetch_graph, find_entry, graph_file, list_entries,
                        local_path, metrics_from_eval, resolve, sha256_file, verify_file)
+from ..weights.manifest import param_count
 
 
 @contextlib.contextmanager
@@ -24,20 +25,18 @@ def _user_errors() -> Iterator[None]:
         raise click.ClickException(str(e)) from None
 
 
-def _params(config: dict[str, Any]) -> int | None:
-    """Parameter count of the model a config describes (built on the meta device, no memory);
-    None without torch (a light install)."""
+def _params(entry: dict[str, Any]) -> int | None:
+    """Parameter count of an entry's model: the one its manifest records (``params``, written by
+    `weights add`), else counted from its config on torch's meta device; None when the entry
+    records none and torch is absent (an entry registered before ``params`` existed, on a light install)."""
+    if entry.get("params") is not None:
+        return int(entry["params"])
     try:
-        import torch
-
-        from ..model import build_model
+        return param_count(LiteMatchConfig.from_dict(entry["config"]))
     except ImportError as e:
         if is_missing(e):
             return None
         raise
-    with torch.device("meta"):
-        model = build_model(config["variant"], config=LiteMatchConfig.from_dict(config))
-    return sum(p.numel() for p in model.parameters())
 
 
 #: Metrics `weights list` shows per set (the JSON has them all).
@@ -61,7 +60,7 @@ def _row(entry: dict[str, Any]) -> dict[str, Any]:
     local = local_path(entry)
     record = graph_file(entry)
     graph = None if record is None else local_path(record)
-    return {**entry, "params": _params(entry["config"]), "present": local is not None,
+    return {**entry, "params": _params(entry), "present": local is not None,
             "local_path": None if local is None else str(local), "graph_present": graph is not None,
             "graph_local_path": None if graph is None else str(graph)}
 

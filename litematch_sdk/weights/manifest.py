@@ -236,11 +236,23 @@ def _new_entry(src: Path, *, name: str, variant: str, aliases: Iterable[str], ur
         "name": name, "aliases": list(aliases), "variant": variant,
         "default_iters": cfg.ir_iters if variant == "ir" else None,
         "config": json.loads(json.dumps(cfg.to_dict())), "file": file,
-        "size_bytes": src.stat().st_size, "sha256": sha256_file(src), "urls": list(urls),
+        "size_bytes": src.stat().st_size, "params": param_count(cfg), "sha256": sha256_file(src), "urls": list(urls),
         "format": FORMAT, "license": license,
         "provenance": provenance if provenance is not None else _provenance(ckpt.meta),
         "metrics": metrics or {},
     }
+
+
+def param_count(config: LiteMatchConfig) -> int:
+    """Parameters of the model `config` describes, built on torch's meta device (no memory). Needs
+    torch; an entry records it (``params``) so that a light install lists it."""
+    import torch
+
+    from ..model import build_model
+
+    with torch.device("meta"):
+        model = build_model(config.variant, config=config)
+    return sum(p.numel() for p in model.parameters())
 
 
 def _provenance(meta: dict[str, Any]) -> dict[str, Any]:

@@ -1,0 +1,33 @@
+"""What a newcomer reads first says what trips newcomers (issue 28): the OpenCV BGR order in the
+quick start and in `predict`'s docstring, and the package ships its type hints (PEP 561)."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from litematch_sdk.matcher import StereoMatcher
+
+REPO = Path(__file__).resolve().parents[1]
+README = (REPO / "README.md").read_text()
+
+
+def _section(title: str) -> str:
+    return README.split(f"\n## {title}\n", 1)[1].split("\n## ", 1)[0]
+
+
+def test_quick_start_and_predict_docstring_say_opencv_arrays_need_bgr() -> None:
+    quick = _section("Quick start")
+    code = quick.split("```python\n", 1)[1].split("```", 1)[0]
+    assert re.search(r"predict\(cv2\.imread\(.*bgr=True\)", code)                   # shown in code, not only prose
+    assert "**OpenCV arrays are BGR: pass `bgr=True`.**" in quick
+    first_lines = "\n".join((StereoMatcher.predict.__doc__ or "").splitlines()[:2])
+    assert "bgr=True" in first_lines and "RGB" in first_lines
+
+
+def test_the_package_ships_py_typed() -> None:
+    tomllib = pytest.importorskip("tomllib")
+    assert (REPO / "litematch_sdk" / "py.typed").is_file()
+    data = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
+    assert "py.typed" in data["litematch_sdk"]
