@@ -31,3 +31,15 @@ def test_the_package_ships_py_typed() -> None:
     assert (REPO / "litematch_sdk" / "py.typed").is_file()
     data = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
     assert "py.typed" in data["litematch_sdk"]
+
+
+def test_the_ros_node_snippet_is_python_and_uses_the_module() -> None:
+    import ast
+
+    section = README.split("\n### ROS 2: `stereo_msgs/DisparityImage`\n", 1)[1].split("\n## ", 1)[0]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    ast.parse(code)
+    assert "from litematch_sdk.ros import disparity_image, fill_message" in code
+    import litematch_sdk.ros as ros
+
+    assert callable(ros.disparity_image) and callable(ros.fill_message)
