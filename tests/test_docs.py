@@ -43,3 +43,12 @@ def test_the_ros_node_snippet_is_python_and_uses_the_module() -> None:
     import litematch_sdk.ros as ros
 
     assert callable(ros.disparity_image) and callable(ros.fill_message)
+
+
+def test_the_first_code_block_keeps_two_commands_each_with_its_time_and_size() -> None:
+    block = README.split("```sh\n", 1)[1].split("```", 1)[0]
+    lines = [line for line in block.splitlines() if line.strip()]
+    assert len(lines) == 2                                          # .ci/run runs the second one
+    assert '.[openvino]' in lines[0] and '.[test]' in lines[1] and "pytest" in lines[1]
+    for line in lines:
+        assert re.search(r"#\s*~[\d.]+ min.*, [\d.]+ [MG]B$", line), line
