@@ -74,6 +74,18 @@ def test_add_registers_and_refuses_a_variant_mismatch(base_ckpt: Path, env: Simp
     assert run("add", str(env.tmp / "absent.pt"), "--name", "x", "--variant", "base").exit_code == 2
 
 
+def test_add_two_runs_last_pt_under_two_names(env: SimpleNamespace) -> None:
+    runs = [save_checkpoint(env.tmp / "runs" / run / "last.pt", tiny_model("base", seed=k))
+            for k, run in enumerate(("fta", "ftb"))]
+    for name, ckpt in zip("ab", runs):
+        result = run("add", str(ckpt), "--name", name, "--variant", "base")
+        assert result.exit_code == 0, result.output
+    for name, ckpt in zip("ab", runs):
+        assert cache_path(find_entry(name)) == env.home / "weights" / f"{name}.pt"
+        assert sha256_file(cache_path(find_entry(name))) == sha256_file(ckpt)
+    assert run("verify").exit_code == 0
+
+
 def test_fetch_prints_the_verified_path_or_explains(base_ckpt: Path, env: SimpleNamespace,
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     entry = released(base_ckpt, "tiny", urls=("https://example.org/tiny-base.pt",))
@@ -120,3 +132,20 @@ def test_add_records_trainer_provenance_and_eval_metrics(base_ckpt: Path) -> Non
     report.write_text("{}")
     assert failed(run("add", str(ckpt), "--name", "other", "--variant", "base", "--metrics", str(report)),
                   "not a `litematch eval --json` report")
+
+
+def test_list_params_come_from_the_manifest_without_torch(base_ckpt: Path, env: SimpleNamespace,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    dest = add_entry(base_ckpt, name="mine", variant="base")
+    old = json.loads(dest.read_text())
+    params = old["params"]
+    add_entry(base_ckpt.rename(base_ckpt.with_name("older.pt")), name="older", variant="base")
+    older = env.home / "manifest" / "older.json"                       # registered before entries recorded params
+    older.write_text(json.dumps({k: v for k, v in json.loads(older.read_text()).items() if k != "params"}))
+    with_torch = json.loads(run("list", "--json").output)
+    assert [(r["name"], r["params"]) for r in with_torch] == [("mine", params), ("older", params)]
+    monkeypatch.setitem(sys.modules, "torch", None)                    # a light install: torch cannot be imported
+    rows = {line.split()[0]: line.split()[3] for line in run("list").output.splitlines()[1:]}
+    assert rows == {"mine": f"{params / 1e6:.2f}M", "older": "-"}
