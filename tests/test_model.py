@@ -180,8 +180,9 @@ def test_shipped_v3_checkpoints_give_their_v3_outputs(name):
 @pytest.mark.parametrize("h,w", [(64, 128), (61, 93), (32, 250), (96, 160)])
 def test_highpass_matches_fft_reference(h, w):
     img = torch.rand(2, 3, h, w, generator=torch.Generator().manual_seed(h * w)) * 255
-    # float32 rounding on 0..255 values: ~1e-4 at 96x160 (measured up to 1.2e-4 over 30 draws)
-    assert (highpass(img) - highpass_fft_reference(img)).abs().max() < 5e-4
+    # float32 rounding on 0..255 values: these seeded draws reach 6.1e-5 .. 9.2e-5 (up to 1.2e-4 was
+    # seen over 30 unseeded draws at 96x160, which is why the input is seeded)
+    assert (highpass(img) - highpass_fft_reference(img)).abs().max() < 1e-4
 
 
 def test_highpass_removes_the_low_rectangle_exactly():
