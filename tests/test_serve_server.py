@@ -7,6 +7,7 @@ loopback port. Nothing binds any other address.
 from __future__ import annotations
 
 import io
+import logging
 import os
 import signal
 import socket
@@ -165,6 +166,133 @@ def test_work_whose_client_has_gone_stops(running: Callable[..., Running], monke
     assert srv.backend.runs == 1 and rendered == []
     post(srv.url, results)
     assert results[1].status_code == 200 and rendered == ["gated"]
+
+
+# --------------------------------------------------------------------------- slow headers, connection cap
+
+def read_to_close(sock: socket.socket, deadline: float) -> bytes | None:
+    """What the server sent before closing, or None if it did not close by `deadline`."""
+    out = b""
+    while (left := deadline - time.monotonic()) > 0:
+        sock.settimeout(left)
+        try:
+            chunk = sock.recv(65536)
+        except TimeoutError:
+            return None
+        except ConnectionResetError:
+            return out
+        if not chunk:
+            return out
+        out += chunk
+    return None
+
+
+class Records(logging.Handler):
+    def __init__(self) -> None:
+        super().__init__()
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
+
+
+def test_slow_headers_time_out_and_cannot_crowd_out_probes(running: Callable[..., Running]) -> None:
+    """40 sockets that never finish their headers (and one that sends nothing) against a cap of 16
+    and a 1 s head timeout: /healthz answers at once, the oldest are closed as newer ones come, the
+    rest get 408 after the timeout (the silent one just closes), and the log has a few lines."""
+    from litematch_sdk.serve.protocol import LOG_BURST
+
+    srv = running(header_timeout_s=1.0, max_connections=16)
+    log = Records()
+    logging.getLogger("uvicorn.error").addHandler(log)
+    socks: list[socket.socket] = []
+    try:
+        start = time.monotonic()
+        for _ in range(40):
+            socks.append(socket.create_connection(("127.0.0.1", srv.port), timeout=5))
+            socks[-1].sendall(b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n")      # never ends
+        socks.append(socket.create_connection(("127.0.0.1", srv.port), timeout=5))     # sends nothing
+        opened = time.monotonic() - start
+        t0 = time.monotonic()
+        r = httpx.get(f"{srv.url}/healthz", timeout=2)
+        assert r.status_code == 200 and time.monotonic() - t0 < 1.0
+        deadline = time.monotonic() + 1.0 + 3.0
+        replies = [read_to_close(s, deadline) for s in socks]
+        done = time.monotonic() - start
+    finally:
+        logging.getLogger("uvicorn.error").removeHandler(log)
+        for s in socks:
+            s.close()
+    assert None not in replies, "a half-open connection outlived the head timeout"
+    timed_out = [r for r in replies if r]
+    assert all(r.startswith(b"HTTP/1.1 408") and b'"code":"header_timeout"' in r for r in timed_out)
+    assert replies[-1] == b"" and 1 <= len(timed_out) <= 16 and done >= 1.0
+    if opened < 0.5:                                   # none could time out before the cap evicted it
+        assert len(timed_out) <= 15 and replies[:20] == [b""] * 20
+    wait_for(lambda: not srv.server.server_state.connections, "every connection to be closed")
+    evicted = [m for m in log.messages if m.startswith("closed the connection that waited longest")]
+    assert 1 <= len(evicted) <= LOG_BURST + 1          # 25 evictions, a few lines
+
+
+def test_slow_but_timely_headers_and_keep_alive(running: Callable[..., Running]) -> None:
+    """A head in two parts within the timeout is served; on the kept-alive connection the next
+    head's clock starts at the response, and a partial one then gets 408."""
+    srv = running(header_timeout_s=1.0)
+    with socket.create_connection(("127.0.0.1", srv.port), timeout=5) as s:
+        s.sendall(b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n")
+        time.sleep(0.5)
+        s.sendall(b"\r\n")
+        reply = b""
+        while not reply.endswith(b'{"status":"ok"}'):
+            reply += s.recv(65536)
+        assert reply.startswith(b"HTTP/1.1 200")
+        t0 = time.monotonic()
+        s.sendall(b"GET /healthz HTTP/1.1\r\n")
+        reply = read_to_close(s, time.monotonic() + 4)
+    assert reply is not None and reply.startswith(b"HTTP/1.1 408") and time.monotonic() - t0 >= 0.9
+
+
+def test_connections_over_the_cap_while_all_are_busy_get_503(running: Callable[..., Running]) -> None:
+    srv = running(max_connections=2)
+    results: list[httpx.Response] = []
+    clients = [threading.Thread(target=post, args=(srv.url, results)) for _ in range(2)]
+    for c in clients:
+        c.start()
+    assert srv.backend.started.acquire(timeout=10)
+    wait_for(lambda: len(srv.server.server_state.tasks) == 2, "both requests to be in")   # no probe gets in now
+    with socket.create_connection(("127.0.0.1", srv.port), timeout=5) as s:
+        reply = read_to_close(s, time.monotonic() + 3)
+    assert reply is not None and reply.startswith(b"HTTP/1.1 503") and b"retry-after: 1" in reply
+    assert b'"code":"too_many_connections"' in reply and b"--max-connections" in reply
+    srv.backend.gate.set()
+    for c in clients:
+        c.join(10)
+    assert [r.status_code for r in results] == [200, 200]
+    assert httpx.get(f"{srv.url}/healthz", timeout=2).status_code == 200
+
+
+def test_log_rate_and_the_limits_settings() -> None:
+    from litematch_sdk.serve.protocol import LogRate
+
+    rate, passed = LogRate(burst=2, window_s=0.2), []
+    for i in range(10):
+        rec = logging.LogRecord("uvicorn.error", logging.WARNING, __file__, 1, "closed %s", (i,), None)
+        if rate.filter(rec):
+            passed.append(rec.getMessage())
+    boom = logging.LogRecord("uvicorn.error", logging.ERROR, __file__, 1, "closed %s", (0,), None)
+    assert passed == ["closed 0", "closed 1"] and rate.filter(boom)            # errors always pass
+    time.sleep(0.25)
+    rec = logging.LogRecord("uvicorn.error", logging.WARNING, __file__, 1, "closed %s", (10,), None)
+    assert rate.filter(rec) and rec.getMessage() == "closed 10 (and 8 more like it in the last 0.2 s, not logged)"
+    for bad in ({"header_timeout_s": 0}, {"header_timeout_s": float("inf")}, {"max_connections": 0}):
+        with pytest.raises(ValueError):
+            ServeSettings(**bad)
+    from fastapi import FastAPI
+
+    config = uvicorn_config(FastAPI(), ServeSettings(max_connections=8))
+    assert config.limit_concurrency == 16 and config.http.max_connections == 8 and config.http.header_timeout_s == 10
+    out = CliRunner().invoke(main, ["serve", "--help"]).output
+    assert "--header-timeout" in out and "--max-connections" in out
 
 
 # --------------------------------------------------------------------------- the CLI

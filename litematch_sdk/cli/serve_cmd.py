@@ -43,13 +43,18 @@ from .infer_cmd import USER_ERRORS, _messages_to_stderr
               help="Largest request body in MiB.")
 @click.option("--timeout", type=click.FloatRange(min=0, min_open=True), default=60.0, show_default=True,
               help="Seconds a request may take, upload included.")
+@click.option("--header-timeout", type=click.FloatRange(min=0, min_open=True, max=3600), default=10.0,
+              show_default=True, help="Seconds a connection may take to send a request's headers.")
+@click.option("--max-connections", type=click.IntRange(min=1), default=256, show_default=True,
+              help="Connections open at once; one more closes the one waiting longest for its headers (else 503).")
 @click.option("--random-weights", is_flag=True, help="Serve an UNTRAINED random model (testing only).")
 @click.option("--log-level", type=click.Choice(["critical", "error", "warning", "info", "debug"]),
               default="info", show_default=True)
 def command(host: str, port: int, models: tuple[str, ...], iters: int | None, rigs: tuple[str, ...],
             rig_unit: str | None, backend: str, device: str,
             threads: int | None, workers: int, queue: int, api_key: str | None, max_pixels: int,
-            max_image_pixels: int, max_request_pixels: int, max_body_mb: float, timeout: float, random_weights: bool,
+            max_image_pixels: int, max_request_pixels: int, max_body_mb: float, timeout: float,
+            header_timeout: float, max_connections: int, random_weights: bool,
             log_level: str) -> None:
     """Serve disparity (and depth with --rig) over HTTP: a page at /, POST /v1/disparity, /v1/depth,
     GET /v1/models, /healthz, /readyz, /metrics."""
@@ -62,7 +67,8 @@ def command(host: str, port: int, models: tuple[str, ...], iters: int | None, ri
         settings = ServeSettings(host=host, port=port, workers=workers, queue=queue, api_key=api_key or None,
                                  max_pixels=max_pixels, max_image_pixels=max_image_pixels,
                                  max_request_pixels=max_request_pixels,
-                                 max_body_bytes=int(max_body_mb * 2**20), timeout_s=timeout)
+                                 max_body_bytes=int(max_body_mb * 2**20), timeout_s=timeout,
+                                 header_timeout_s=header_timeout, max_connections=max_connections)
     except ValueError as e:
         raise click.UsageError(str(e)) from None
     warning = exposure_warning(settings)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import uvicorn
 from fastapi import FastAPI
 
+from .protocol import install_log_rate, protocol_class
 from .settings import ServeSettings
 
 #: Seconds uvicorn waits after SIGTERM/Ctrl-C for requests in flight, beyond the request timeout.
@@ -14,10 +15,21 @@ EXPOSED_WARNING = ("serving on {host}, which other machines can reach, without a
 
 
 def uvicorn_config(app: FastAPI, settings: ServeSettings, log_level: str = "info") -> uvicorn.Config:
-    """uvicorn's config: one process (the models live in it), graceful shutdown that outlasts a request."""
-    return uvicorn.Config(app, host=settings.host, port=settings.port, workers=1, log_level=log_level,
-                          timeout_graceful_shutdown=int(settings.timeout_s + SHUTDOWN_GRACE_S),
-                          server_header=False, proxy_headers=False)
+    """uvicorn's config: one process (the models live in it), graceful shutdown that outlasts a request,
+    h11 with a request-head timeout and a connection cap (serve.protocol), per-message log rate.
+
+    uvicorn's own `limit_concurrency` does not cap connections (it answers a request 503 once that
+    many are open, after accepting and keeping them all); the protocol caps them at
+    `max_connections`, and `limit_concurrency` = twice that only bounds request tasks, which can
+    outlive their connection, so a request admitted under the cap never gets uvicorn's 503.
+    """
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, workers=1, log_level=log_level,
+                            timeout_graceful_shutdown=int(settings.timeout_s + SHUTDOWN_GRACE_S),
+                            server_header=False, proxy_headers=False,
+                            http=protocol_class(settings.header_timeout_s, settings.max_connections),
+                            limit_concurrency=2 * settings.max_connections)
+    install_log_rate()          # after Config, which configures uvicorn's loggers
+    return config
 
 
 def exposure_warning(settings: ServeSettings) -> str | None:

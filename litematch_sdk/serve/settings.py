@@ -16,7 +16,10 @@ class ServeSettings:
     `max_image_pixels` each uploaded image and `max_request_pixels` the two together (422, checked
     from the headers before decoding: what decoding and answering cost follows them) and
     `max_pixels` the network input after ``scale`` / ``max_side`` (422). `timeout_s` is the
-    deadline of a whole request, upload included (408 while uploading, 504 after). With
+    deadline of a whole request, upload included (408 while uploading, 504 after). A connection
+    has `header_timeout_s` to send a complete request head (from its opening or its previous
+    response), and at most `max_connections` are open: one more evicts the one waiting longest for
+    its head, or gets 503 when all are busy (see serve.protocol). With
     `api_key` set, /v1/* and /metrics need ``Authorization: Bearer KEY`` or ``X-API-Key: KEY``.
     """
 
@@ -29,10 +32,13 @@ class ServeSettings:
     max_request_pixels: int = 16_000_000
     max_pixels: int = 2_100_000
     timeout_s: float = 60.0
+    header_timeout_s: float = 10.0
+    max_connections: int = 256
     api_key: str | None = None
 
     def __post_init__(self) -> None:
-        for name in ("workers", "max_body_bytes", "max_image_pixels", "max_request_pixels", "max_pixels"):
+        for name in ("workers", "max_connections", "max_body_bytes", "max_image_pixels", "max_request_pixels",
+                     "max_pixels"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.queue < 0:
@@ -41,6 +47,8 @@ class ServeSettings:
             raise ValueError(f"port must be in 0..65535, got {self.port}")
         if not self.timeout_s > 0:
             raise ValueError(f"timeout_s must be positive, got {self.timeout_s}")
+        if not 0 < self.header_timeout_s < float("inf"):
+            raise ValueError(f"header_timeout_s must be positive and finite, got {self.header_timeout_s}")
         if self.api_key is not None and not (self.api_key.isascii() and self.api_key.isprintable()
                                              and self.api_key == self.api_key.strip()):
             raise ValueError("the API key must be printable ASCII without leading or trailing spaces: a client's "
