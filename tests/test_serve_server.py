@@ -354,3 +354,68 @@ def test_cli_serves_and_stops_cleanly_on_sigterm(tiny_ckpt: Path, tmp_path: Path
     text = log.read_text()
     assert "serving on http://127.0.0.1:" in text and "model tiny: base on torch" in text
     assert "Application shutdown complete" in text and "Traceback" not in text
+
+
+# --------------------------------------------------------------------------- first requests to a fresh server
+
+#: Clients that hit a fresh `serve --workers 2 --queue 2` together, and how long each may take.
+FIRST_CLIENTS = 6
+FIRST_DEADLINE_S = 20.0
+
+
+@pytest.mark.parametrize("backend", ["torch", "onnxruntime", "openvino"])
+def test_first_concurrent_requests_to_a_fresh_server_are_all_answered(backend: str, tiny_ckpt: Path,
+                                                                      tmp_path: Path) -> None:
+    """Issue 29's load test: 6 clients' requests, sent together the moment a fresh `serve --workers 2`
+    accepts connections, are each answered 200 or 503 (+ Retry-After) within the deadline, and the
+    server then stops on SIGTERM. The graph backends serve a tiny echo graph (what hung was their
+    binding's first inference, not the network); torch the tiny checkpoint."""
+    pytest.importorskip(backend)
+    if backend == "torch":
+        model = tiny_ckpt
+    else:
+        from test_backends import echo_graph
+        model = echo_graph(tmp_path / "echo.onnx")
+    port, log = free_port(), tmp_path / "serve.log"
+    with open(log, "w") as out:
+        proc = subprocess.Popen([sys.executable, "-c", "from litematch_sdk.cli import main; main()", "serve",
+                                 "--model", str(model), "--backend", backend, "--port", str(port), "--threads", "1",
+                                 "--workers", "2", "--queue", "2"],
+                                stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    try:
+        def accepting() -> bool:                         # serve binds only once its models are loaded
+            assert proc.poll() is None, log.read_text()
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                return True
+            except OSError:
+                return False
+        wait_for(accepting, "the server to accept connections", timeout=60)
+        barrier, results = threading.Barrier(FIRST_CLIENTS), []
+
+        def client() -> None:
+            barrier.wait()
+            t0 = time.monotonic()
+            try:
+                r = httpx.post(f"http://127.0.0.1:{port}/v1/disparity", files=files(*pair()), data={"output": "npy"},
+                               timeout=FIRST_DEADLINE_S)
+                results.append((r.status_code, r.headers.get("retry-after"), time.monotonic() - t0))
+            except httpx.HTTPError as e:
+                results.append((type(e).__name__, None, time.monotonic() - t0))
+        clients = [threading.Thread(target=client, daemon=True) for _ in range(FIRST_CLIENTS)]
+        for c in clients:
+            c.start()
+        for c in clients:
+            c.join(FIRST_DEADLINE_S + 5)
+        assert len(results) == FIRST_CLIENTS, f"{FIRST_CLIENTS - len(results)} clients got no answer: {results}"
+        codes = sorted(str(code) for code, _, _ in results)
+        assert set(codes) <= {"200", "503"} and codes.count("200") >= 2, (codes, log.read_text()[-3000:])
+        assert all(after for code, after, _ in results if code == 503)
+        assert max(t for _, _, t in results) < FIRST_DEADLINE_S
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(30) == -signal.SIGTERM, log.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    assert "Traceback" not in log.read_text()
