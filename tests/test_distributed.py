@@ -293,3 +293,96 @@ def test_a_rerun_with_other_options_redoes_the_pairs(data: dict, tmp_path: Path,
     other_model = infer_pairs(data["pairs"], bone, MatcherSpec(str(data["ckpt"]), backend="torch", iters=3))
     assert (other_model.ok, other_model.skipped) == (4, 0)
     assert ran == [list(NAMES)] * 3
+
+
+# --------------------------------------------------------------------------- a local instance stays on loopback
+
+LISTENERS = r"""
+import glob, os, socket, struct, sys, warnings
+warnings.simplefilter("error")                              # a RayExposedWarning fails the run
+from litematch_sdk.distributed.job import RAY_LOOPBACK_ENV, _connect, _loopback_ray
+from litematch_sdk.distributed import import_ray
+
+with _loopback_ray("local"):
+    ray = import_ray()
+    started = _connect(ray, "local")
+assert started and RAY_LOOPBACK_ENV not in os.environ       # restored for what this process starts later
+
+@ray.remote
+def pid():
+    return os.getpid()
+ray.get(pid.remote())                                        # a worker is running too
+
+def tree(p):
+    out = {p}
+    for f in glob.glob(f"/proc/{p}/task/*/children"):
+        for c in open(f).read().split():
+            out |= tree(int(c))
+    return out
+sockets = {}
+for p in tree(os.getpid()):
+    for fd in glob.glob(f"/proc/{p}/fd/*"):
+        try:
+            link = os.readlink(fd)
+        except OSError:
+            continue
+        if link.startswith("socket:["):
+            sockets[link[8:-1]] = open(f"/proc/{p}/comm").read().strip()
+def ip(hexip):
+    b = bytes.fromhex(hexip)
+    words = b"".join(struct.pack("<I", struct.unpack(">I", b[i:i + 4])[0]) for i in range(0, len(b), 4))
+    return socket.inet_ntop(socket.AF_INET if len(b) == 4 else socket.AF_INET6, words)
+for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+    for row in open(table).read().splitlines()[1:]:
+        f = row.split()
+        if f[3] == "0A" and f[9] in sockets:                # LISTEN, one of the instance's processes
+            print(sockets[f[9]], ip(f[1].split(":")[0]))
+ray.shutdown()
+"""
+
+
+@needs_ray
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_local_instance_listens_on_loopback_only(tmp_path: Path) -> None:
+    """Issue 29 item 9: every listening socket of the instance `--ray local` starts (GCS, raylet,
+    agents, a worker) is on 127.0.0.1 (or ::ffff:127.0.0.1); before, on the machine's address and ::."""
+    import ipaddress
+    import subprocess
+
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"}
+    out = subprocess.run([sys.executable, "-c", LISTENERS], capture_output=True, text=True, timeout=120,
+                         env={**env, "OMP_NUM_THREADS": "1"}, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    listeners = [line.split() for line in out.stdout.splitlines()]
+    assert {"gcs_server", "raylet"} <= {name for name, _ in listeners}, out.stdout
+    def loopback(ip: str) -> bool:
+        a = ipaddress.ip_address(ip)
+        return a.is_loopback or bool(getattr(a, "ipv4_mapped", None) and a.ipv4_mapped.is_loopback)
+    exposed = [(name, ip) for name, ip in listeners if not loopback(ip)]
+    assert exposed == [], exposed
+
+
+def test_a_local_instance_off_loopback_warns(monkeypatch: pytest.MonkeyPatch) -> None:
+    from types import SimpleNamespace
+
+    from litematch_sdk.distributed.job import RAY_LOOPBACK_ENV, RayExposedWarning, _connect, _loopback_ray
+
+    def fake(ip: str) -> SimpleNamespace:
+        return SimpleNamespace(is_initialized=lambda: False, init=lambda address: None,
+                               util=SimpleNamespace(get_node_ip_address=lambda: ip))
+    with pytest.warns(RayExposedWarning, match="listens on 192.0.2.2 .*set RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 before"):
+        assert _connect(fake("192.0.2.2"), "local")
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert _connect(fake("127.0.0.1"), None) and _connect(fake("192.0.2.2"), "auto")   # a cluster's own address
+    monkeypatch.delenv(RAY_LOOPBACK_ENV, raising=False)
+    monkeypatch.delitem(sys.modules, "ray", raising=False)
+    with _loopback_ray("local"):
+        assert os.environ[RAY_LOOPBACK_ENV] == "0"
+    assert RAY_LOOPBACK_ENV not in os.environ
+    with _loopback_ray("auto"):
+        assert RAY_LOOPBACK_ENV not in os.environ
+    monkeypatch.setitem(sys.modules, "ray", SimpleNamespace())          # imported already: too late, left alone
+    with _loopback_ray("local"):
+        assert RAY_LOOPBACK_ENV not in os.environ

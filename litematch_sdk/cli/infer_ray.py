@@ -2,11 +2,12 @@
 from __future__ import annotations
 
 import sys
+import warnings
 from typing import Any
 
 import click
 
-from ..distributed import BatchSpec, DistributedError, MatcherSpec, RayMissingError, infer_pairs
+from ..distributed import BatchSpec, DistributedError, MatcherSpec, RayExposedWarning, RayMissingError, infer_pairs
 from ..pairing import Pair
 
 
@@ -26,8 +27,14 @@ def run_on_ray(pairs: list[Pair], unpaired: list[str], batch: BatchSpec, *, addr
             if record["status"] == "failed":
                 click.echo(f"\nfailed: {record['left']} / {record['right']}: {record['error']}", err=True)
         try:
-            s = infer_pairs(pairs, batch, matcher, workers=workers,
-                            cpus_per_worker=cpus_per_worker, address=address, on_result=on_result)
+            with warnings.catch_warnings():
+                show = warnings.showwarning
+                warnings.simplefilter("always", RayExposedWarning)
+                warnings.showwarning = lambda message, category, *a, **kw: (
+                    click.echo(f"\nwarning: {message}", err=True) if issubclass(category, RayExposedWarning)
+                    else show(message, category, *a, **kw))
+                s = infer_pairs(pairs, batch, matcher, workers=workers,
+                                cpus_per_worker=cpus_per_worker, address=address, on_result=on_result)
         except (RayMissingError, DistributedError, ValueError, OSError) as e:
             raise click.ClickException(str(e)) from None
     s.unpaired = unpaired

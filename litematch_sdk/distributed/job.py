@@ -10,13 +10,16 @@ exists once and whole. Pairs that fail on bad input are recorded and the job goe
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import ipaddress
 import json
 import math
 import os
+import sys
 import time
 import warnings
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -34,8 +37,23 @@ MAX_PAIRS_PER_BLOCK = 64
 PairSource = str | os.PathLike | tuple[Any, Any] | Iterable[Pair | tuple[Any, ...]]
 
 
+#: Ray reads this once, when it is imported: "0" makes its node IP the loopback address on any
+#: platform (Ray's default on macOS and Windows, where it guards multi-node clusters), and then every
+#: process of a local instance (GCS, raylet, agents, workers) listens on 127.0.0.1 only. On Linux
+#: Ray otherwise uses the machine's address (`_node_ip_address="127.0.0.1"` and
+#: `ray start --node-ip-address 127.0.0.1` are replaced by it) and listens there and on `::`.
+RAY_LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+RAY_EXPOSED_WARNING = ("Ray's local instance listens on {ip} (and ::), which other machines may reach, and its "
+                       "ports take any client by default: set {env}=0 before Ray is imported, or firewall them; "
+                       "see docs/distributed.md")
+
+
 class DistributedError(RuntimeError):
     """The Ray job could not start or was stopped (the results recorded so far are kept)."""
+
+
+class RayExposedWarning(UserWarning):
+    """A local Ray instance started by this job is not confined to loopback."""
 
 
 @dataclass
@@ -106,8 +124,24 @@ def plan_pairs(pairs: Sequence[Pair], batch: BatchSpec, recorded: dict[str, str 
     return todo, done
 
 
+@contextlib.contextmanager
+def _loopback_ray(address: str | None) -> Iterator[None]:
+    """For a local instance, import and start Ray with `RAY_LOOPBACK_ENV`=0 (unless set already),
+    so that it listens on loopback only; the variable is restored afterwards (the processes Ray
+    started keep it). No effect when Ray was imported before: it has read the variable then."""
+    if address not in (None, "local") or RAY_LOOPBACK_ENV in os.environ or "ray" in sys.modules:
+        yield
+        return
+    os.environ[RAY_LOOPBACK_ENV] = "0"
+    try:
+        yield
+    finally:
+        os.environ.pop(RAY_LOOPBACK_ENV, None)
+
+
 def _connect(ray: Any, address: str | None) -> bool:
-    """Join or start Ray; True when this call started it (and so shuts it down)."""
+    """Join or start Ray; True when this call started it (and so shuts it down). A local instance
+    this call started whose node IP is not loopback gets a `RayExposedWarning`."""
     if ray.is_initialized():
         return False
     try:
@@ -115,7 +149,18 @@ def _connect(ray: Any, address: str | None) -> bool:
     except Exception as e:
         raise DistributedError(f"could not {'start' if address in (None, 'local') else 'join'} Ray "
                                f"(address {address!r}): {type(e).__name__}: {e}") from e
+    if address in (None, "local"):
+        ip = ray.util.get_node_ip_address()
+        if not _is_loopback(ip):
+            warnings.warn(RAY_EXPOSED_WARNING.format(ip=ip, env=RAY_LOOPBACK_ENV), RayExposedWarning, stacklevel=3)
     return True
+
+
+def _is_loopback(ip: str) -> bool:
+    try:
+        return ipaddress.ip_address(ip).is_loopback
+    except ValueError:
+        return ip == "localhost"
 
 
 def _check_cpus(ray: Any, workers: int, cpus_per_worker: int, local: bool) -> None:
@@ -191,8 +236,9 @@ def infer_pairs(source: PairSource, batch: BatchSpec, matcher: MatcherSpec = Mat
 def _run(todo: list[Pair], batch: BatchSpec, matcher: MatcherSpec, log: ResultsLog, summary: JobSummary,
          on_result: Callable[[dict[str, Any]], None] | None, *, workers: int, cpus_per_worker: int,
          address: str | None, max_restarts: int, max_task_retries: int, options: str | None = None) -> None:
-    ray = import_ray()
-    started = _connect(ray, address)
+    with _loopback_ray(address):
+        ray = import_ray()
+        started = _connect(ray, address)
     try:
         _check_cpus(ray, workers, cpus_per_worker, local=address in (None, "local"))
         ds = _dataset(ray, todo, batch, matcher, workers, cpus_per_worker, max_restarts, max_task_retries)
