@@ -329,10 +329,11 @@ def _check_config(cfg: BenchConfig) -> None:
 
 def targets(cfg: BenchConfig, log: Callable[[str], None] = lambda _: None) -> list[tuple[str, str]]:
     """The (backend, precision) rows `cfg` asks for. Precision "auto" gives torch and onnxruntime
-    in f32 and OpenVINO in bf16 (where native) and f32; OpenVINO missing is skipped when more
+    in f32 and OpenVINO in bf16 (where native) and f32; a forced bf16 gives OpenVINO's f32 row where
+    bf16 is not native (what the backend compiles there). OpenVINO missing is skipped when more
     than one backend was asked for, and an error when it alone was."""
     from .backends import PRECISIONS, BackendError
-    from .backends.openvino_backend import has_openvino, import_openvino, native_bf16
+    from .backends.openvino_backend import compile_hint, has_openvino, import_openvino, native_bf16
 
     if cfg.precision not in PRECISIONS:
         raise BenchError(f"unknown precision {cfg.precision!r}; use one of {', '.join(PRECISIONS)}")
@@ -350,8 +351,11 @@ def targets(cfg: BenchConfig, log: Callable[[str], None] = lambda _: None) -> li
             if cfg.precision == "auto" and not native:
                 log("no openvino bf16 row: this CPU has no native bf16 (AMX / AVX512-BF16), so OpenVINO's auto "
                     "precision is f32 here")
+            if cfg.precision == "bf16" and not native:
+                log("openvino bf16 is measured in f32: this CPU has no native bf16 (AMX / AVX512-BF16), so "
+                    "OpenVINO compiles a forced bf16 in f32 here")
             auto = (["bf16"] if native else []) + ["f32"]
-            rows += [(backend, p) for p in (auto if cfg.precision == "auto" else [cfg.precision])]
+            rows += [(backend, p) for p in (auto if cfg.precision == "auto" else [compile_hint(core, cfg.precision)])]
         elif cfg.precision in ("auto", "f32") or backend == "torch":
             rows.append((backend, "f32" if cfg.precision == "auto" else cfg.precision))
         else:

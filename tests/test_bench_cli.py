@@ -73,13 +73,16 @@ def test_all_backends_give_openvino_rows_in_bf16_and_f32(monkeypatch: pytest.Mon
     monkeypatch.setattr("litematch_sdk.backends.openvino_backend.native_bf16", lambda core: True)
     assert targets(BenchConfig(backends=BACKENDS)) == [("torch", "f32"), ("onnxruntime", "f32"),
                                                        ("openvino", "bf16"), ("openvino", "f32")]
+    assert targets(BenchConfig(backends=("openvino",), precision="bf16")) == [("openvino", "bf16")]
     monkeypatch.setattr("litematch_sdk.backends.openvino_backend.native_bf16", lambda core: False)
     said: list[str] = []
     assert targets(BenchConfig(backends=("openvino",)), said.append) == [("openvino", "f32")]
     assert said == ["no openvino bf16 row: this CPU has no native bf16 (AMX / AVX512-BF16), so OpenVINO's auto "
                     "precision is f32 here"]
-    assert targets(BenchConfig(backends=("torch", "openvino"), precision="bf16")) == [("torch", "bf16"),
-                                                                                      ("openvino", "bf16")]
+    assert targets(BenchConfig(backends=("torch", "openvino"), precision="bf16"), said.append) == [
+        ("torch", "bf16"), ("openvino", "f32")]                  # what the backend compiles without native bf16
+    assert said[1] == ("openvino bf16 is measured in f32: this CPU has no native bf16 (AMX / AVX512-BF16), so "
+                       "OpenVINO compiles a forced bf16 in f32 here")
     with pytest.raises(BenchError, match="onnxruntime runs the f32 graph only"):
         targets(BenchConfig(backends=("onnxruntime",), precision="bf16"))
     monkeypatch.setitem(sys.modules, "openvino", None)

@@ -7,6 +7,7 @@ exactly; the tiny exported LiteMatch checks parity at odd sizes.
 from __future__ import annotations
 
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,9 @@ from test_backends import echo_graph, rgb
 
 from litematch_sdk import StereoMatcher
 from litematch_sdk.backends import BackendError
-from litematch_sdk.backends.openvino_backend import OpenVinoBackend, import_openvino, native_bf16, resolve_precision
+from litematch_sdk.backends import openvino_backend as ov_backend
+from litematch_sdk.backends.openvino_backend import (OpenVinoBackend, PrecisionFallbackWarning, compiled_precision,
+                                                     import_openvino, native_bf16, resolve_precision)
 from litematch_sdk.matcher import auto_backend
 
 pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),
@@ -38,17 +41,37 @@ def test_runs_the_graph_with_its_metadata(echo: Path) -> None:
     assert meta["padded_size"] == (64, 96) and meta["graph"] == str(echo) and meta["random_init"] is False
 
 
-@pytest.mark.parametrize("native, expected", [(True, "bf16"), (False, "f32")])
-def test_auto_precision_is_bf16_only_where_native(echo: Path, monkeypatch: pytest.MonkeyPatch, native: bool,
-                                                  expected: str) -> None:
-    monkeypatch.setattr("litematch_sdk.backends.openvino_backend.native_bf16", lambda core: native)
-    assert resolve_precision(None, "auto") == expected and resolve_precision(None, "f16") == "f16"
-    if native and not native_bf16(import_openvino().Core()):
-        # asked for bf16 on a CPU without it: OpenVINO compiles f32, and the backend says so
-        with pytest.warns(UserWarning, match="compiled .* in f32, not the bf16 asked for"):
-            assert OpenVinoBackend(echo).describe()["precision"] == "f32"
+@pytest.mark.parametrize("native", [True, False], ids=["native-bf16", "no-native-bf16"])
+@pytest.mark.parametrize("asked", ["auto", "bf16"])
+def test_bf16_is_compiled_only_where_native(echo: Path, monkeypatch: pytest.MonkeyPatch, native: bool,
+                                            asked: str) -> None:
+    """The CPU's bf16 capability is monkeypatched both ways, so this holds on every CPU: without native
+    bf16, auto and a forced bf16 both compile f32 (the forced one warns) whatever OpenVINO would accept
+    (it emulates bf16 on Skylake-SP); with it, the hint is bf16 and the backend reports what OpenVINO
+    compiled, read back from the compiled model."""
+    monkeypatch.setattr(ov_backend, "native_bf16", lambda core: native)
+    assert resolve_precision(None, "auto") == ("bf16" if native else "f32") and resolve_precision(None, "f16") == "f16"
+    hints: list[str] = []
+    compile_once = ov_backend._compile_once
+    monkeypatch.setattr(ov_backend, "_compile_once", lambda core, model, config, path: (
+        hints.append(config["INFERENCE_PRECISION_HINT"]), compile_once(core, model, config, path))[1])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        backend = OpenVinoBackend(echo, asked)
+    fallbacks = [str(w.message) for w in caught if issubclass(w.category, PrecisionFallbackWarning)]
+    ran = backend.describe()["precision"]
+    assert ran == compiled_precision(backend.compiled) == StereoMatcher.from_backend(backend).info["precision"]
+    if not native:
+        assert hints == ["f32"] and ran == "f32"
+        said = ("OpenVINO compiled echo.onnx in f32, not the bf16 asked for (this CPU has no native bf16 "
+                "(AMX-BF16 / AVX512-BF16), where emulated bf16 is slower than f32)")
+        assert fallbacks == ([] if asked == "auto" else [said])
     else:
-        assert OpenVinoBackend(echo).describe()["precision"] == expected
+        assert hints == ["bf16"]
+        if native_bf16(import_openvino().Core()):                   # what OpenVINO reports of this CPU
+            assert ran == "bf16" and fallbacks == []
+        else:                                                       # OpenVINO may still compile f32: it says so
+            assert (ran == "bf16") == (fallbacks == [])
 
 
 def test_auto_picks_openvino_on_cpu_then_onnxruntime_then_torch(monkeypatch: pytest.MonkeyPatch) -> None:

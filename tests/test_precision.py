@@ -53,7 +53,7 @@ def contract(reduced: StereoMatcher, full: StereoMatcher, pair: tuple[np.ndarray
 def test_openvino_bf16_meets_the_contract(tiny_graph: Path, pair) -> None:
     core = import_openvino().Core()
     if not native_bf16(core):
-        pytest.skip("this CPU has no native bf16: precision='auto' compiles f32 here")
+        pytest.skip("OpenVINO reports no native bf16 (AMX-BF16 / AVX512-BF16) on this CPU: bf16 compiles f32 here")
     reduced = StereoMatcher(tiny_graph, backend="openvino", precision="bf16")
     full = StereoMatcher(tiny_graph, backend="openvino", precision="f32")
     assert (reduced.info["precision"], full.info["precision"]) == ("bf16", "f32")

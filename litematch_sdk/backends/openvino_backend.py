@@ -2,7 +2,11 @@
 
 OpenVINO reads the same ``.onnx`` file as onnxruntime, unchanged, with its metadata (one source
 of truth). ``precision="auto"`` compiles with ``INFERENCE_PRECISION_HINT=bf16`` on CPUs that
-report native bf16 (AVX512-BF16 / AMX) and f32 elsewhere. Compiled blobs are cached under
+report native bf16 (AVX512-BF16 / AMX) and f32 elsewhere. A forced ``"bf16"`` on a CPU without native
+bf16 compiles f32 with a `PrecisionFallbackWarning` on every CPU class: the hint is set to f32
+explicitly, because OpenVINO would otherwise accept bf16 on some CPUs (Skylake-SP) and emulate it,
+several times slower than f32, without a word. The precision reported (``describe()``, and so every
+result's metadata) is the one read back from the compiled model. Compiled blobs are cached under
 ``<home>/openvino/<graph sha256>/`` (`litematch_sdk.cache`), verified before each use, so a second
 process starts fast. Each thread gets its own infer request, so one backend serves many threads.
 Imports neither torch nor (until a backend is built) openvino.
@@ -24,7 +28,7 @@ INSTALL = "pip install 'litematch-sdk[openvino]' (or pip install openvino)"
 
 
 class PrecisionFallbackWarning(UserWarning):
-    """OpenVINO compiled the graph in another precision than the one asked for (the CPU lacks it)."""
+    """OpenVINO compiled the graph in another precision than the one asked for (the CPU lacks it natively)."""
 
 
 def import_openvino() -> Any:
@@ -56,6 +60,17 @@ def resolve_precision(core: Any, precision: str) -> str:
     return precision
 
 
+def compile_hint(core: Any, precision: str) -> str:
+    """The INFERENCE_PRECISION_HINT to compile concrete `precision` with: f32 for bf16 where it is not
+    native (OpenVINO would emulate it on some CPUs, slower than f32), else `precision` itself."""
+    return "f32" if precision == "bf16" and not native_bf16(core) else precision
+
+
+def compiled_precision(compiled: Any) -> str:
+    """The inference precision OpenVINO compiled `compiled` (a CompiledModel) in, read back from it."""
+    return compiled.get_property("INFERENCE_PRECISION_HINT").to_string()
+
+
 class OpenVinoBackend:
     """Runs the LiteMatch graph at `path` with OpenVINO on the CPU.
 
@@ -74,7 +89,7 @@ class OpenVinoBackend:
         if threads is not None and threads < 1:
             raise BackendError(f"threads must be >= 1, got {threads}")
         core = ov.Core()
-        self.precision = resolve_precision(core, precision)
+        asked = resolve_precision(core, precision)
         model = _read(core, self.path)
         facts = graph_facts(_metadata(model), self.path, [i.get_any_name() for i in model.inputs],
                             [o.get_any_name() for o in model.outputs])
@@ -82,7 +97,7 @@ class OpenVinoBackend:
         self.pad_multiple, self.min_side, self.fixed_size = facts.pad_multiple, facts.min_side, facts.fixed_size
         self.max_batch = facts.batch
         self._inputs = facts.input_names
-        config = {"INFERENCE_PRECISION_HINT": self.precision, "PERFORMANCE_HINT": "LATENCY"}
+        config = {"INFERENCE_PRECISION_HINT": compile_hint(core, asked), "PERFORMANCE_HINT": "LATENCY"}
         if threads is not None:
             config["INFERENCE_NUM_THREADS"] = int(threads)
         if cache_dir is True:
@@ -92,11 +107,12 @@ class OpenVinoBackend:
         self.cache_dir = cache_dir or None
         self.compiled = _compile(core, model, config, self.cache_dir, self.path)
         self._outputs = [self.compiled.output(name) for name in facts.output_names]
-        compiled = self.compiled.get_property("INFERENCE_PRECISION_HINT").to_string()
-        if compiled != self.precision:
-            warnings.warn(f"OpenVINO compiled {self.path.name} in {compiled}, not the {self.precision} asked for "
-                          "(this CPU lacks it)", PrecisionFallbackWarning, stacklevel=4)
-            self.precision = compiled
+        self.precision = compiled_precision(self.compiled)
+        if self.precision != asked:
+            why = ("this CPU has no native bf16 (AMX-BF16 / AVX512-BF16), where emulated bf16 is slower than f32"
+                   if asked == "bf16" else "this CPU lacks it")
+            warnings.warn(f"OpenVINO compiled {self.path.name} in {self.precision}, not the {asked} asked for ({why})",
+                          PrecisionFallbackWarning, stacklevel=4)
         self._local = threading.local()
 
     def _request(self) -> Any:
@@ -115,7 +131,8 @@ class OpenVinoBackend:
         return disp, conf
 
     def describe(self) -> dict[str, Any]:
-        return {"backend": "openvino", "device": "cpu", "providers": None, "precision": self.precision,
+        return {"backend": "openvino", "device": "cpu", "providers": None,
+                "precision": compiled_precision(self.compiled),
                 "threads": int(self.compiled.get_property("INFERENCE_NUM_THREADS")), "graph": str(self.path),
                 "dynamic": self.fixed_size is None,
                 **{k: self.meta.get(k) for k in ("variant", "iters", "weights_sha256", "random_init")}}
