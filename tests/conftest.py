@@ -1,5 +1,10 @@
-from collections.abc import Iterator
+import dataclasses
+import hashlib
+import os
+import shutil
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -38,19 +43,61 @@ def tiny_ckpt(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, half=False)
 
 
+#: How `tiny_graph` is exported: exactly as `add_graph(name, size=(64, 128))` exports a checkpoint, so the
+#: light-install release of the same checkpoint reuses it through `export_once`.
+TINY_EXPORT = {"dynamic": True, "height": 64, "width": 128, "fp16": False, "iters": None, "random_init": False}
+
+
+def _weights_digest(model: torch.nn.Module) -> str:
+    digest = hashlib.sha256()
+    for name, tensor in sorted(model.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()
+
+
 @pytest.fixture(scope="session")
-def tiny_graph(tiny_ckpt: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """`tiny_ckpt` exported once per test session (dynamic, smallest trace size; the backend tests
-    check its parity), shared because one export takes tens of seconds on a 2-core machine."""
-    from litematch_sdk.export import export_onnx
+def export_once(tmp_path_factory: pytest.TempPathFactory) -> Callable[..., Any]:
+    """`litematch_sdk.export.export_onnx`, run once per session for each distinct export: a call with the
+    same config, weights and arguments (all of them but `log`) as an earlier one gets a copy of that
+    graph and its report. One dynamo export takes about a minute on a 2-core machine; a test that
+    monkeypatches this in (see test_light_install.py) runs the same code path on the same graph."""
+    import inspect
+
+    from litematch_sdk import export
+
+    real = export.export_onnx
+    assert real.__module__ == "litematch_sdk.export", "export_once must wrap the real exporter"
+    signature = inspect.signature(real)
+    store = tmp_path_factory.mktemp("exported")
+    done: dict[tuple, Any] = {}
+
+    def run(model: torch.nn.Module, path: str | os.PathLike, **kwargs: Any) -> Any:
+        bound = signature.bind(model, path, **kwargs)
+        bound.apply_defaults()
+        args = {k: v for k, v in bound.arguments.items() if k not in ("model", "path", "log")}
+        key = (repr(model.cfg), _weights_digest(model), tuple(sorted(args.items())))
+        if key not in done:
+            threads = torch.get_num_threads()
+            torch.set_num_threads(1)
+            try:
+                done[key] = real(model, store / f"{len(done)}.onnx", **kwargs)
+            finally:
+                torch.set_num_threads(threads)
+        report = done[key]
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(report.path, path)
+        return dataclasses.replace(report, path=Path(path))
+
+    return run
+
+
+@pytest.fixture(scope="session")
+def tiny_graph(tiny_ckpt: Path, export_once: Callable[..., Any], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """`tiny_ckpt` exported once per test session (dynamic, verified; the backend tests check its
+    parity), shared because one export takes about a minute on a 2-core machine."""
     from litematch_sdk.weights import load_model
 
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
     model, info = load_model(tiny_ckpt)
     path = tmp_path_factory.mktemp("onnx") / "tiny.onnx"
-    try:
-        export_onnx(model, path, height=64, width=64, verify=False, weights_sha256=info.sha256)
-    finally:
-        torch.set_num_threads(threads)
-    return path
+    return export_once(model, path, weights_sha256=info.sha256, **TINY_EXPORT).path

@@ -1,7 +1,9 @@
 """ONNX export: base and IR graphs (each exported once per module), checks, parity, metadata, CLI.
 
-Exports are traced at 64x128 from random-init models; the dynamo exporter takes ~30-60 s per
-graph on 2 cores, everything else here takes seconds.
+Exports are traced at 64x128 from random-init models: base at the shipped size (48 bins, 192 px),
+IR in the tiny configuration of tests/test_backends.py (`TINY`, 2 iterations; what is tested of it
+does not depend on its size, and the shipped-size IR export took three minutes on 2 cores). The
+dynamo exporter takes a minute or two per graph on 2 cores, everything else here takes seconds.
 """
 from __future__ import annotations
 
@@ -31,9 +33,10 @@ EXPORT_SIZE, OTHER_SIZE = (64, 128), (96, 160)
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _export(tmp_path_factory: pytest.TempPathFactory, variant: str, iters: int | None):
+def _export(tmp_path_factory: pytest.TempPathFactory, variant: str, iters: int | None,
+            config: LiteMatchConfig | None = None):
     torch.manual_seed(0)
-    model = build_model(variant, iters).eval()
+    model = build_model(variant, iters, config=config).eval()
     path = tmp_path_factory.mktemp(variant) / f"{variant}.onnx"
     report = export_onnx(model, path, height=EXPORT_SIZE[0], width=EXPORT_SIZE[1], iters=iters)
     return model, report
@@ -46,7 +49,9 @@ def base(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def ir(tmp_path_factory):
-    return _export(tmp_path_factory, "ir", 2)
+    from test_backends import TINY
+
+    return _export(tmp_path_factory, "ir", 2, LiteMatchConfig(variant="ir", **TINY))
 
 
 @pytest.fixture(params=["base", "ir"])
@@ -119,7 +124,9 @@ def test_metadata_round_trip(exported):
     assert LiteMatchConfig.from_dict(meta["config"]) == model.cfg
     assert meta["variant"] == model.cfg.variant
     assert meta["iters"] == (2 if model.cfg.variant == "ir" else None)
-    assert (meta["pad_multiple"], meta["disp_bins"], meta["max_disp"]) == (PAD_MULTIPLE, 48, 192)
+    assert (meta["pad_multiple"], meta["disp_bins"], meta["max_disp"]) == (PAD_MULTIPLE, model.cfg.disp_bins,
+                                                                           model.cfg.max_disp)
+    assert model.cfg.variant == "ir" or (meta["disp_bins"], meta["max_disp"]) == (48, 192)   # base: shipped size
     assert meta["input_names"] == ["left", "right"] and meta["output_names"] == ["disparity", "confidence"]
     assert meta["disparity_convention"] == DISPARITY_CONVENTION and meta["color_order"] == "RGB"
     assert (meta["random_init"], meta["weights_sha256"], meta["precision"], meta["opset"]) == (True, None, "fp32", 18)

@@ -1,7 +1,8 @@
 """The light install: the core dependencies leave torch out, and a manifest entry's exported graph
 runs, is verified and is listed without torch, onnx or onnxscript (subprocesses in which they are
-unimportable). One tiny checkpoint is registered in a tmp manifest and its graph exported once
-by `add_graph` (the ~15 s of this file); everything else reuses it.
+unimportable). The session's tiny checkpoint is registered in a tmp manifest and its graph exported
+by `add_graph` through the session's `export_once` (the same export as `tiny_graph`'s, run once per
+session); everything else reuses it.
 """
 from __future__ import annotations
 
@@ -20,7 +21,6 @@ import numpy as np
 import onnx
 import pytest
 from click.testing import CliRunner
-from test_weights import tiny_model
 
 from litematch_sdk import StereoMatcher
 from litematch_sdk.cli import main
@@ -29,7 +29,7 @@ from litematch_sdk.io import load_image
 from litematch_sdk.matcher import auto_backend
 from litematch_sdk.onnx_meta import read_metadata
 from litematch_sdk.weights import (ChecksumError, WeightsError, add_entry, add_graph, entry_errors, find_entry,
-                                   save_checkpoint, sha256_file)
+                                   sha256_file)
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "examples" / "data"
@@ -39,15 +39,18 @@ EXPORT_SIZE = (64, 128)
 NO_TORCH = "import sys\nfor _m in ('torch', 'onnx', 'onnxscript'):\n    sys.modules[_m] = None\n"
 
 @pytest.fixture(scope="module")
-def release(tmp_path_factory: pytest.TempPathFactory) -> SimpleNamespace:
-    """A manifest with the tiny checkpoint 'tiny' (alias 'tinybase') and its graph, and 'plain' without one."""
+def release(tmp_path_factory: pytest.TempPathFactory, tiny_ckpt: Path, export_once) -> SimpleNamespace:
+    """A manifest with the tiny checkpoint 'tiny' (alias 'tinybase') and its graph, and 'plain' without one.
+
+    'tiny' is the session's `tiny_ckpt`, and add_graph's export goes through `export_once`: the same
+    checkpoint exported with the same arguments as `tiny_graph`, so its dynamo export runs once per session."""
     root = tmp_path_factory.mktemp("release")
     ns = SimpleNamespace(manifest=root / "manifest", home=root / "home", root=root)
     (ns.manifest / "files").mkdir(parents=True)
     with pytest.MonkeyPatch.context() as mp:
         _point_at(mp, ns)
-        ns.model = tiny_model("base")
-        ns.ckpt = save_checkpoint(ns.manifest / "files" / "tiny.pt", ns.model)
+        mp.setattr("litematch_sdk.export.export_onnx", export_once)
+        ns.ckpt = Path(shutil.copyfile(tiny_ckpt, ns.manifest / "files" / "tiny.pt"))
         add_entry(ns.ckpt, name="tiny", variant="base", aliases=("tinybase",), manifest_dir=ns.manifest)
         shutil.copyfile(ns.ckpt, ns.manifest / "files" / "plain.pt")
         add_entry(ns.manifest / "files" / "plain.pt", name="plain", variant="base", manifest_dir=ns.manifest)
