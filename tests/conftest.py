@@ -93,11 +93,18 @@ def export_once(tmp_path_factory: pytest.TempPathFactory) -> Callable[..., Any]:
 
 
 @pytest.fixture(scope="session")
-def tiny_graph(tiny_ckpt: Path, export_once: Callable[..., Any], tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """`tiny_ckpt` exported once per test session (dynamic, verified; the backend tests check its
-    parity), shared because one export takes about a minute on a 2-core machine."""
+def tiny_export(tiny_ckpt: Path, export_once: Callable[..., Any], tmp_path_factory: pytest.TempPathFactory
+                ) -> tuple[torch.nn.Module, Any]:
+    """`tiny_ckpt` loaded and exported once per test session (dynamic, verified at 64x128 and 96x160),
+    with the ExportReport: the backend tests check its parity, tests/test_export.py its graph."""
     from litematch_sdk.weights import load_model
 
     model, info = load_model(tiny_ckpt)
     path = tmp_path_factory.mktemp("onnx") / "tiny.onnx"
-    return export_once(model, path, weights_sha256=info.sha256, **TINY_EXPORT).path
+    return model, export_once(model, path, weights_sha256=info.sha256, **TINY_EXPORT)
+
+
+@pytest.fixture(scope="session")
+def tiny_graph(tiny_export: tuple[torch.nn.Module, Any]) -> Path:
+    """The graph of `tiny_export`, shared because one export takes about a minute on a 2-core machine."""
+    return tiny_export[1].path

@@ -1,9 +1,10 @@
 """ONNX export: base and IR graphs (each exported once per module), checks, parity, metadata, CLI.
 
-Exports are traced at 64x128 from random-init models: base at the shipped size (48 bins, 192 px),
-IR in the tiny configuration of tests/test_backends.py (`TINY`, 2 iterations; what is tested of it
-does not depend on its size, and the shipped-size IR export took three minutes on 2 cores). The
-dynamo exporter takes a minute or two per graph on 2 cores, everything else here takes seconds.
+Both graphs are of the tiny configuration of tests/test_backends.py (`TINY`), traced at 64x128:
+what is tested here does not depend on the model's size, and the shipped-size exports took 2.4 (base)
+and 3 minutes (IR) on 2 cores. Base is the session's `tiny_export` (tests/conftest.py: the tiny
+checkpoint, trained-weights metadata, shared with the backend tests), IR a random-init export with
+2 iterations. The dynamo exporter takes about a minute per graph; everything else here takes seconds.
 """
 from __future__ import annotations
 
@@ -28,30 +29,25 @@ from litematch_sdk.export import (FP32_MAX_ABS_TOL, ExportError, Parity, assert_
 from litematch_sdk.model import build_model
 from litematch_sdk.onnx_meta import (INPUT_NAMES, METADATA_KEYS, OUTPUT_NAMES, build_metadata, missing_keys,
                                      read_metadata)
+from litematch_sdk.weights import sha256_file
 
 EXPORT_SIZE, OTHER_SIZE = (64, 128), (96, 160)
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _export(tmp_path_factory: pytest.TempPathFactory, variant: str, iters: int | None,
-            config: LiteMatchConfig | None = None):
-    torch.manual_seed(0)
-    model = build_model(variant, iters, config=config).eval()
-    path = tmp_path_factory.mktemp(variant) / f"{variant}.onnx"
-    report = export_onnx(model, path, height=EXPORT_SIZE[0], width=EXPORT_SIZE[1], iters=iters)
-    return model, report
-
-
 @pytest.fixture(scope="module")
-def base(tmp_path_factory):
-    return _export(tmp_path_factory, "base", None)
+def base(tiny_export):
+    return tiny_export
 
 
 @pytest.fixture(scope="module")
 def ir(tmp_path_factory):
     from test_backends import TINY
 
-    return _export(tmp_path_factory, "ir", 2, LiteMatchConfig(variant="ir", **TINY))
+    torch.manual_seed(0)
+    model = build_model("ir", config=LiteMatchConfig(variant="ir", **TINY)).eval()
+    path = tmp_path_factory.mktemp("ir") / "ir.onnx"
+    return model, export_onnx(model, path, height=EXPORT_SIZE[0], width=EXPORT_SIZE[1], iters=2)
 
 
 @pytest.fixture(params=["base", "ir"])
@@ -115,7 +111,7 @@ def test_report_describes_the_file(exported):
     assert not list(report.path.parent.glob(".*tmp*")), "the temporary file must be renamed away"
 
 
-def test_metadata_round_trip(exported):
+def test_metadata_round_trip(exported, tiny_ckpt):
     model, report = exported
     session = _session(report.path)
     meta = read_metadata(report.path)
@@ -126,10 +122,11 @@ def test_metadata_round_trip(exported):
     assert meta["iters"] == (2 if model.cfg.variant == "ir" else None)
     assert (meta["pad_multiple"], meta["disp_bins"], meta["max_disp"]) == (PAD_MULTIPLE, model.cfg.disp_bins,
                                                                            model.cfg.max_disp)
-    assert model.cfg.variant == "ir" or (meta["disp_bins"], meta["max_disp"]) == (48, 192)   # base: shipped size
     assert meta["input_names"] == ["left", "right"] and meta["output_names"] == ["disparity", "confidence"]
     assert meta["disparity_convention"] == DISPARITY_CONVENTION and meta["color_order"] == "RGB"
-    assert (meta["random_init"], meta["weights_sha256"], meta["precision"], meta["opset"]) == (True, None, "fp32", 18)
+    weights = None if model.cfg.variant == "ir" else sha256_file(tiny_ckpt)     # IR: random init; base: tiny_ckpt
+    assert (meta["random_init"], meta["weights_sha256"], meta["precision"], meta["opset"]) == (
+        weights is None, weights, "fp32", 18)
     assert (meta["dynamic"], meta["height"], meta["width"], meta["batch"]) == (True, None, None, 1)
 
 
@@ -151,13 +148,17 @@ def test_fp16_conversion_keeps_float32_io_and_quality(base, tmp_path):
     onnx.save(half, str(path))
     (parity,) = verify_graph(path, model, sizes=[EXPORT_SIZE], batch=1, precision="fp16")
     assert parity.mean_abs_disparity <= 0.05
-    assert path.stat().st_size < 0.6 * report.size_bytes
+    # the weights take 60 % at most of their float32 bytes (the tiny graph's file is mostly graph, not weights)
+    weight_bytes = lambda graph: sum(len(t.raw_data) for t in graph.initializer
+                                     if t.data_type in (onnx.TensorProto.FLOAT, onnx.TensorProto.FLOAT16))
+    assert weight_bytes(half.graph) < 0.6 * weight_bytes(onnx.load(str(report.path)).graph)
+    assert path.stat().st_size < report.size_bytes
 
 
 def test_verification_rejects_a_graph_of_other_weights(base):
     _, report = base
     torch.manual_seed(1)
-    other = build_model("base").eval()
+    other = build_model("base", config=base[0].cfg).eval()            # the same architecture, other weights
     with pytest.raises(ExportError, match=r"fp32 graph disagrees with the torch model: 64x128: max \|disparity diff\|"):
         verify_graph(report.path, other, sizes=[EXPORT_SIZE], batch=1, precision="fp32")
 
