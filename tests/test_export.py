@@ -137,6 +137,11 @@ def test_ir_iterations_are_fixed_in_the_graph(ir):
     assert np.abs(d - _torch(model, pair, iters=1)[0]).max() > 10 * FP32_MAX_ABS_TOL   # 2 iterations, not 1
 
 
+def _weight_bytes(graph: onnx.ModelProto) -> int:
+    floats = (onnx.TensorProto.FLOAT, onnx.TensorProto.FLOAT16)
+    return sum(len(t.raw_data) for t in graph.graph.initializer if t.data_type in floats)
+
+
 def test_fp16_conversion_keeps_float32_io_and_quality(base, tmp_path):
     model, report = base
     half = to_fp16(onnx.load(str(report.path)))
@@ -149,9 +154,7 @@ def test_fp16_conversion_keeps_float32_io_and_quality(base, tmp_path):
     (parity,) = verify_graph(path, model, sizes=[EXPORT_SIZE], batch=1, precision="fp16")
     assert parity.mean_abs_disparity <= 0.05
     # the weights take 60 % at most of their float32 bytes (the tiny graph's file is mostly graph, not weights)
-    weight_bytes = lambda graph: sum(len(t.raw_data) for t in graph.initializer
-                                     if t.data_type in (onnx.TensorProto.FLOAT, onnx.TensorProto.FLOAT16))
-    assert weight_bytes(half.graph) < 0.6 * weight_bytes(onnx.load(str(report.path)).graph)
+    assert _weight_bytes(half) < 0.6 * _weight_bytes(onnx.load(str(report.path)))
     assert path.stat().st_size < report.size_bytes
 
 
