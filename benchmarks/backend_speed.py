@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from litematch_sdk.backends.openvino_backend import OpenVinoBackend, import_openvino, resolve_precision
+from litematch_sdk.backends.openvino_backend import OpenVinoBackend, resolve_precision, shared_core
 from litematch_sdk.backends.ort_backend import OrtBackend
 from litematch_sdk.bench import parse_size
 from litematch_sdk.data.synthetic import render_pair
@@ -61,7 +61,7 @@ def main() -> None:
     pair = render_pair(0, h, w)
     left, right = (np.ascontiguousarray(a.transpose(2, 0, 1)[None], dtype=np.float32) for a in (pair.left, pair.right))
     out: dict = {"size": f"{h}x{w}", "threads": t, "loadavg_start": os.getloadavg()[0]}
-    auto = resolve_precision(import_openvino().Core(), "auto")
+    auto = resolve_precision(shared_core(), "auto")
     fast, ref = f"openvino {auto}", "onnxruntime f32"
     makers = {ref: lambda: OrtBackend(graph, "cpu", t),
               fast: lambda: OpenVinoBackend(graph, auto, t, cache_dir=work / "ovcache")}

@@ -110,7 +110,8 @@ def main() -> None:
     figure(maps, args.out, args.rows)
     print(json.dumps({"model": info.name, "sha256": info.sha256, "ir_head": model.cfg.ir_head,
                       "iters": args.iters or model.cfg.ir_iters, "size": "x".join(map(str, args.size)),
-                      "pairs": args.pairs, **summary, "selective (pooled g1 >= 0.3)": summary["spearman_g1_pooled"] >= 0.3,
+                      "pairs": args.pairs, **summary,
+                      "selective (pooled g1 >= 0.3)": summary["spearman_g1_pooled"] >= 0.3,
                       "figure": str(args.out), "per_pair": rows}, indent=1))
 
 

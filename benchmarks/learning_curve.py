@@ -88,7 +88,8 @@ def main() -> None:
         label, path = spec.split("=", 1)
         run = read_log(Path(path))
         for r in run:
-            rows.append({"run": label, **r, "hours": round(r["hours"] + offset, 3), **real.get(label, {}).get(r["step"], {})})
+            rows.append({"run": label, **r, "hours": round(r["hours"] + offset, 3),
+                         **real.get(label, {}).get(r["step"], {})})
         if i == 0:
             offset = start + run[-1]["hours"]
     args.out.parent.mkdir(parents=True, exist_ok=True)

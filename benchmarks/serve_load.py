@@ -25,7 +25,6 @@ from pathlib import Path
 import httpx
 import numpy as np
 from PIL import Image
-
 from serve_process import served
 
 RSS_GROWTH = (1.10, 32.0)   # allowed late/early RSS: factor and MB
@@ -141,7 +140,8 @@ def run(args: argparse.Namespace) -> dict:
         "p50_ms_503": percentile(shed, 50) and round(percentile(shed, 50) * 1e3, 1),
         "p99_ms_503": percentile(shed, 99) and round(percentile(shed, 99) * 1e3, 1),
         "peak_rss_mb": round(peak, 1), "rss_early_mb": round(early, 1), "rss_late_mb": round(late, 1),
-        "lost": lost, "skipped_at_deadline": skipped, "server_counted_200": served_metric, "client_counted_200": len(ok) + 1,   # + warm-up
+        "lost": lost, "skipped_at_deadline": skipped, "server_counted_200": served_metric,
+        "client_counted_200": len(ok) + 1,   # + warm-up
         "rss_grew": bool(late > early * RSS_GROWTH[0] + RSS_GROWTH[1]),
     }
 

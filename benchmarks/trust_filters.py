@@ -74,7 +74,8 @@ def main() -> int:
     for name, left, right, gt, gt_valid, occluded in pairs(args):
         print(f"{name}: {left.shape[1]}x{left.shape[0]}", file=sys.stderr, flush=True)
         res = matcher.predict(left, right)
-        d_right = matcher.predict(np.ascontiguousarray(right[:, ::-1]), np.ascontiguousarray(left[:, ::-1])).disparity[:, ::-1]
+        mirrored = matcher.predict(np.ascontiguousarray(right[:, ::-1]), np.ascontiguousarray(left[:, ::-1]))
+        d_right = mirrored.disparity[:, ::-1]
         for label, kw in SETTINGS.items():
             keep, _ = validity.ValidityOptions(**kw).apply(res.disparity, res.confidence, d_right)
             m = keep & gt_valid

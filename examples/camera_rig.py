@@ -33,7 +33,8 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--left", type=Path, help="raw left frame")
     p.add_argument("--right", type=Path, help="raw right frame")
     p.add_argument("--calib", type=Path, help="OpenCV YAML/XML (or ROS, Kalibr, KITTI, Middlebury) calibration")
-    p.add_argument("--demo", type=Path, metavar="DIR", help="write a synthetic raw pair and stereo.yaml to DIR and use them")
+    p.add_argument("--demo", type=Path, metavar="DIR",
+                   help="write a synthetic raw pair and stereo.yaml to DIR and use them")
     p.add_argument("-o", "--out", type=Path, default=Path("cloud.ply"), help="output .ply")
     p.add_argument("--depth-out", type=Path, help="also write depth: .npy/.pfm (calibration unit) or .png (mm)")
     p.add_argument("--lr-check", type=float, default=1.0, help="left-right threshold in px (0: off)")

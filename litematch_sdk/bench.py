@@ -332,7 +332,7 @@ def targets(cfg: BenchConfig, log: Callable[[str], None] = lambda _: None) -> li
     in f32 and OpenVINO in bf16 (where native) and f32; OpenVINO missing is skipped when more
     than one backend was asked for, and an error when it alone was."""
     from .backends import PRECISIONS, BackendError
-    from .backends.openvino_backend import has_openvino, import_openvino, native_bf16
+    from .backends.openvino_backend import has_openvino, native_bf16, shared_core
 
     if cfg.precision not in PRECISIONS:
         raise BenchError(f"unknown precision {cfg.precision!r}; use one of {', '.join(PRECISIONS)}")
@@ -343,7 +343,7 @@ def targets(cfg: BenchConfig, log: Callable[[str], None] = lambda _: None) -> li
                 log("openvino is not installed: no openvino rows (pip install 'litematch-sdk[openvino]')")
                 continue
             try:
-                core = import_openvino().Core()
+                core = shared_core()
             except BackendError as e:
                 raise BenchError(str(e)) from None
             native = native_bf16(core)
@@ -393,8 +393,9 @@ def _row(m: Measurement, result: dict[str, Any], macs: int | None, gmac_per_s: f
     """One JSON row; `macs` is None for SGBM, whose model and MAC keys are then None."""
     times = result["times_ms"]
     median = float(np.median(times))
-    row = {"backend": m.backend, "precision": m.precision, "variant": m.variant, "iters": m.iters, "size": format_size(m.size),
-           "pixels": m.size[0] * m.size[1], "median_ms": median, "p90_ms": float(np.percentile(times, 90)),
+    row = {"backend": m.backend, "precision": m.precision, "variant": m.variant, "iters": m.iters,
+           "size": format_size(m.size), "pixels": m.size[0] * m.size[1], "median_ms": median,
+           "p90_ms": float(np.percentile(times, 90)),
            "fps": 1000.0 / median, "peak_mem_mb": result["peak_mem_mb"], **dict.fromkeys(_MAC_KEYS),
            "matmul_gmac_per_s": gmac_per_s, "threads": m.threads, "device": m.device, "warmup": m.warmup,
            "runs": m.runs, "weights": WEIGHTS_NOTE, "machine": machine,

@@ -7,7 +7,7 @@ into the ONNX graph's metadata) and the onnxruntime backend all read them from h
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 #: Input images are RGB, float32 in 0..255; the model maps them to [-1, 1] itself.

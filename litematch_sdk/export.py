@@ -400,8 +400,16 @@ def cached_graph(model: torch.nn.Module, *, weights_sha256: str, variant: str, i
     SDK version). Otherwise it is discarded with a `CacheWarning` and exported again, dynamic and
     verified, and the record is written beside it.
     """
-    from .cache import discard, graph_identity, graph_problem, onnx_cache_dir, onnx_cache_key, record_path, \
-        warn_discarded, write_record
+    from .cache import (
+        discard,
+        graph_identity,
+        graph_problem,
+        onnx_cache_dir,
+        onnx_cache_key,
+        record_path,
+        warn_discarded,
+        write_record,
+    )
 
     path = onnx_cache_dir() / f"{onnx_cache_key(weights_sha256, variant, iters)}.onnx"
     identity = graph_identity(weights_sha256, variant, iters)

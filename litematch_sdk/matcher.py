@@ -38,17 +38,16 @@ import numpy as np
 
 from .backends import PRECISIONS, Backend, BackendError
 from .cache import onnx_cache_dir, onnx_cache_key  # noqa: F401  (public here since the first release)
+from .disparity_range import DisparityRangeWarning, check_range, disparity_limit
+from .extras import require
 from .io import load_image, save_image, write_disparity
 from .memory import MemoryLimitError, check_memory
 from .output_checks import screen_outputs
 from .pointcloud import PointCloud, disparity_to_depth, disparity_to_points
 from .preprocess import Plan, from_network, make_plan, to_network
 from .stereo_input import load_pair, peek_size
-from .disparity_range import DisparityRangeWarning, check_range, disparity_limit
-from .extras import require
 from .validity import ValidityOptions
-from .viz import (ColorRange, DepthScale, Style, apply_range, color_range, depth_ticks, panel, png_text,
-                  with_colorbar)
+from .viz import ColorRange, DepthScale, Style, apply_range, color_range, depth_ticks, panel, png_text, with_colorbar
 
 if TYPE_CHECKING:
     from .camera import Rectification, StereoRig
@@ -115,7 +114,8 @@ class StereoResult:
         rectified geometry after ``predict(..., rig=)``, else None (pixels)."""
         if fx is not None or baseline is not None:
             if fx is None or baseline is None:
-                raise ValueError("a colour bar or depth tile in metres needs both fx (focal length, px) and baseline (m)")
+                raise ValueError("a colour bar or depth tile in metres needs both fx (focal length, px) "
+                                 "and baseline (m)")
             return DepthScale(fx, baseline)
         return None if self.rectification is None else DepthScale.of(self.rectification)
 

@@ -18,8 +18,15 @@ from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 from . import __version__
-from .config import (DISPARITY_CONVENTION, INPUT_COLOR_ORDER, INPUT_RANGE, MIN_SIDE, PAD_MULTIPLE, VARIANTS,
-                     LiteMatchConfig)
+from .config import (
+    DISPARITY_CONVENTION,
+    INPUT_COLOR_ORDER,
+    INPUT_RANGE,
+    MIN_SIDE,
+    PAD_MULTIPLE,
+    VARIANTS,
+    LiteMatchConfig,
+)
 
 if TYPE_CHECKING:
     import onnx

@@ -94,7 +94,8 @@ def disparity_to_xyz(disparity: np.ndarray, Q: np.ndarray, *, valid: np.ndarray 
 
 
 def disparity_to_points(disparity: np.ndarray, Q: np.ndarray, *, valid: np.ndarray | None = None,
-                        min_depth: float | None = None, max_depth: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                        min_depth: float | None = None,
+                        max_depth: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """((N,3) float32 points, HxW mask of the pixels used) by the Q reprojection, with a depth range.
 
     The points follow the mask's row-major order, so ``image[mask]`` gives their colours.

@@ -81,7 +81,8 @@ class ValidityOptions:
         if self.lr_check is not None:
             _check_lr(self.lr_check)
         if self.min_confidence is not None and not 0 <= self.min_confidence <= 1:
-            raise ValueError(f"min_confidence must be in [0, 1] (the confidence map's range), got {self.min_confidence}")
+            raise ValueError("min_confidence must be in [0, 1] (the confidence map's range), "
+                             f"got {self.min_confidence}")
         if self.speckle_size is not None:
             _check_speckle(self.speckle_size, self.speckle_diff)
 

@@ -25,7 +25,6 @@ COLORMAPS: dict[str, int] = {
 ROBUST_PERCENTILES = (1.0, 99.0)
 #: PNG text-chunk keyword under which a picture records its colour range (JSON).
 PNG_TEXT_KEY = "litematch:color_range"
-WHITE = (255, 255, 255)
 BLACK = (0, 0, 0)
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 

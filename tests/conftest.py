@@ -26,16 +26,11 @@ def isolated_home(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.
 
 @pytest.fixture(scope="session")
 def tiny_ckpt(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A ~0.16M-parameter random-init base LiteMatch (`test_backends.TINY`) saved as a float32 checkpoint."""
-    from test_backends import TINY
-
-    from litematch_sdk.config import LiteMatchConfig
-    from litematch_sdk.model import build_model
+    """A ~0.16M-parameter random-init base LiteMatch (`helpers.TINY`) saved as a float32 checkpoint."""
+    from helpers import tiny_model
     from litematch_sdk.weights import save_checkpoint
 
-    torch.manual_seed(0)
-    model = build_model("base", config=LiteMatchConfig(variant="base", **TINY))
-    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, half=False)
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", tiny_model("base"), half=False)
 
 
 @pytest.fixture(scope="session")

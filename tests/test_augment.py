@@ -4,7 +4,12 @@ import numpy as np
 import pytest
 
 from litematch_sdk.data.augment import (
-    Augmenter, asymmetric_jitter, color_jitter, occlusion_patch, random_crop, symmetric_jitter,
+    Augmenter,
+    asymmetric_jitter,
+    color_jitter,
+    occlusion_patch,
+    random_crop,
+    symmetric_jitter,
 )
 from litematch_sdk.data.sample import StereoSample
 

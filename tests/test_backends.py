@@ -10,7 +10,6 @@ import os
 import subprocess
 import sys
 import threading
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -18,9 +17,8 @@ import numpy as np
 import onnx
 import onnxruntime as ort
 import pytest
-import torch
-from onnx import TensorProto, helper
 
+from helpers import SHA, TINY, echo_graph, rgb
 from litematch_sdk import StereoMatcher
 from litematch_sdk.backends import BackendError
 from litematch_sdk.backends.ort_backend import CPU, ProviderFallbackWarning, provider_names
@@ -28,50 +26,17 @@ from litematch_sdk.backends.torch_backend import TorchBackend
 from litematch_sdk.config import LiteMatchConfig
 from litematch_sdk.matcher import onnx_cache_dir, onnx_cache_key
 from litematch_sdk.model import build_model
-from litematch_sdk.onnx_meta import build_metadata, write_metadata
 from litematch_sdk.weights import sha256_file
 
 pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),
               pytest.mark.usefixtures("isolated_home")]
 
-#: A ~0.16M-parameter LiteMatch, so exporting it and running it stays cheap.
-TINY = dict(max_disp=64, stem_dims=(8, 16), feat_dim=16, e1_blocks=1, e1_heads=2, e2_stem_dims=(8, 16),
-            cost_refine_steps=1, cost_refine_layers=2, cost_refine_hidden=16, corr_cost_dims=(8, 8), corr_disp_dims=(4, 4), corr_feat_dim=8, corr_dim=8,
-            refine_dims=(16, 16, 16), refine_blocks=(1, 1, 1), refine_heads=(1, 1, 1),
-            ir_hidden_dims=(16, 16, 16), ir_context_dims=(16, 16, 16), ir_context_blocks=(1, 1, 1), ir_motion_cost_dims=(8, 8), ir_motion_disp_dims=(4, 4),
-            ir_motion_dim=16, ir_iters=2)
-SHA = "ab" * 32
 HAS_CUDA_EP = "CUDAExecutionProvider" in ort.get_available_providers()
-
-
-def echo_graph(path: Path, *, size: tuple[int, int] | None = None, **meta: Any) -> Path:
-    """A graph with LiteMatch I/O and metadata: disparity = left[:, 0], confidence = right[:, 1] / 255."""
-    h, w = size or ("H", "W")
-    io = lambda name, c: helper.make_tensor_value_info(name, TensorProto.FLOAT, [1, c, h, w])
-    ints = lambda name, v: helper.make_tensor(name, TensorProto.INT64, [1], [v])
-    nodes = [helper.make_node("Slice", ["left", "zero", "one", "one"], ["disparity"]),
-             helper.make_node("Slice", ["right", "one", "two", "one"], ["green"]),
-             helper.make_node("Div", ["green", "c255"], ["confidence"])]
-    graph = helper.make_graph(nodes, "echo", [io("left", 3), io("right", 3)],
-                              [io("disparity", 1), io("confidence", 1)],
-                              [ints("zero", 0), ints("one", 1), ints("two", 2),
-                               helper.make_tensor("c255", TensorProto.FLOAT, [], [255.0])])
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
-    model.ir_version = 9
-    info = build_metadata(LiteMatchConfig(), weights_sha256=SHA, random_init=False, opset=18, precision="fp32",
-                          height=size and size[0], width=size and size[1], batch=1)
-    write_metadata(model, {**info, **meta})
-    onnx.save(model, path)
-    return path
 
 
 @pytest.fixture
 def echo(tmp_path: Path) -> Path:
     return echo_graph(tmp_path / "echo.onnx")
-
-
-def rgb(h: int, w: int, seed: int = 0) -> np.ndarray:
-    return np.random.default_rng(seed).integers(1, 255, (h, w, 3), dtype=np.uint8)
 
 
 # --------------------------------------------------------------------------- onnxruntime backend

@@ -15,13 +15,21 @@ from typing import Any
 
 import numpy as np
 import pytest
-from test_backends import echo_graph, rgb
 
+from helpers import echo_graph, rgb
 from litematch_sdk import StereoMatcher, __version__
 from litematch_sdk.backends import BackendError, GraphLoadError
 from litematch_sdk.backends.openvino_backend import OpenVinoBackend
-from litematch_sdk.cache import BLOB_RECORD, CacheWarning, graph_identity, onnx_cache_dir, onnx_cache_key, \
-    record_path, sha256_of, write_record
+from litematch_sdk.cache import (
+    BLOB_RECORD,
+    CacheWarning,
+    graph_identity,
+    onnx_cache_dir,
+    onnx_cache_key,
+    record_path,
+    sha256_of,
+    write_record,
+)
 from litematch_sdk.onnx_meta import read_metadata
 from litematch_sdk.weights import sha256_file
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import yaml
 
+from helpers import D1, D2, K1, K2, H, R, T, W  # the synthetic rig of the rectification tests
 from litematch_sdk.camera import FORMATS, CalibrationError, StereoRig, write_opencv
 from litematch_sdk.data.datasets import parse_calib
-from test_camera_rig import D1, D2, K1, K2, R, T, H, W     # the synthetic rig of the rectification tests
 
 #: A rectified rig with a principal-point offset (doffs = 4.5 px), in mm like Middlebury.
 KR1 = np.array([[700.0, 0, 300.0], [0, 700.0, 200.0], [0, 0, 1]])
@@ -109,7 +109,8 @@ def test_opencv_stereo_calib_sample_files_with_other_key_names(tmp_path: Path) -
 def test_ros_camera_info_pair_round_trip(tmp_path: Path) -> None:
     rig = raw_rig()
     g = rig.rectification()
-    for side, cam in (("left", ros_camera(K1, D1, g.R1, g.P1, "left")), ("right", ros_camera(K2, D2, g.R2, g.P2, "right"))):
+    for side, cam in (("left", ros_camera(K1, D1, g.R1, g.P1, "left")),
+                      ("right", ros_camera(K2, D2, g.R2, g.P2, "right"))):
         (tmp_path / f"{side}.yaml").write_text(yaml.safe_dump(cam))
     back = StereoRig.from_file(tmp_path / "left.yaml", tmp_path / "right.yaml")
     assert_same_rig(back, rig)
@@ -167,8 +168,9 @@ def test_every_format_of_one_rectified_rig_gives_one_geometry(tmp_path: Path) ->
     mb = StereoRig.from_file(tmp_path / "calib.txt")
     write_opencv(tmp_path / "rig.yaml", mb)
     p1, p2 = mb.rectification().P1, mb.rectification().P2
-    (tmp_path / "ros.yaml").write_text(yaml.safe_dump({"left": ros_camera(KR1, np.zeros(5), np.eye(3), p1, "l", (640, 400)),
-                                                       "right": ros_camera(KR2, np.zeros(5), np.eye(3), p2, "r", (640, 400))}))
+    cameras = {"left": ros_camera(KR1, np.zeros(5), np.eye(3), p1, "l", (640, 400)),
+               "right": ros_camera(KR2, np.zeros(5), np.eye(3), p2, "r", (640, 400))}
+    (tmp_path / "ros.yaml").write_text(yaml.safe_dump(cameras))
     rigs = [StereoRig.from_file(tmp_path / n) for n in ("calib.txt", "ros.yaml", "rig.yaml")]
     assert all(r.rectified for r in rigs)
     for r in rigs[1:]:
@@ -213,7 +215,8 @@ def test_missing_keys_name_the_file_the_key_and_the_formats(tmp_path: Path) -> N
 
 def test_non_positive_focal_length_is_refused(tmp_path: Path) -> None:
     (tmp_path / "calib.txt").write_text(middlebury_text().replace("cam0=[700.0", "cam0=[-700.0"))
-    with pytest.raises(CalibrationError, match=r"calib\.txt: K1 has focal lengths fx=-700, fy=700; both must be positive"):
+    with pytest.raises(CalibrationError,
+                       match=r"calib\.txt: K1 has focal lengths fx=-700, fy=700; both must be positive"):
         StereoRig.from_file(tmp_path / "calib.txt")
 
 

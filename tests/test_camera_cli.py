@@ -81,7 +81,8 @@ def test_infer_batch_names_depth_and_ply_after_each_pair(work: Path) -> None:
     (["--calib", "calib.txt", "--depth", "d.tiff"], 1, "--depth must end in one of .npy, .pfm, .png"),
     (["--calib", "calib.txt", "--ply", "l.png"], 1, "--ply must end in one of .ply"),
     (["--calib", "bad.txt"], 1, "bad.txt: this Middlebury/ETH3D calibration has no 'baseline'"),
-    (["--calib", "small.txt", "--depth", "d.png"], 1, "the images are 96x64 (WxH) but the calibration small.txt is for 48x32"),
+    (["--calib", "small.txt", "--depth", "d.png"], 1,
+     "the images are 96x64 (WxH) but the calibration small.txt is for 48x32"),
     (["--lr-check", "0"], 2, "--lr-check"),
     (["--calib-unit", "mm"], 2, "--calib-unit need --calib"),
 ])

@@ -11,17 +11,11 @@ import cv2
 import numpy as np
 import pytest
 
+from helpers import D1, D2, K1, K2, H, R, T, W  # the synthetic rig
 from litematch_sdk.camera import CalibrationError, StereoRig
 from litematch_sdk.data.synthetic import render_pair
 from litematch_sdk.pointcloud import disparity_to_depth, disparity_to_points, disparity_to_xyz
 
-W, H = 320, 240
-K1 = np.array([[300.0, 0, 158.0], [0, 302.0, 121.0], [0, 0, 1]])
-K2 = np.array([[296.0, 0, 163.0], [0, 298.0, 118.0], [0, 0, 1]])
-D1 = np.array([-0.12, 0.03, 0.001, -0.0005, 0.0])
-D2 = np.array([-0.10, 0.02, -0.0008, 0.0006, 0.0])
-R = cv2.Rodrigues(np.array([0.01, -0.03, 0.02]))[0]
-T = np.array([-0.12, 0.004, -0.002])
 #: Iterative undistortion run to convergence (OpenCV's default stops after 5 steps).
 CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from test_backends import echo_graph
+from helpers import echo_graph
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Fresh processes per backend, threads in each; before the fix 6 OpenVINO tries all finishing
@@ -34,7 +34,7 @@ if backend == "torch":
     from litematch_sdk.config import LiteMatchConfig
     from litematch_sdk.model import build_model
     sys.path.insert(0, sys.argv[4])
-    from test_backends import TINY
+    from helpers import TINY
     from litematch_sdk.backends.torch_backend import TorchBackend
     m = StereoMatcher.from_backend(TorchBackend(build_model("base", config=LiteMatchConfig(variant="base", **TINY)),
                                                 threads=1), model="tiny")
@@ -116,8 +116,8 @@ def test_a_running_inference_never_stalls_the_event_loop(tmp_path: Path) -> None
     import time
 
     import httpx
-    from test_serve import GatedBackend, files, pair
-    from test_serve_server import Running
+
+    from helpers import GatedBackend, Running, files, pair
 
     class DescribeWaits(GatedBackend):
         def describe(self) -> dict[str, object]:

@@ -25,8 +25,15 @@ from click.testing import CliRunner
 from litematch_sdk import StereoMatcher
 from litematch_sdk.camera import StereoRig
 from litematch_sdk.cli import main
-from litematch_sdk.distributed import (BatchSpec, DistributedError, MatcherSpec, RayMissingError, import_ray,
-                                       infer_pairs, plan_pairs)
+from litematch_sdk.distributed import (
+    BatchSpec,
+    DistributedError,
+    MatcherSpec,
+    RayMissingError,
+    import_ray,
+    infer_pairs,
+    plan_pairs,
+)
 from litematch_sdk.io import read_disparity
 from litematch_sdk.model import build_model
 from litematch_sdk.pairing import Pair
@@ -214,7 +221,8 @@ def test_a_killed_worker_is_restarted_and_every_output_written_once(ray_session:
     pids = [int(r["worker"].rsplit(":", 1)[1]) for r in records]
     assert pids[0] == killed[0] and len(set(pids)) == 2          # the later pairs ran on the restarted actor
     assert_outputs_match(out, data)
-    visible = [p.name for p in out.iterdir() if not p.name.startswith(".")]   # a write cut by the kill leaves a hidden temp
+    # a write cut by the kill leaves a hidden temp
+    visible = [p.name for p in out.iterdir() if not p.name.startswith(".")]
     assert sorted(visible) == sorted(["results.jsonl"] + [
         f"{n}{s}" for n in NAMES for s in (".png", "_disp.npy", "_conf.png")])
 
@@ -266,7 +274,8 @@ def test_ray_writes_the_bytes_of_single_process_infer_with_a_rig_colorbar_and_pr
                    for d, n in zip(bf16, NAMES))
 
 
-def test_a_rerun_with_other_options_redoes_the_pairs(data: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_rerun_with_other_options_redoes_the_pairs(data: dict, tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     """A rerun with --cmap bone said "4 already complete" and kept the turbo pictures; now only a
     rerun with the same options resumes, and another redoes (overwrites) every pair. Ray's part is
     faked: what is planned is what this checks."""

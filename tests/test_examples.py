@@ -161,5 +161,6 @@ def test_one_video_of_pairs_with_different_sizes_is_refused(tmp_path):
         save_image(tmp_path / side / "b.png", crop(name)[:, :96])
     proc = run(tmp_path, "folder_or_video", "--left-dir", "L", "--right-dir", "R", "--out-video", "v.mp4", *RANDOM)
     assert proc.returncode == 1
-    assert proc.stderr.strip().splitlines()[-1] == "error: pair b: frame 1 is 96x64 but the video is 128x64; one video holds one frame size"
+    assert proc.stderr.strip().splitlines()[-1] == ("error: pair b: frame 1 is 96x64 but the video is 128x64; "
+                                                    "one video holds one frame size")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["L", "R"]        # no video, no temporary

@@ -21,11 +21,26 @@ from click.testing import CliRunner
 
 from litematch_sdk.cli import main
 from litematch_sdk.config import DISPARITY_CONVENTION, PAD_MULTIPLE, LiteMatchConfig
-from litematch_sdk.export import (FP32_MAX_ABS_TOL, ExportError, Parity, assert_plain_ops, check_size, export_onnx,
-                                  fixture_pair, to_fp16, verify_graph)
+from litematch_sdk.export import (
+    FP32_MAX_ABS_TOL,
+    ExportError,
+    Parity,
+    assert_plain_ops,
+    check_size,
+    export_onnx,
+    fixture_pair,
+    to_fp16,
+    verify_graph,
+)
 from litematch_sdk.model import build_model
-from litematch_sdk.onnx_meta import (INPUT_NAMES, METADATA_KEYS, OUTPUT_NAMES, build_metadata, missing_keys,
-                                     read_metadata)
+from litematch_sdk.onnx_meta import (
+    INPUT_NAMES,
+    METADATA_KEYS,
+    OUTPUT_NAMES,
+    build_metadata,
+    missing_keys,
+    read_metadata,
+)
 
 EXPORT_SIZE, OTHER_SIZE = (64, 128), (96, 160)
 REPO = Path(__file__).resolve().parents[1]

@@ -11,10 +11,12 @@ import pytest
 import torch
 from click.testing import CliRunner, Result
 
+from helpers import write_pair
 from litematch_sdk.cli import main
 from litematch_sdk.io import read_disparity
 from litematch_sdk.model import build_model
 from litematch_sdk.weights import add_entry, save_checkpoint
+
 
 @pytest.fixture(autouse=True)
 def home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
@@ -27,13 +29,6 @@ def home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
     torch.set_num_threads(1)
     yield tmp_path
     torch.set_num_threads(threads)
-
-
-def write_pair(left: Path, right: Path, h: int = 61, w: int = 93, seed: int = 0) -> None:
-    img = np.random.default_rng(seed).integers(0, 255, (h, w, 3), dtype=np.uint8)
-    for path, im in ((left, img), (right, np.roll(img, -3, axis=1))):
-        path.parent.mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(path), im)
 
 
 def infer(*args: str) -> Result:

@@ -13,17 +13,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-import torch
 from click.testing import CliRunner, Result
 
+from helpers import tiny_model
 from litematch_sdk import StereoMatcher, video
 from litematch_sdk.cli import main
 from litematch_sdk.data.synthetic import render_pair
 from litematch_sdk.io import read_disparity
-from litematch_sdk.config import LiteMatchConfig
-from litematch_sdk.model import build_model
 from litematch_sdk.weights import save_checkpoint
-from test_backends import TINY          # the suite's ~0.16M-parameter config, kept in step with config.py
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 FRAMES, H, W, STEP = 6, 64, 128, 4
@@ -31,9 +28,7 @@ FRAMES, H, W, STEP = 6, 64, 128, 4
 
 @pytest.fixture(scope="module")
 def ckpt(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    torch.manual_seed(0)
-    model = build_model("base", config=LiteMatchConfig(variant="base", **TINY))
-    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, half=False)
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", tiny_model("base"), half=False)
 
 
 @pytest.fixture(autouse=True)

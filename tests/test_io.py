@@ -9,10 +9,18 @@ import pytest
 from PIL import Image
 
 from litematch_sdk.io import (
-    ImageError, atomic_path, atomic_write, load_image, read_disparity, read_kitti_disparity, read_pfm,
-    save_image, write_disparity, write_kitti_disparity, write_pfm,
+    ImageError,
+    atomic_path,
+    atomic_write,
+    load_image,
+    read_disparity,
+    read_kitti_disparity,
+    read_pfm,
+    save_image,
+    write_disparity,
+    write_kitti_disparity,
+    write_pfm,
 )
-
 
 # --------------------------------------------------------------------------- atomic writes
 

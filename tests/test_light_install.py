@@ -20,16 +20,24 @@ import numpy as np
 import onnx
 import pytest
 from click.testing import CliRunner
-from test_weights import tiny_model
 
+from helpers import tiny_model
 from litematch_sdk import StereoMatcher
 from litematch_sdk.cli import main
 from litematch_sdk.export import FP16_MEAN_ABS_TOL, FP32_MAX_ABS_TOL
 from litematch_sdk.io import load_image
 from litematch_sdk.matcher import auto_backend
 from litematch_sdk.onnx_meta import read_metadata
-from litematch_sdk.weights import (ChecksumError, WeightsError, add_entry, add_graph, entry_errors, find_entry,
-                                   save_checkpoint, sha256_file)
+from litematch_sdk.weights import (
+    ChecksumError,
+    WeightsError,
+    add_entry,
+    add_graph,
+    entry_errors,
+    find_entry,
+    save_checkpoint,
+    sha256_file,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "examples" / "data"
@@ -184,7 +192,8 @@ def test_matcher_runs_the_listed_graph_verified(copy: SimpleNamespace) -> None:
     with pytest.raises(ChecksumError, match=r"checksum mismatch for .*tiny.onnx.* reinstall litematch-sdk"):
         StereoMatcher("tinybase")
     result = CliRunner().invoke(main, ["weights", "verify"])
-    assert result.exit_code == 1 and "tiny: ok" in result.output and "tiny graph: FAILED: checksum mismatch" in result.output
+    assert result.exit_code == 1 and "tiny: ok" in result.output
+    assert "tiny graph: FAILED: checksum mismatch" in result.output
     assert "1 of 3 file(s) failed verification" in result.output
     copy.graph.unlink()
     with pytest.raises(WeightsError, match=r"the exported graph of 'tiny' is not on this machine"):

@@ -11,11 +11,11 @@ import pytest
 import torch
 from click.testing import CliRunner
 
+from helpers import tiny_model
 from litematch_sdk import StereoMatcher
 from litematch_sdk.cli import main
 from litematch_sdk.config import MAX_IR_ITERS, LiteMatchConfig, variant_config
 from litematch_sdk.memory import LIMIT_ENV, MemoryLimitError, network_mb
-from litematch_sdk.model import build_model
 from litematch_sdk.output_checks import NonFiniteOutputError
 from litematch_sdk.weights import WeightsError, load_model, save_checkpoint
 
@@ -143,13 +143,6 @@ def test_disparities_outside_the_image_are_flagged_invalid() -> None:
 
 
 # --------------------------------------------------------------------------- item 14: non-finite
-
-def tiny_model() -> torch.nn.Module:
-    from test_backends import TINY
-
-    torch.manual_seed(0)
-    return build_model("base", config=LiteMatchConfig(variant="base", **TINY))
-
 
 def test_nan_weights_are_refused_on_load(home: Path) -> None:
     model = tiny_model()

@@ -74,7 +74,8 @@ def test_stage_losses_combine_their_terms():
     total, terms = stage1_loss(out, gt, valid, 4)
     assert terms["l1_D0"].item() == 0.0 and abs(terms["l1_D2"].item() - 0.5) < 1e-6     # smooth-L1(1) = 0.5
     assert abs(total.item() - sum(t.item() for t in terms.values())) < 1e-6
-    out2 = {"D_base": torch.full((1, 1, 8, 8), 9.0), "D_iters": [torch.full((1, 1, 8, 8), 10.0), torch.full((1, 1, 8, 8), 8.5)]}
+    out2 = {"D_base": torch.full((1, 1, 8, 8), 9.0),
+            "D_iters": [torch.full((1, 1, 8, 8), 10.0), torch.full((1, 1, 8, 8), 8.5)]}
     total2, terms2 = stage2_loss(out2, gt, valid)
     # 0.5 (smooth-L1 of 1) + 0.9^1 * 2 + 0.9^0 * 0.5
     assert abs(total2.item() - (0.5 + 0.9 * 2 + 0.5)) < 1e-6

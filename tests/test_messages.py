@@ -52,8 +52,9 @@ def test_a_pickle_with_code_is_named_as_such_and_never_runs(home: Path, how: str
         path.write_bytes(pickle.dumps({"state_dict": Payload(marker)}))
     else:
         torch.save({"state_dict": Payload(marker)}, path)
-    with pytest.raises(UnsafeCheckpointError, match=r"contains pickled Python objects or code \(it imports "
-                                                    r"(posix|os)\.system\).*It was not loaded and none of its code ran"):
+    with pytest.raises(UnsafeCheckpointError,
+                       match=r"contains pickled Python objects or code \(it imports "
+                             r"(posix|os)\.system\).*It was not loaded and none of its code ran"):
         read_checkpoint(path)
     assert not marker.exists()
 

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 from PIL import Image
-from test_backends import echo_graph, rgb
 
+from helpers import echo_graph, rgb
 from litematch_sdk import StereoMatcher
 from litematch_sdk.backends import BackendError
 from litematch_sdk.cli import main

@@ -2,15 +2,24 @@
 import pytest
 import torch
 
-from litematch_sdk.config import LiteMatchConfig, variant_config
 from litematch_sdk.bench import count_macs
-from litematch_sdk.model.budget import (COMPONENTS, COMPONENT_TOLERANCE, GMACS_SIZE, GMACS_TOLERANCE, IR_ITER_GMACS_BAND,
-                                        PAPER_GMACS, PAPER_TOTALS, TOTAL_TOLERANCE, count_params)
+from litematch_sdk.config import LiteMatchConfig, variant_config
 from litematch_sdk.model import STAGE1_MODULES, build_model
+from litematch_sdk.model.budget import (
+    COMPONENT_TOLERANCE,
+    COMPONENTS,
+    GMACS_SIZE,
+    GMACS_TOLERANCE,
+    IR_ITER_GMACS_BAND,
+    PAPER_GMACS,
+    PAPER_TOTALS,
+    TOTAL_TOLERANCE,
+    count_params,
+)
+from litematch_sdk.model.cost_lookup import lookup_cost
 from litematch_sdk.model.cost_volume import correlation_volume, soft_argmax
 from litematch_sdk.model.fusion import GatedFusion
 from litematch_sdk.model.highpass import highpass, highpass_fft_reference, lowpass_matrix
-from litematch_sdk.model.cost_lookup import lookup_cost
 from litematch_sdk.model.ir_gates import SelectiveGate
 from litematch_sdk.model.upsample import convex_upsample
 
@@ -162,10 +171,12 @@ def test_fresh_ir_head_over_base_weights_returns_base_exactly_at_every_iteration
 def test_shipped_v3_checkpoints_give_their_v3_outputs(name):
     # The v3 starters (gated IR head, fused Q/K/V weights) load as they are and give what they gave
     # before Q/K selection and the head rebuild (tests/data/v3_outputs.npz, from the code at 6a00d4a).
-    import numpy as np
     from pathlib import Path
-    from litematch_sdk.weights import load_model
+
+    import numpy as np
+
     from litematch_sdk.io import load_image
+    from litematch_sdk.weights import load_model
 
     root = Path(__file__).resolve().parents[1]
     model, _ = load_model(root / f"weights_manifest/files/litematch-{name}-synth-v3.pt")

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_backends import echo_graph, rgb
 
+from helpers import echo_graph, rgb
 from litematch_sdk import StereoMatcher
 from litematch_sdk.backends import BackendError
 from litematch_sdk.backends.openvino_backend import OpenVinoBackend, import_openvino, native_bf16, resolve_precision

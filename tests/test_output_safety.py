@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from click.testing import CliRunner, Result
 
+from helpers import write_pair
 from litematch_sdk.cli import main
 from litematch_sdk.output_plan import OutputError, check_targets, check_writable, write_together
 from litematch_sdk.stems import LEFT_MARKERS, RIGHT_MARKERS, glob_root, match_stems, stem_key
-from test_infer_cli import write_pair
 
 ROOT = os.geteuid() == 0 if hasattr(os, "geteuid") else False
 

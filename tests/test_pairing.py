@@ -12,7 +12,8 @@ def test_csv_and_jsonl_manifests_resolve_paths_next_to_the_manifest(tmp_path: Pa
     (tmp_path / "m.csv").write_text("left,right,name\nl/a.png,r/a.png,\nl/b.png,/abs/b.png,bee\n")
     (tmp_path / "m.jsonl").write_text('{"left": "l/a.png", "right": "r/a.png"}\n\n'
                                       '{"left": "l/b.png", "right": "/abs/b.png", "name": "bee"}\n')
-    want = [Pair(tmp_path / "l/a.png", tmp_path / "r/a.png", "a"), Pair(tmp_path / "l/b.png", Path("/abs/b.png"), "bee")]
+    want = [Pair(tmp_path / "l/a.png", tmp_path / "r/a.png", "a"),
+            Pair(tmp_path / "l/b.png", Path("/abs/b.png"), "bee")]
     assert read_manifest(tmp_path / "m.csv") == want
     assert read_manifest(tmp_path / "m.jsonl") == want
 

@@ -11,12 +11,20 @@ import pytest
 from click.testing import CliRunner, Result
 from PIL import Image
 
+from litematch_sdk.camera import StereoRig
 from litematch_sdk.cli import main
 from litematch_sdk.io import load_image, read_disparity
 from litematch_sdk.matcher import CONFIDENCE_RANGE, StereoResult
-from litematch_sdk.camera import StereoRig
-from litematch_sdk.viz import (PNG_TEXT_KEY, ColorRange, DepthScale, Style, apply_range, colorbar, depth_ticks,
-                               with_colorbar)
+from litematch_sdk.viz import (
+    PNG_TEXT_KEY,
+    ColorRange,
+    DepthScale,
+    Style,
+    apply_range,
+    colorbar,
+    depth_ticks,
+    with_colorbar,
+)
 
 SAMPLE = Path(__file__).resolve().parents[1] / "examples" / "data"
 

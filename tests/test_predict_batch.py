@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_backends import rgb
 
+from helpers import rgb
 from litematch_sdk import StereoMatcher
 
 pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),

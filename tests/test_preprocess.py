@@ -2,8 +2,16 @@ import numpy as np
 import pytest
 
 from litematch_sdk import config
-from litematch_sdk.preprocess import (Plan, from_network, make_plan, pad_edge, padded_size, resize,
-                                      resize_factor, to_network)
+from litematch_sdk.preprocess import (
+    Plan,
+    from_network,
+    make_plan,
+    pad_edge,
+    padded_size,
+    resize,
+    resize_factor,
+    to_network,
+)
 
 M, S = config.PAD_MULTIPLE, config.MIN_SIDE
 

@@ -17,50 +17,21 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-import torch
 from PIL import Image
 
 fastapi = pytest.importorskip("fastapi", reason="needs the serve extra")
 from fastapi.testclient import TestClient  # noqa: E402
 
+from helpers import GatedBackend, files, pair, png  # noqa: E402
 from litematch_sdk import StereoMatcher  # noqa: E402
-from litematch_sdk.config import LiteMatchConfig  # noqa: E402
 from litematch_sdk.io import read_pfm  # noqa: E402
-from litematch_sdk.model import build_model  # noqa: E402
 from litematch_sdk.serve import ServeSettings, create_app, load_models  # noqa: E402
 from litematch_sdk.serve.render import color_range, disparity_of  # noqa: E402
-from litematch_sdk.weights import save_checkpoint, sha256_file  # noqa: E402
-from test_backends import TINY  # noqa: E402
+from litematch_sdk.weights import sha256_file  # noqa: E402
 
 pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),
               pytest.mark.usefixtures("isolated_home")]
 KEY = "k" * 24
-
-
-def png(img: np.ndarray) -> bytes:
-    buf = io.BytesIO()
-    Image.fromarray(img).save(buf, format="PNG")
-    return buf.getvalue()
-
-
-def pair(h: int = 64, w: int = 96, shift: int = 4, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """A random-texture pair whose right view is the left shifted by `shift` px."""
-    rng = np.random.default_rng(seed)
-    left = cv2.resize(rng.integers(0, 256, (h // 4, w // 4 + 4, 3), dtype=np.uint8), (w + 16, h),
-                      interpolation=cv2.INTER_NEAREST)
-    return left[:, :w].copy(), left[:, shift:w + shift].copy()
-
-
-def files(left: np.ndarray | bytes, right: np.ndarray | bytes) -> dict[str, tuple[str, bytes, str]]:
-    enc = lambda x: x if isinstance(x, bytes) else png(x)
-    return {"left": ("l.png", enc(left), "image/png"), "right": ("r.png", enc(right), "image/png")}
-
-
-@pytest.fixture(scope="module")
-def tiny_ckpt(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    torch.manual_seed(0)
-    model = build_model("base", config=LiteMatchConfig(variant="base", **TINY))
-    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, half=False)
 
 
 @pytest.fixture
@@ -76,25 +47,6 @@ def client(matchers: dict[str, StereoMatcher], rigs: dict | None = None, **setti
 def api(matcher: StereoMatcher) -> Iterator[TestClient]:
     with client({"tiny": matcher}) as c:
         yield c
-
-
-class GatedBackend:
-    """Returns disparity 1 everywhere, but only once `gate` is set; counts its runs."""
-
-    pad_multiple, min_side, fixed_size = 32, 32, None
-
-    def __init__(self) -> None:
-        self.gate, self.started, self.runs = threading.Event(), threading.Semaphore(0), 0
-
-    def run(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        self.runs += 1
-        self.started.release()
-        assert self.gate.wait(10), "test left the gate closed"
-        shape = (1, 1, *left.shape[2:])
-        return np.ones(shape, np.float32), np.full(shape, 0.5, np.float32)
-
-    def describe(self) -> dict[str, object]:
-        return {"backend": "gated", "device": "cpu", "variant": "base", "iters": None}
 
 
 # --------------------------------------------------------------------------- good requests

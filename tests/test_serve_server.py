@@ -23,50 +23,15 @@ import pytest
 
 pytest.importorskip("fastapi", reason="needs the serve extra")
 import httpx  # noqa: E402
-import uvicorn  # noqa: E402
 from click.testing import CliRunner  # noqa: E402
 
-from litematch_sdk import StereoMatcher  # noqa: E402
+from helpers import Running, files, pair, wait_for  # noqa: E402
 from litematch_sdk.cli import main  # noqa: E402
-from litematch_sdk.serve import ServeSettings, create_app  # noqa: E402
+from litematch_sdk.serve import ServeSettings  # noqa: E402
 from litematch_sdk.serve.server import exposure_warning, uvicorn_config  # noqa: E402
-from test_serve import GatedBackend, files, pair, tiny_ckpt  # noqa: E402,F401 (fixture)
 
 pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),
               pytest.mark.usefixtures("isolated_home")]
-
-
-def wait_for(cond: Callable[[], bool], what: str, timeout: float = 10.0) -> None:
-    end = time.monotonic() + timeout
-    while not cond():
-        assert time.monotonic() < end, f"timed out waiting for {what}"
-        time.sleep(0.02)
-
-
-class Running:
-    """A uvicorn server in a thread over a gated backend; `url` is http://127.0.0.1:PORT."""
-
-    def __init__(self, backend: GatedBackend | None = None, **settings: object):
-        self.backend = backend or GatedBackend()
-        app = create_app({"gated": StereoMatcher.from_backend(self.backend, model="gated")},
-                         ServeSettings(**settings))
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.port = self.sock.getsockname()[1]
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.server = uvicorn.Server(uvicorn_config(app, ServeSettings(**settings), log_level="warning"))
-        self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.sock]}, daemon=True)
-        self.thread.start()
-        wait_for(lambda: self.server.started, "uvicorn to start")
-
-    def stats(self) -> dict:
-        return httpx.get(f"{self.url}/readyz", timeout=5).json()
-
-    def stop(self) -> None:
-        self.backend.gate.set()
-        self.server.should_exit = True
-        self.thread.join(15)
-        self.sock.close()
 
 
 @pytest.fixture
@@ -330,8 +295,9 @@ def test_cli_serves_and_stops_cleanly_on_sigterm(tiny_ckpt: Path, tmp_path: Path
     port = free_port()
     log = tmp_path / "serve.log"
     with open(log, "w") as out:
-        proc = subprocess.Popen([sys.executable, "-c", "from litematch_sdk.cli import main; main()", "serve", "--model", str(tiny_ckpt),
-                                 "--backend", "torch", "--port", str(port), "--threads", "1"],
+        proc = subprocess.Popen([sys.executable, "-c", "from litematch_sdk.cli import main; main()", "serve",
+                                 "--model", str(tiny_ckpt), "--backend", "torch", "--port", str(port),
+                                 "--threads", "1"],
                                 stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
     url = f"http://127.0.0.1:{port}"
     try:
@@ -374,7 +340,7 @@ def test_first_concurrent_requests_to_a_fresh_server_are_all_answered(backend: s
     if backend == "torch":
         model = tiny_ckpt
     else:
-        from test_backends import echo_graph
+        from helpers import echo_graph
         model = echo_graph(tmp_path / "echo.onnx")
     port, log = free_port(), tmp_path / "serve.log"
     with open(log, "w") as out:

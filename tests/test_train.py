@@ -12,12 +12,13 @@ from litematch_sdk.cli import main
 from litematch_sdk.data.synthetic import render_pair
 from litematch_sdk.data.textures import TexturePool
 from litematch_sdk.io import save_image
-from litematch_sdk.model import build_model
 from litematch_sdk.losses import own_count, stage1_loss, stage2_loss
+from litematch_sdk.model import build_model
 from litematch_sdk.train import TrainConfig, grown_config, is_stage1_param, one_cycle, to_tensors, train, training_loss
 from litematch_sdk.weights import load_model, read_checkpoint, save_checkpoint
 
-TINY = dict(batch=1, crop=(64, 96), val_pairs=1, val_every=2, ckpt_every=2, threads=1)
+#: The shortest run that validates and checkpoints.
+QUICK = dict(batch=1, crop=(64, 96), val_pairs=1, val_every=2, ckpt_every=2, threads=1)
 
 
 def changed(before: dict, after: dict) -> set[str]:
@@ -39,12 +40,13 @@ def test_one_cycle_warms_up_peaks_and_decays_to_the_floor():
 
 def test_stage1_trains_only_stage1_and_stage2_never_touches_it(tmp_path: Path, init_ckpt: Path):
     start = load_model(init_ckpt)[0].state_dict()
-    s1 = train(TrainConfig(stage=1, steps=2, init=str(init_ckpt), out=str(tmp_path / "s1"), **TINY), log=lambda s: None)
+    s1 = train(TrainConfig(stage=1, steps=2, init=str(init_ckpt), out=str(tmp_path / "s1"), **QUICK),
+               log=lambda s: None)
     after1 = load_model(s1)[0].state_dict()
     moved = changed(start, after1)
     assert moved and all(is_stage1_param(k) for k in moved)
 
-    s2 = train(TrainConfig(stage=2, steps=2, init=str(s1), out=str(tmp_path / "s2"), **TINY), log=lambda s: None)
+    s2 = train(TrainConfig(stage=2, steps=2, init=str(s1), out=str(tmp_path / "s2"), **QUICK), log=lambda s: None)
     after2 = load_model(s2)[0].state_dict()
     moved = changed(after1, after2)
     assert moved and not any(is_stage1_param(k) for k in moved)
@@ -54,7 +56,8 @@ def test_stage1_trains_only_stage1_and_stage2_never_touches_it(tmp_path: Path, i
 
 def test_joint_stage3_trains_every_parameter_on_the_sum_of_both_stage_losses(tmp_path: Path, init_ckpt: Path):
     start = load_model(init_ckpt)[0].state_dict()
-    s3 = train(TrainConfig(stage=3, steps=2, init=str(init_ckpt), out=str(tmp_path / "s3"), **TINY), log=lambda s: None)
+    s3 = train(TrainConfig(stage=3, steps=2, init=str(init_ckpt), out=str(tmp_path / "s3"), **QUICK),
+               log=lambda s: None)
     moved = changed(start, load_model(s3)[0].state_dict())
     assert any(is_stage1_param(k) for k in moved) and any(not is_stage1_param(k) for k in moved)
     assert np.isfinite(read_checkpoint(s3).meta["val"]["epe"])        # validated on the full-resolution output
@@ -72,17 +75,20 @@ def test_joint_stage3_trains_every_parameter_on_the_sum_of_both_stage_losses(tmp
 
 
 def test_trainer_checkpoint_loads_into_the_matcher(tmp_path: Path, init_ckpt: Path):
-    ckpt = train(TrainConfig(stage=1, steps=1, init=str(init_ckpt), out=str(tmp_path / "s1"), **TINY), log=lambda s: None)
-    result = StereoMatcher(str(ckpt), backend="torch").predict(render_pair(1, 64, 96).left, render_pair(1, 64, 96).right)
+    ckpt = train(TrainConfig(stage=1, steps=1, init=str(init_ckpt), out=str(tmp_path / "s1"), **QUICK),
+                 log=lambda s: None)
+    sample = render_pair(1, 64, 96)
+    result = StereoMatcher(str(ckpt), backend="torch").predict(sample.left, sample.right)
     assert result.disparity.shape == (64, 96) and np.isfinite(result.disparity).all()
 
 
 def test_ir_stage2_from_a_base_checkpoint_trains_the_ir_head(tmp_path: Path, init_ckpt: Path):
     ckpt = train(TrainConfig(stage=2, variant="ir", iters=2, steps=1, init=str(init_ckpt), out=str(tmp_path / "ir"),
-                             **TINY), log=lambda s: None)
+                             **QUICK), log=lambda s: None)
     model, _ = load_model(ckpt)
     assert model.cfg.variant == "ir" and model.cfg.ir_head == "raft"
-    assert changed(build_model("ir").state_dict(), model.state_dict()) & {k for k in model.state_dict() if k.startswith("ir.")}
+    ir_keys = {k for k in model.state_dict() if k.startswith("ir.")}
+    assert changed(build_model("ir").state_dict(), model.state_dict()) & ir_keys
 
 
 def test_readout_override_keeps_every_weight_and_twohot_trains(tmp_path: Path):
@@ -90,11 +96,11 @@ def test_readout_override_keeps_every_weight_and_twohot_trains(tmp_path: Path):
     legacy = build_model("base", config=dataclasses.replace(build_model("base").cfg, readout="softargmax"))
     init = save_checkpoint(tmp_path / "legacy.pt", legacy)
     ckpt = train(TrainConfig(stage=3, steps=1, init=str(init), readout="subbin", cvc_target="twohot",
-                             out=str(tmp_path / "sub"), **TINY), log=lambda s: None)
+                             out=str(tmp_path / "sub"), **QUICK), log=lambda s: None)
     model, _ = load_model(ckpt)
     assert model.cfg.readout == "subbin" and model.cfg == dataclasses.replace(legacy.cfg, readout="subbin")
     assert read_checkpoint(ckpt).meta["train_config"]["cvc_target"] == "twohot"
-    kept = train(TrainConfig(stage=3, steps=1, init=str(init), out=str(tmp_path / "kept"), **TINY), log=lambda s: None)
+    kept = train(TrainConfig(stage=3, steps=1, init=str(init), out=str(tmp_path / "kept"), **QUICK), log=lambda s: None)
     assert load_model(kept)[0].cfg.readout == "softargmax"        # no --readout: the checkpoint's own
 
 
@@ -128,7 +134,7 @@ def test_stage2_can_switch_e_corr_to_the_transformer_form(tmp_path: Path, init_c
     # --e-corr transformer over a conv-E_corr base: everything but E_corr and Psi is kept
     start = load_model(init_ckpt)[0].state_dict()
     ckpt = train(TrainConfig(stage=2, steps=1, init=str(init_ckpt), e_corr="transformer", out=str(tmp_path / "t"),
-                             **TINY), log=lambda s: None)
+                             **QUICK), log=lambda s: None)
     model, _ = load_model(ckpt)
     assert model.cfg.e_corr == "transformer" and model.cfg.ir_head == "raft"
     after = model.state_dict()
@@ -139,10 +145,10 @@ def test_stage2_can_switch_e_corr_to_the_transformer_form(tmp_path: Path, init_c
 
 def test_resume_continues_from_the_saved_step(tmp_path: Path, init_ckpt: Path):
     out = tmp_path / "s1"
-    train(TrainConfig(stage=1, steps=2, init=str(init_ckpt), out=str(out), **TINY), log=lambda s: None)
+    train(TrainConfig(stage=1, steps=2, init=str(init_ckpt), out=str(out), **QUICK), log=lambda s: None)
     logs: list[str] = []
     train(TrainConfig(stage=1, steps=3, init=str(init_ckpt), out=str(out), resume=str(out / "trainer_state.pt"),
-                      **{**TINY, "ckpt_every": 1}), log=logs.append)
+                      **{**QUICK, "ckpt_every": 1}), log=logs.append)
     assert read_checkpoint(out / "last.pt").meta["steps"] == 3
     assert sum(s.startswith("val step") for s in logs) == 1          # exactly one new (the final) step
 
@@ -159,11 +165,11 @@ def test_textures_folder_feeds_the_generator_and_is_refused_for_real_data(tmp_pa
     patch = pool.patch(rng, 200, 300)                                 # bigger than the photo: upscaled
     assert patch.shape == (200, 300, 3) and patch.dtype == np.float32 and 0 <= patch.min() <= patch.max() <= 1
 
-    train(TrainConfig(stage=1, steps=1, init=str(init_ckpt), textures=str(tex), out=str(tmp_path / "s1"), **TINY),
+    train(TrainConfig(stage=1, steps=1, init=str(init_ckpt), textures=str(tex), out=str(tmp_path / "s1"), **QUICK),
           log=lambda s: None)
     with pytest.raises(ValueError, match="--textures applies to --data synthetic only"):
         train(TrainConfig(stage=1, steps=1, data=f"kitti2015:{tmp_path}", textures=str(tex), out=str(tmp_path / "k"),
-                          **TINY), log=lambda s: None)
+                          **QUICK), log=lambda s: None)
     with pytest.raises(ValueError, match="no images"):
         TexturePool.from_dir(tmp_path / "s1")
 
@@ -212,8 +218,7 @@ def test_bf16_steps_lower_the_loss_and_keep_fp32_where_it_matters():
     # bf16 autocast of the forward pass; master weights, cost volumes and losses stay float32.
     # The tiny config: on a CPU without native bf16 (AVX2 only) the emulated bf16 backward of
     # the full base model took 10 minutes here; what is tested does not depend on the size.
-    from test_backends import TINY
-
+    from helpers import TINY
     from litematch_sdk.config import LiteMatchConfig
     from litematch_sdk.train import autocast, to_float32, to_tensors
 

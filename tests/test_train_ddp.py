@@ -18,12 +18,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_weights import TINY
 
+from helpers import tiny_model
 from litematch_sdk import StereoMatcher
-from litematch_sdk.config import LiteMatchConfig
 from litematch_sdk.data.synthetic import render_pair
-from litematch_sdk.model import build_model
 from litematch_sdk.train import TrainConfig, is_stage1_param, train
 from litematch_sdk.weights import read_checkpoint, save_checkpoint
 
@@ -90,9 +88,7 @@ def home(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("ddp")
     (root / "manifest").mkdir()
     for variant in ("base", "ir"):
-        torch.manual_seed(0)
-        save_checkpoint(root / f"init-{variant}.pt", build_model(variant, config=LiteMatchConfig(variant=variant, **TINY)),
-                        half=False)
+        save_checkpoint(root / f"init-{variant}.pt", tiny_model(variant), half=False)
     return root
 
 
@@ -119,7 +115,8 @@ def test_two_ranks_train_what_one_process_trains_and_rank0_alone_writes(home: Pa
     assert ckpt.meta["provenance"]["command"].startswith("torchrun --nnodes 1 --nproc-per-node 2 -m litematch_sdk.cli "
                                                          "train --stage 1")
     pair = render_pair(5, 64, 96)
-    assert np.isfinite(StereoMatcher(str(out / "last.pt"), backend="torch").predict(pair.left, pair.right).disparity).all()
+    result = StereoMatcher(str(out / "last.pt"), backend="torch").predict(pair.left, pair.right)
+    assert np.isfinite(result.disparity).all()
 
 
 def test_resume_on_two_ranks_continues_at_the_saved_step(home: Path, stage1: dict):
@@ -130,8 +127,8 @@ def test_resume_on_two_ranks_continues_at_the_saved_step(home: Path, stage1: dic
     procs = launch(["--stage", "1", "--steps", "3", "--val-every", "1", "--init", str(home / "init-base.pt"),
                     "--resume", str(state), "--out", "runs/s1", *COMMON], cwds, home)
     one = stage1["one"]
-    train(TrainConfig(stage=1, steps=3, init=str(home / "init-base.pt"), resume=str(one / "trainer_state.pt"), out=str(one),
-                      **ONE), log=lambda s: None)
+    train(TrainConfig(stage=1, steps=3, init=str(home / "init-base.pt"), resume=str(one / "trainer_state.pt"),
+                      out=str(one), **ONE), log=lambda s: None)
     log0, _ = finish(procs, cwds)
     assert "resumed at step 2" in log0 and log0.count("val step") == 1                 # only step 3 is new
     out = cwds[0] / "runs" / "s1"
@@ -194,7 +191,8 @@ def test_the_global_batch_splits_evenly_and_torchrun_variables_are_checked():
     with pytest.raises(ValueError, match="such as --batch 4"):
         Job(Ranks(0, 4), "cpu").share(1)
     assert ranks_from_env({}) == Ranks() and ranks_from_env({"WORLD_SIZE": "1"}) == Ranks()
-    assert ranks_from_env({"WORLD_SIZE": "4", "RANK": "3", "LOCAL_RANK": "1", "LOCAL_WORLD_SIZE": "2"}) == Ranks(3, 4, 1, 2)
+    env = {"WORLD_SIZE": "4", "RANK": "3", "LOCAL_RANK": "1", "LOCAL_WORLD_SIZE": "2"}
+    assert ranks_from_env(env) == Ranks(3, 4, 1, 2)
     with pytest.raises(ValueError, match="launch with torchrun"):
         ranks_from_env({"WORLD_SIZE": "2"})
     with pytest.raises(ValueError, match="pass --device cuda, not cuda:1"):

@@ -1,16 +1,26 @@
 from __future__ import annotations
 
+import json
+
 import cv2
 import numpy as np
 import pytest
-
-import json
-
 from PIL import Image
 
 from litematch_sdk.io import save_image
-from litematch_sdk.viz import (PNG_TEXT_KEY, ColorRange, apply_range, color_range, colorbar, colorize, default_ticks,
-                               nice_ticks, panel, png_text, with_colorbar)
+from litematch_sdk.viz import (
+    PNG_TEXT_KEY,
+    ColorRange,
+    apply_range,
+    color_range,
+    colorbar,
+    colorize,
+    default_ticks,
+    nice_ticks,
+    panel,
+    png_text,
+    with_colorbar,
+)
 
 
 def _cv2_rgb(level: int, cmap: int) -> list[int]:

@@ -12,30 +12,32 @@ import pytest
 import torch
 import torch.nn as nn
 
+from helpers import TINY, released, save_base_ckpt, tiny_model, weights_env
 from litematch_sdk.config import LiteMatchConfig
-from litematch_sdk.model import build_model
 from litematch_sdk.weights import (
-    FOREIGN_KEY_MAPS, FORMAT, ChecksumError, UnsafeCheckpointError, WeightsError, add_entry, cache_path,
-    entry_errors, find_entry, list_entries, load_model, read_checkpoint, remap_state_dict, resolve,
-    save_checkpoint, schema_errors, sha256_file, shipped_dir,
+    FOREIGN_KEY_MAPS,
+    FORMAT,
+    ChecksumError,
+    UnsafeCheckpointError,
+    WeightsError,
+    add_entry,
+    cache_path,
+    entry_errors,
+    fetch,
+    find_entry,
+    list_entries,
+    load_model,
+    read_checkpoint,
+    remap_state_dict,
+    resolve,
+    save_checkpoint,
+    schema_errors,
+    sha256_file,
+    shipped_dir,
 )
-from litematch_sdk.weights import fetch
 from litematch_sdk.weights.manifest import load_schema
 
 REPO = Path(__file__).resolve().parents[1]
-
-#: A ~0.16M-parameter LiteMatch (16 disparity bins) so every test builds and runs it in milliseconds.
-TINY = dict(max_disp=64, stem_dims=(8, 16), feat_dim=16, e1_blocks=1, e1_heads=2, e2_stem_dims=(8, 16),
-            cost_refine_steps=1, cost_refine_layers=2, cost_refine_hidden=16, corr_cost_dims=(8, 8), corr_disp_dims=(4, 4), corr_feat_dim=8, corr_dim=8,
-            refine_dims=(16, 16, 16), refine_blocks=(1, 1, 1), refine_heads=(1, 1, 1),
-            ir_hidden_dims=(16, 16, 16), ir_context_dims=(16, 16, 16), ir_context_blocks=(1, 1, 1), ir_motion_cost_dims=(8, 8), ir_motion_disp_dims=(4, 4),
-            ir_motion_dim=16, ir_iters=2)
-
-
-def tiny_model(variant: str = "base", seed: int = 0) -> nn.Module:
-    torch.manual_seed(seed)
-    return build_model(variant, config=LiteMatchConfig(variant=variant, **TINY)).eval()
-
 
 def tiny_pair() -> tuple[torch.Tensor, torch.Tensor]:
     g = torch.Generator().manual_seed(1)
@@ -49,27 +51,12 @@ def outputs(model: nn.Module) -> torch.Tensor:
 
 @pytest.fixture(autouse=True)
 def env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> SimpleNamespace:
-    """Point the shipped manifest and the home (cache + user manifest) at empty tmp dirs."""
-    torch.set_num_threads(1)
-    ns = SimpleNamespace(shipped=tmp_path / "shipped", home=tmp_path / "home", tmp=tmp_path)
-    ns.shipped.mkdir()
-    monkeypatch.setenv("LITEMATCH_MANIFEST_DIR", str(ns.shipped))
-    monkeypatch.setenv("LITEMATCH_HOME", str(ns.home))
-    monkeypatch.delenv("LITEMATCH_OFFLINE", raising=False)
-    return ns
+    return weights_env(tmp_path, monkeypatch)
 
 
 @pytest.fixture
 def base_ckpt(env: SimpleNamespace) -> Path:
-    return save_checkpoint(env.tmp / "tiny-base.pt", tiny_model("base"), meta={"stage": 2, "steps": 10})
-
-
-def released(src: Path, name: str, urls: tuple[str, ...] = (), aliases: tuple[str, ...] = ()) -> dict:
-    """Register `src` in the shipped manifest as a release that is not downloaded yet."""
-    add_entry(src, name=name, variant="base", urls=urls, aliases=aliases, manifest_dir=shipped_dir())
-    entry = find_entry(name)
-    cache_path(entry).unlink()
-    return entry
+    return save_base_ckpt(env)
 
 
 # --------------------------------------------------------------------------- checkpoint format

@@ -7,10 +7,20 @@ from types import SimpleNamespace
 
 import pytest
 from click.testing import CliRunner, Result
-from test_weights import base_ckpt, env, released, tiny_model  # noqa: F401 (fixtures)
 
+from helpers import released, save_base_ckpt, tiny_model, weights_env
 from litematch_sdk.cli import main
 from litematch_sdk.weights import add_entry, cache_path, find_entry, save_checkpoint, sha256_file
+
+
+@pytest.fixture(autouse=True)
+def env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> SimpleNamespace:
+    return weights_env(tmp_path, monkeypatch)
+
+
+@pytest.fixture
+def base_ckpt(env: SimpleNamespace) -> Path:
+    return save_base_ckpt(env)
 
 
 def run(*args: str) -> Result:
@@ -114,7 +124,8 @@ def test_add_records_trainer_provenance_and_eval_metrics(base_ckpt: Path) -> Non
     entry = json.loads((tmp / "release" / "trained.json").read_text())
     prov = entry["provenance"]
     assert prov["steps"] == 1 and prov["hardware"].startswith("cpu: ") and prov["data"].startswith("procedural")
-    assert prov["command"].startswith("litematch train --stage 1 --variant base --data synthetic --init ") and "--seed 3" in prov["command"]
+    assert prov["command"].startswith("litematch train --stage 1 --variant base --data synthetic --init ")
+    assert "--seed 3" in prov["command"]
     assert prov["init"]["steps"] == 10                               # the --init checkpoint's own record
     evaluated = json.loads(report.read_text())
     metrics = entry["metrics"]["synthetic-1x64x96"]

@@ -76,5 +76,5 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["PRECISIONS", "Backend", "BackendError", "GraphLoadError", "OpenVinoBackend", "OrtBackend", "Size", "TorchBackend",
-           "check_precision"]
+__all__ = ["PRECISIONS", "Backend", "BackendError", "GraphLoadError", "OpenVinoBackend", "OrtBackend", "Size",
+           "TorchBackend", "check_precision"]

@@ -43,6 +43,20 @@ def import_openvino() -> Any:
     return openvino
 
 
+_CORE: list[Any] = []
+_CORE_LOCK = threading.Lock()
+
+
+def shared_core() -> Any:
+    """The process's one ``openvino.Core``: OpenVINO shares plugins only within a Core ("the recommended
+    way is to have a single Core instance per application"), so every backend and bench use this one."""
+    ov = import_openvino()           # each time: a clear error when openvino is (made) unimportable
+    with _CORE_LOCK:
+        if not _CORE:
+            _CORE.append(ov.Core())
+        return _CORE[0]
+
+
 def has_openvino() -> bool:
     import importlib.util
 
@@ -72,14 +86,13 @@ class OpenVinoBackend:
 
     def __init__(self, path: str | Path, precision: str = "auto", threads: int | None = None,
                  cache_dir: Path | bool | None = True):
-        ov = import_openvino()
+        core = shared_core()
         self.path = Path(path)
         if not self.path.is_file():
             raise BackendError(f"ONNX graph not found: {self.path}; check the path or export one with "
                                "`litematch export`")
         if threads is not None and threads < 1:
             raise BackendError(f"threads must be >= 1, got {threads}")
-        core = ov.Core()
         self.precision = resolve_precision(core, precision)
         model = _read(core, self.path)
         facts = graph_facts(_metadata(model), self.path, [i.get_any_name() for i in model.inputs],
@@ -142,8 +155,8 @@ def _read(core: Any, path: Path) -> Any:
     try:
         return core.read_model(str(path))
     except Exception as e:           # OpenVINO's frontend errors are RuntimeErrors with long traces
-        raise GraphLoadError(f"OpenVINO cannot load {path} ({first_line(e)}); the file is corrupt or not an ONNX graph: "
-                           "export it again with `litematch export`") from None
+        raise GraphLoadError(f"OpenVINO cannot load {path} ({first_line(e)}); the file is corrupt or not an ONNX "
+                             "graph: export it again with `litematch export`") from None
 
 
 def _metadata(model: Any) -> dict[str, Any]:
@@ -184,5 +197,5 @@ def _compile_once(core: Any, model: Any, config: dict[str, Any], path: Path) -> 
     try:
         return core.compile_model(model, DEVICE, config)
     except Exception as e:
-        raise BackendError(f"OpenVINO could not compile {path} for the CPU ({first_line(e)}); use backend='onnxruntime' "
-                           "or 'torch'") from None
+        raise BackendError(f"OpenVINO could not compile {path} for the CPU ({first_line(e)}); "
+                           "use backend='onnxruntime' or 'torch'") from None

@@ -137,8 +137,8 @@ def _session(ort: Any, path: Path, options: Any, providers: list[str]) -> Any:
     try:
         return ort.InferenceSession(str(path), options, providers=providers)
     except Exception as e:          # onnxruntime's errors (InvalidProtobuf, Fail, ...) derive from Exception
-        raise GraphLoadError(f"onnxruntime cannot load {path} ({first_line(e)}); the file is corrupt or not an ONNX graph: "
-                           "export it again with `litematch export`") from None
+        raise GraphLoadError(f"onnxruntime cannot load {path} ({first_line(e)}); the file is corrupt or not an ONNX "
+                             "graph: export it again with `litematch export`") from None
 
 
 def _options(ort: Any, threads: int | None) -> Any:

@@ -132,7 +132,8 @@ def load_yaml(path: Path, text: str | None = None) -> Any:
     try:
         return yaml.load(text, Loader=NoAliasLoader)        # noqa: S506 (a SafeLoader subclass)
     except yaml.YAMLError as e:
-        raise CalibrationError(f"{path} is not valid YAML ({str(e).splitlines()[0]}); litematch reads {FORMATS}") from None
+        raise CalibrationError(f"{path} is not valid YAML ({str(e).splitlines()[0]}); "
+                               f"litematch reads {FORMATS}") from None
 
 
 # --------------------------------------------------------------------------- OpenCV FileStorage

@@ -176,10 +176,12 @@ class Rectification:
         if not self.needs_remap:
             return left, right
         w, h = self.size
-        grid = np.stack(np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)), -1).reshape(-1, 1, 2)
+        xs, ys = np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)
+        grid = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 1, 2)
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
         out = []
-        for img, k, d, r, p in ((left, self.K1, self.D1, self.R1, self.P1), (right, self.K2, self.D2, self.R2, self.P2)):
+        for img, k, d, r, p in ((left, self.K1, self.D1, self.R1, self.P1),
+                                (right, self.K2, self.D2, self.R2, self.P2)):
             rect = cv2.undistortPoints(grid, k, _cv_dist(d), R=r, P=p, criteria=criteria).reshape(h, w, 2)
             out.append(cv2.remap(img, rect[..., 0].astype(np.float32), rect[..., 1].astype(np.float32),
                                  cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT))

@@ -1,4 +1,5 @@
-"""`python -m litematch_sdk.cli`, which torchrun launches: ``torchrun --nproc-per-node N -m litematch_sdk.cli train ...``."""
+"""`python -m litematch_sdk.cli`, which torchrun launches:
+``torchrun --nproc-per-node N -m litematch_sdk.cli train ...``."""
 from . import main
 
 main(prog_name="litematch")

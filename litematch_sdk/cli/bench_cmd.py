@@ -74,8 +74,9 @@ def _require_matplotlib() -> None:
 def _report(rows: list[dict[str, Any]]) -> str:
     header = ("backend", "precision", "size", "median ms", "p90 ms", "FPS", "peak MB", "GMAC", "GMAC/s", "floor ms",
               "x floor")
-    table = format_table(header, [(r["backend"], r["precision"], r["size"], r["median_ms"], r["p90_ms"], r["fps"], r["peak_mem_mb"],
-                                   r["gmacs"], r["gmac_per_s"], r["floor_ms"], r["ratio_to_floor"]) for r in rows])
+    table = format_table(header, [(r["backend"], r["precision"], r["size"], r["median_ms"], r["p90_ms"], r["fps"],
+                                   r["peak_mem_mb"], r["gmacs"], r["gmac_per_s"], r["floor_ms"], r["ratio_to_floor"])
+                                  for r in rows])
     r0 = rows[0]
     lines = [table, "",
              f"{r0['machine']['cpu']}, {r0['threads']} threads, {r0['device']}; load average "
@@ -83,7 +84,8 @@ def _report(rows: list[dict[str, Any]]) -> str:
              f"floor = MACs / measured matmul throughput {r0['matmul_gmac_per_s']:.1f} GMAC/s; "
              f"peak MB = {r0['peak_mem_method']}; model weights: {WEIGHTS_NOTE}"]
     for r in rows:
-        ratios = [f"{r[f'speed_vs_{ref}']:.2f}x {ref} f32" for ref in ("torch", "onnxruntime") if f"speed_vs_{ref}" in r]
+        ratios = [f"{r[f'speed_vs_{ref}']:.2f}x {ref} f32" for ref in ("torch", "onnxruntime")
+                  if f"speed_vs_{ref}" in r]
         if ratios:
             lines.append(f"{r['backend']} {r['precision']} at {r['size']}: {', '.join(ratios)} (speed, same run)")
     exponents = {f"{r['backend']} {r['precision']}": r["latency_exponent"] for r in rows if "latency_exponent" in r}
@@ -108,8 +110,8 @@ def _report(rows: list[dict[str, Any]]) -> str:
 @click.option("--baseline", type=click.Choice(["sgbm"]), default=None, help="Also time OpenCV StereoSGBM.")
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Latency vs pixels plot (PNG).")
 def command(variant: str, iters: int | None, backend: str, size: tuple[int, int] | None,
-            sizes: tuple[tuple[int, int], ...] | None, precision: str, warmup: int, runs: int, threads: int | None, device: str,
-            json_out: str | None, baseline: str | None, plot: str | None) -> None:
+            sizes: tuple[tuple[int, int], ...] | None, precision: str, warmup: int, runs: int, threads: int | None,
+            device: str, json_out: str | None, baseline: str | None, plot: str | None) -> None:
     """Time the network (random weights) per backend: median/p90 latency, FPS, peak memory, GMAC/s
     and the ratio to this machine's matmul compute floor."""
     if size is not None and sizes is not None:

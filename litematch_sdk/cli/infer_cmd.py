@@ -25,15 +25,15 @@ from typing import Any
 
 import click
 
+from ..backends import PRECISIONS
 from ..config import MAX_IR_ITERS, VARIANTS
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
-from ..backends import PRECISIONS
 from ..matcher import BACKENDS, StereoMatcher
 from ..output_plan import check_output_dir, check_targets
-from .infer_metric import MetricOutputs, metric_options
 from ..outputs import DepthRange, Targets, batch_suffix, batch_targets, write_outputs
 from ..pairing import Pair, check_names, dir_pairs, glob_pairs, read_manifest
 from ..viz import COLORMAPS, Style
+from .infer_metric import MetricOutputs, metric_options
 
 USER_ERRORS = (ValueError, OSError)          # the SDK's input and weights errors are ValueErrors
 
@@ -252,7 +252,8 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
         _check_outputs(_labelled(targets, ("-o", "--raw", "--confidence", "--depth", "--ply")), [left, right])
     else:
         suffixes = (_batch_suffix(raw, DISPARITY_EXTENSIONS, "--raw"),
-                    _batch_suffix(confidence, tuple(SAVE_FORMATS), "--confidence"), metric.depth, metric.ply is not None)
+                    _batch_suffix(confidence, tuple(SAVE_FORMATS), "--confidence"),
+                    metric.depth, metric.ply is not None)
         pairs, orphans = _batch_pairs(mode, (left_dir, right_dir), (left_glob, right_glob), manifest)
         try:
             check_names(pairs, output)
@@ -271,8 +272,8 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
                           **predict_kw)
         return run_on_ray(pairs, orphans, batch, address=ray_address, workers=workers, cpus_per_worker=cpus_per_worker,
                           random_weights=random_weights,
-                          matcher=MatcherSpec(model or variant or "base", backend=backend, device=device, variant=variant,
-                                              iters=iters, precision=precision))
+                          matcher=MatcherSpec(model or variant or "base", backend=backend, device=device,
+                                              variant=variant, iters=iters, precision=precision))
     with _messages_to_stderr():
         try:
             matcher = StereoMatcher(model or variant or "base", backend=backend, precision=precision, device=device,

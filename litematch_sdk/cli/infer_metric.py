@@ -99,7 +99,8 @@ class MetricOutputs:
         if calib_cameras is not None:
             cameras = tuple(c.strip() for c in calib_cameras.split(","))
             if len(cameras) != 2 or not all(cameras):
-                raise click.UsageError(f"--calib-cameras takes two names, e.g. 02,03 or cam0,cam1; got {calib_cameras!r}")
+                raise click.UsageError("--calib-cameras takes two names, e.g. 02,03 or cam0,cam1; "
+                                       f"got {calib_cameras!r}")
         if depth is not None:
             ext = _extension(depth, DEPTH_EXTENSIONS, "--depth", batch)
             depth = ext if batch else depth

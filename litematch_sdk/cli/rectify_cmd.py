@@ -21,7 +21,6 @@ from ..camera.overlay import epipolar_overlay
 from ..io import load_image, save_image
 from ..pointcloud import METRES_PER_UNIT
 
-
 OUTPUT_NAMES = ("left.png", "right.png", "epipolar.png", "rectified.yaml")
 
 

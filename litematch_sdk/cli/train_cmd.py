@@ -44,7 +44,8 @@ def _check_resume(path: str | None) -> None:
 @click.option("--data", default="synthetic", show_default=True,
               help="'synthetic' (procedural pairs) or NAME:PATH, e.g. sceneflow:/data/SceneFlow.")
 @click.option("--textures", type=click.Path(exists=True, file_okay=False), default=None,
-              help="Folder of photographs: some synthetic surfaces get patches of them (never use images you evaluate on).")
+              help="Folder of photographs: some synthetic surfaces get patches of them "
+                   "(never use images you evaluate on).")
 @click.option("--steps", type=click.IntRange(1), default=None,
               help="Steps to train. [default: 1000, or unbounded with --minutes]")
 @click.option("--batch", type=click.IntRange(1), default=2, show_default=True,
@@ -54,7 +55,8 @@ def _check_resume(path: str | None) -> None:
 @click.option("--out", "out_dir", default="runs/train", show_default=True, help="Output folder for checkpoints.")
 @click.option("--init", "init", default=None, help="Checkpoint to start from (required for stages 2 and 3).")
 @click.option("--resume", default=None, help="A trainer_state.pt to continue an interrupted run.")
-@click.option("--iters", type=click.IntRange(1, config.MAX_IR_ITERS), default=None, help="IR iterations during training.")
+@click.option("--iters", type=click.IntRange(1, config.MAX_IR_ITERS), default=None,
+              help="IR iterations during training.")
 @click.option("--e-corr", "e_corr", type=click.Choice(config.E_CORR_FORMS), default=None,
               help="E_corr's form for a model grown from --init: 'transformer' is the figure's (issue 26 item 2; "
                    "E_corr and Psi then train from scratch); default: the checkpoint's.")
@@ -78,7 +80,8 @@ def _check_resume(path: str | None) -> None:
               help="CVC loss target: the paper's one-hot of the quantised bin, or a two-hot at the two bins around "
                    "the ground truth (sub-bin exact).")
 @click.option("--workers", type=click.IntRange(0), default=0, show_default=True,
-              help="Processes rendering synthetic pairs ahead of the trainer (for a GPU); 0: one thread of this process.")
+              help="Processes rendering synthetic pairs ahead of the trainer (for a GPU); 0: one thread of this "
+                   "process.")
 def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, init, resume, iters, e_corr, device, seed,
             val_every, threads, minutes, precision, ddp_timeout, readout, cvc_target, workers):
     """Train LiteMatch on procedural data or a dataset you point at.
@@ -101,8 +104,9 @@ def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, ini
     _check_resume(resume)
     if steps is None:
         steps = 10 ** 12 if minutes else 1000      # a wall-clock budget alone decides when to stop
-    cfg = TrainConfig(stage=stage, variant=variant, data=data, textures=textures, steps=steps, batch=batch, crop=_crop(crop), lr=lr,
-                      out=out_dir, init=init, resume=resume, device=device, seed=seed, iters=iters, e_corr=e_corr,
+    cfg = TrainConfig(stage=stage, variant=variant, data=data, textures=textures, steps=steps, batch=batch,
+                      crop=_crop(crop), lr=lr, out=out_dir, init=init, resume=resume, device=device, seed=seed,
+                      iters=iters, e_corr=e_corr,
                       val_every=val_every, ckpt_every=val_every, threads=threads, minutes=minutes,
                       precision=precision, readout=readout, cvc_target=cvc_target,
                       workers=workers, **({"ddp_timeout": ddp_timeout} if ddp_timeout else {}))

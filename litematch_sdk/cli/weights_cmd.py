@@ -12,8 +12,20 @@ import click
 
 from ..config import VARIANTS, LiteMatchConfig
 from ..extras import is_missing
-from ..weights import (WeightsError, add_entry, add_graph, fetch_graph, find_entry, graph_file, list_entries,
-                       local_path, metrics_from_eval, resolve, sha256_file, verify_file)
+from ..weights import (
+    WeightsError,
+    add_entry,
+    add_graph,
+    fetch_graph,
+    find_entry,
+    graph_file,
+    list_entries,
+    local_path,
+    metrics_from_eval,
+    resolve,
+    sha256_file,
+    verify_file,
+)
 from ..weights.manifest import param_count
 
 

@@ -3,10 +3,11 @@
 Resumable and loss-free: a pair whose files all exist and whose last result was recorded with
 the same options (`options_key`: model, backend, precision, outputs, picture, predict options)
 is done (every file is written atomically) and is skipped; one written with other options is
-redone, its files overwritten, as the single-process batch does; the rest run through ``map_batches`` over a fixed pool of
-`PairPredictor` actors. Ray restarts a dead actor (``max_restarts``) and reruns the batches it
-held (``max_task_retries``); a retried pair rewrites the same files, atomically, so each output
-exists once and whole. Pairs that fail on bad input are recorded and the job goes on.
+redone, its files overwritten, as the single-process batch does; the rest run through
+``map_batches`` over a fixed pool of `PairPredictor` actors. Ray restarts a dead actor
+(``max_restarts``) and reruns the batches it held (``max_task_retries``); a retried pair rewrites
+the same files, atomically, so each output exists once and whole. Pairs that fail on bad input are
+recorded and the job goes on.
 """
 from __future__ import annotations
 

@@ -98,7 +98,8 @@ class PairPredictor:
         self.worker = f"{socket.gethostname()}:{os.getpid()}"
 
     def __call__(self, rows: dict[str, np.ndarray]) -> dict[str, list[Any]]:
-        results = [self.run_pair(str(n), str(lt), str(rt)) for n, lt, rt in zip(rows["name"], rows["left"], rows["right"])]
+        results = [self.run_pair(str(n), str(lt), str(rt))
+                   for n, lt, rt in zip(rows["name"], rows["left"], rows["right"])]
         return {c: [r[c] for r in results] for c in RESULT_COLUMNS}
 
     def run_pair(self, name: str, left: str, right: str) -> dict[str, Any]:

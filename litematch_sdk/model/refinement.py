@@ -145,7 +145,7 @@ class NonIterativeRefinement(nn.Module):
         self.bins = cfg.disp_bins
         self.geo = DisparityContextEncoder(cfg)
         if cfg.e_corr == "transformer":
-            from .corr_transformer import TransformerCorrespondenceEncoder   # it builds on this module
+            from .corr_transformer import TransformerCorrespondenceEncoder  # it builds on this module
             self.corr: nn.Module = TransformerCorrespondenceEncoder(cfg)
             corr_dims = cfg.refine_dims                                      # Psi: 2C -> C
         else:

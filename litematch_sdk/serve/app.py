@@ -202,7 +202,7 @@ async def _result(request: Request, job: "asyncio.Future[Rendered]", timeout_s: 
                    "with a smaller max_side or when the server is less busy")
 
 
-def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | None = None,
+def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | None = None,  # noqa: C901
                rigs: "dict[str, StereoRig] | None" = None) -> FastAPI:
     """The service over `matchers` (name -> loaded matcher; the first is the default model) and,
     for /v1/depth, `rigs` (name -> `litematch_sdk.camera.StereoRig`; the first is the default)."""
@@ -301,7 +301,8 @@ def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | Non
                                               "(NaN = invalid); json: summary + base64 PNGs"},
                          **ERROR_RESPONSES})
     async def depth(request: Request, form: Annotated[PairForm, Depends(pair_form)],
-                    rig: Annotated[str | None, Form(description="rig name (GET /v1/models); default: the first")] = None,
+                    rig: Annotated[str | None,
+                                   Form(description="rig name (GET /v1/models); default: the first")] = None,
                     min_depth: Annotated[float | None, Form(gt=0, description="nearer is invalid")] = None,
                     max_depth: Annotated[float | None, Form(gt=0, description="farther is invalid")] = None,
                     ) -> Response:

@@ -1,7 +1,6 @@
 """Run an app under uvicorn with the settings' host and port, loopback unless told otherwise."""
 from __future__ import annotations
 
-
 import uvicorn
 from fastapi import FastAPI
 

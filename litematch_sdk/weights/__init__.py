@@ -13,12 +13,24 @@ from __future__ import annotations
 
 from typing import Any
 
+from ..cache import ENV_HOME
 from .fetch import ENV_OFFLINE, download, offline, resolve, resolve_entry, verify_file
 from .files import FORMAT, ChecksumError, UnsafeCheckpointError, WeightsError, sha256_file
 from .graph import add_graph, check_graph_metadata, fetch_graph, graph_entry, graph_file
-from .manifest import (ENV_HOME, ENV_MANIFEST_DIR, add_entry, cache_path, entry_errors, find_entry, home_dir,
-                       list_entries, local_path, metrics_from_eval, schema_errors, shipped_dir,
-                       user_manifest_dir)
+from .manifest import (
+    ENV_MANIFEST_DIR,
+    add_entry,
+    cache_path,
+    entry_errors,
+    find_entry,
+    home_dir,
+    list_entries,
+    local_path,
+    metrics_from_eval,
+    schema_errors,
+    shipped_dir,
+    user_manifest_dir,
+)
 
 #: Names that need torch, imported on first access so the manifest, verification and graph lookup
 #: work on a light install (without torch the access raises `MissingExtraError` naming the extra).

@@ -24,8 +24,17 @@ from typing import Any
 from ..io import atomic_path, atomic_write
 from .fetch import download, is_path, verify_file
 from .files import PathLike, WeightsError, sha256_file
-from .manifest import SCHEMA_FILE, _names, _read_entry, cache_path, entry_errors, find_entry, local_path, \
-    user_manifest_dir
+from .manifest import (
+    SCHEMA_FILE,
+    _names,
+    _read_entry,
+    cache_path,
+    entry_errors,
+    find_entry,
+    local_path,
+    user_manifest_dir,
+)
+
 
 def graph_file(entry: Mapping[str, Any]) -> dict[str, Any] | None:
     """`entry`'s graph as a file record that `local_path`, `verify_file` and `download` take;

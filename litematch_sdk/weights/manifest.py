@@ -17,7 +17,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from ..cache import ENV_HOME, home_dir
+from ..cache import home_dir
 from ..config import LiteMatchConfig
 from ..io import atomic_write
 from ..provenance import KEYS as PROVENANCE_KEYS
