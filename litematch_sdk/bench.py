@@ -38,14 +38,14 @@ from typing import Any
 
 import numpy as np
 
+from .backends import registry
+from .backends.registry import bench_runner
 from .config import PAD_MULTIPLE
 from .hardware import cpu_name
 
-BACKENDS = ("torch", "onnxruntime", "openvino")
-#: Backends needing an exported graph.
-GRAPH_BACKENDS = ("onnxruntime", "openvino")
+#: The backends timed, from the backend table (`litematch_sdk.backends.registry`).
+BACKENDS = registry.names()
 SGBM = "opencv-sgbm"
-DEVICES = ("cpu", "cuda")
 ROW_KEYS = ("backend", "precision", "variant", "iters", "size", "median_ms", "p90_ms", "fps", "peak_mem_mb")
 WEIGHTS_NOTE = "random init (timing only: latency does not depend on weight values)"
 MATMUL_N = 2048
@@ -107,8 +107,8 @@ def _openvino_version() -> str | None:
 
 def check_device(device: str, backends: Sequence[str]) -> None:
     """Raise a BenchError unless `device` can run every backend of `backends`."""
-    if device not in DEVICES:
-        raise BenchError(f"unknown device {device!r}; choose one of {', '.join(DEVICES)}")
+    if device not in registry.devices():
+        raise BenchError(f"unknown device {device!r}; choose one of {', '.join(registry.devices())}")
     if device != "cuda":
         return
     import torch
@@ -116,8 +116,9 @@ def check_device(device: str, backends: Sequence[str]) -> None:
     if not torch.cuda.is_available():
         raise BenchError("--device cuda: CUDA is not available (this torch build is CPU-only or no GPU is visible); "
                          "use --device cpu or install a CUDA build of torch")
-    if "openvino" in backends:
-        raise BenchError("--device cuda: the openvino backend runs on the CPU; benchmark it with --device cpu")
+    for b in backends:
+        if "cuda" not in registry.spec(b).devices:
+            raise BenchError(f"--device cuda: the {b} backend runs on the CPU; benchmark it with --device cpu")
     if "onnxruntime" in backends:
         import onnxruntime
 
@@ -179,35 +180,6 @@ class Measurement:
     artifact: str | None
 
 
-def _torch_runner(m: Measurement, left: np.ndarray, right: np.ndarray) -> Callable[[], Any]:
-    """The serving path's torch backend (channels-last, inference mode), as StereoMatcher runs it."""
-    import torch
-
-    from .backends.torch_backend import TorchBackend
-    from .model import build_model
-
-    model = build_model(m.variant, m.iters)
-    model.load_state_dict(torch.load(m.artifact, weights_only=True))
-    backend = TorchBackend(model, m.device, m.threads, m.precision)
-    return lambda: backend.run(left, right)     # returns numpy, so CUDA work has finished
-
-
-def _ort_runner(m: Measurement, left: np.ndarray, right: np.ndarray) -> Callable[[], Any]:
-    """The serving path's onnxruntime backend, as StereoMatcher runs it."""
-    from .backends.ort_backend import OrtBackend
-
-    backend = OrtBackend(Path(m.artifact), "cuda" if m.device == "cuda" else "cpu", m.threads, True)
-    return lambda: backend.run(left, right)
-
-
-def _openvino_runner(m: Measurement, left: np.ndarray, right: np.ndarray) -> Callable[[], Any]:
-    """The serving path's OpenVINO backend, compiled afresh (no blob cache) in `m.precision`."""
-    from .backends.openvino_backend import OpenVinoBackend
-
-    backend = OpenVinoBackend(Path(m.artifact), m.precision, m.threads, cache_dir=None)
-    return lambda: backend.run(left, right)
-
-
 def _sgbm_runner(m: Measurement, left: np.ndarray, right: np.ndarray) -> Callable[[], Any]:
     import cv2
 
@@ -224,8 +196,7 @@ def _runner(m: Measurement) -> Callable[[], Any]:
     if m.backend == SGBM:
         return _sgbm_runner(m, pair.left, pair.right)
     left, right = (np.ascontiguousarray(a.transpose(2, 0, 1)[None], dtype=np.float32) for a in (pair.left, pair.right))
-    make = {"torch": _torch_runner, "onnxruntime": _ort_runner, "openvino": _openvino_runner}[m.backend]
-    return make(m, left, right)
+    return bench_runner(m.backend)(m, left, right)
 
 
 def _rss_mb(field: str) -> float:
@@ -315,9 +286,9 @@ def _check_config(cfg: BenchConfig) -> None:
         variant_config(cfg.variant, cfg.iters)
     except ValueError as e:
         raise BenchError(str(e)) from None
-    unknown = [b for b in cfg.backends if b not in BACKENDS]
+    unknown = [b for b in cfg.backends if b not in registry.names()]
     if unknown or not cfg.backends:
-        raise BenchError(f"backends must be one or more of {', '.join(BACKENDS)}, got {list(cfg.backends)}")
+        raise BenchError(f"backends must be one or more of {', '.join(registry.names())}, got {list(cfg.backends)}")
     if cfg.runs < 1 or cfg.warmup < 0:
         raise BenchError(f"need runs >= 1 and warmup >= 0, got runs={cfg.runs}, warmup={cfg.warmup}")
     if cfg.threads is not None and cfg.threads < 1:
@@ -352,11 +323,12 @@ def targets(cfg: BenchConfig, log: Callable[[str], None] = lambda _: None) -> li
                     "precision is f32 here")
             auto = (["bf16"] if native else []) + ["f32"]
             rows += [(backend, p) for p in (auto if cfg.precision == "auto" else [cfg.precision])]
-        elif cfg.precision in ("auto", "f32") or backend == "torch":
+        elif cfg.precision in registry.spec(backend).precisions:
             rows.append((backend, "f32" if cfg.precision == "auto" else cfg.precision))
         else:
-            raise BenchError(f"--precision {cfg.precision}: onnxruntime runs the f32 graph only; use --backend "
-                             "openvino or torch")
+            others = [b.name for b in registry.BACKENDS if cfg.precision in b.precisions]
+            raise BenchError(f"--precision {cfg.precision}: {backend} runs the f32 graph only; use --backend "
+                             f"{' or '.join(others)}")
     return rows
 
 
@@ -371,11 +343,12 @@ def _artifacts(cfg: BenchConfig, workdir: Path, log: Callable[[str], None]) -> d
     if "torch" in cfg.backends:
         paths["torch"] = str(workdir / "model.pt")
         torch.save(model.state_dict(), paths["torch"])
-    if set(GRAPH_BACKENDS) & set(cfg.backends):
+    graph_backends = registry.graph_backends()
+    if set(graph_backends) & set(cfg.backends):
         from .export import ExportError, export_onnx
 
         graph = str(workdir / "model.onnx")
-        paths.update(dict.fromkeys(GRAPH_BACKENDS, graph))
+        paths.update(dict.fromkeys(graph_backends, graph))
         log("exporting the model to ONNX (once, dynamic shapes) ...")
         try:
             export_onnx(model, graph, dynamic=True, verify=False)
@@ -457,7 +430,7 @@ def add_latency_exponents(rows: list[dict[str, Any]]) -> None:
 def add_speed_ratios(rows: list[dict[str, Any]]) -> None:
     """Set ``speed_vs_torch`` and ``speed_vs_onnxruntime`` (the f32 twin's median / this median, same
     size, same run) on every other network row."""
-    for ref in ("torch", "onnxruntime"):
+    for ref in registry.bench_references():
         ref_ms = {r["size"]: r["median_ms"] for r in rows if (r["backend"], r["precision"]) == (ref, "f32")}
         for r in rows:
             if r["backend"] not in (ref, SGBM) and r["size"] in ref_ms:

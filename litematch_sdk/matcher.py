@@ -21,7 +21,6 @@ replication) to the model's pad multiple and the outputs are cropped back exactl
 """
 from __future__ import annotations
 
-import importlib.util
 import logging
 import os
 import sys
@@ -36,7 +35,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .backends import PRECISIONS, Backend, BackendError
+from .backends import PRECISIONS, Backend, BackendError, registry
+from .backends.registry import GraphRequest, auto_backend  # noqa: F401  (auto_backend: public here)
 from .cache import onnx_cache_dir, onnx_cache_key  # noqa: F401  (public here since the first release)
 from .disparity_range import DisparityRangeWarning, check_range, disparity_limit
 from .extras import require
@@ -54,7 +54,8 @@ if TYPE_CHECKING:
 
 PathLike = str | os.PathLike
 ImageSource = Any            # a path, a numpy array or a PIL image: see litematch_sdk.io.load_image
-BACKENDS = ("auto", "torch", "onnxruntime", "openvino")
+#: What ``backend=`` accepts, from the backend table (`litematch_sdk.backends.registry`).
+BACKENDS = registry.choices()
 SAVE_KINDS = ("color", "raw", "confidence")
 RAW_SUFFIXES = (".pfm", ".npy")
 #: The `predict` options a batched `predict_batch` honours (with their defaults); any other runs pairs one by one.
@@ -222,49 +223,9 @@ def _is_onnx(model: Any) -> bool:
     return isinstance(model, (str, os.PathLike)) and Path(model).suffix.lower() == ".onnx"
 
 
-def _has(module: str) -> bool:
-    return importlib.util.find_spec(module) is not None
-
-
-def _gpu_providers() -> list[str]:
-    """onnxruntime's TensorRT and CUDA providers present in this build (TensorRT first)."""
-    if not _has("onnxruntime"):
-        return []
-    import onnxruntime
-
-    available = onnxruntime.get_available_providers()
-    return [p for p in ("TensorrtExecutionProvider", "CUDAExecutionProvider") if p in available]
-
-
-def auto_backend(device: str, *, graph: bool, random_init: bool, precision: str = "auto",
-                 providers: Any = None) -> str:
-    """The backend ``backend="auto"`` runs (the README's table).
-
-    CPU: OpenVINO if installed, else onnxruntime, else torch. CUDA: onnxruntime when it has the
-    CUDA or TensorRT provider, else torch. Random weights run on torch (they are never exported
-    to the cache), and so do bf16/f16 when only onnxruntime would be left; a given ``.onnx``
-    `graph` runs on OpenVINO or onnxruntime only; asking for onnxruntime `providers` picks it.
-    """
-    if providers is not None and (graph or not random_init):
-        return "onnxruntime"
-    if str(device).split(":")[0] == "cuda":
-        return "onnxruntime" if graph or (_gpu_providers() and not random_init) else "torch"
-    if random_init and not graph:
-        return "torch"
-    if _has("openvino"):
-        return "openvino"
-    if graph or (_has("onnxruntime") and precision in ("auto", "f32")):
-        return "onnxruntime"
-    return "torch"
-
-
-def _default_providers(providers: str | Sequence[str] | None, device: str) -> str | Sequence[str]:
-    if providers is not None:
-        return providers
-    kind = str(device).split(":")[0]
-    if kind not in ("cpu", "cuda"):
-        raise BackendError(f"device {device!r} is not supported; use 'cpu' or 'cuda'")
-    return (_gpu_providers() or "cuda") if kind == "cuda" else kind
+def _request(precision: str, graph_args: dict[str, Any]) -> GraphRequest:
+    return GraphRequest(graph_args["device"], precision, graph_args["threads"], graph_args["providers"],
+                        graph_args["strict"])
 
 
 def _weights_facts(info: Any) -> dict[str, Any]:
@@ -272,31 +233,18 @@ def _weights_facts(info: Any) -> dict[str, Any]:
             "weights_sha256": info.sha256, "random_init": info.random_init}
 
 
-def _graph_backend(kind: str, graph: Path, device: str, precision: str, threads: int | None,
-                   providers: str | Sequence[str] | None, strict: bool) -> Backend:
-    """An OpenVINO or onnxruntime backend over `graph`."""
-    if kind == "openvino":
-        from .backends.openvino_backend import OpenVinoBackend
-
-        if str(device).split(":")[0] != "cpu":
-            raise BackendError(f"the openvino backend runs on the CPU, not {device!r}; use device='cpu', or "
-                               "backend='onnxruntime' / 'torch' for CUDA")
-        return OpenVinoBackend(graph, precision, threads)
-    from .backends.ort_backend import OrtBackend
-
-    return OrtBackend(graph, _default_providers(providers, device), threads, strict, precision)
-
-
 def _open_onnx(model: PathLike, *, backend: str, variant: str | None, iters: int | None, random_init: bool,
                precision: str, graph_args: dict[str, Any]) -> tuple[Backend, dict[str, Any]]:
-    if backend == "torch":
-        raise BackendError(f"{model} is an exported ONNX graph, which only onnxruntime runs (or openvino); use "
-                           "backend='auto', 'onnxruntime' or 'openvino', or pass the checkpoint (.pt) to use torch")
+    if backend != registry.AUTO and not registry.spec(backend).needs_graph:
+        first, *others = registry.graph_backends()
+        raise BackendError(f"{model} is an exported ONNX graph, which only {first} runs (or {', '.join(others)}); "
+                           f"use backend='auto', {', '.join(repr(r) for r in (first, *others))}, or pass the "
+                           f"checkpoint (.pt) to use {backend}")
     if random_init:
         raise BackendError(f"random_init does not apply to {model}: an ONNX graph carries its own weights")
     kind = (auto_backend(graph_args["device"], graph=True, random_init=False, providers=graph_args["providers"])
             if backend == "auto" else backend)
-    impl = _graph_backend(kind, Path(model), precision=precision, **graph_args)
+    impl = registry.open_graph(kind, Path(model), _request(precision, graph_args))
     for key, want in (("variant", variant), ("iters", iters)):
         if want is not None and impl.meta.get(key) != want:
             raise BackendError(f"{model} was exported with {key}={impl.meta.get(key)!r}, not {want!r}; "
@@ -322,22 +270,6 @@ def _graph_of(net: Any, info: Any, workdir: Path) -> Path:
     return cached_graph(net, weights_sha256=info.sha256, variant=info.variant, iters=info.iters)
 
 
-def _preflight(backend: str, device: str) -> None:
-    """Fail before loading weights when the asked-for backend cannot run at all."""
-    if backend == "onnxruntime":
-        from .backends.ort_backend import import_onnxruntime
-
-        import_onnxruntime()
-    elif backend == "openvino":
-        from .backends.openvino_backend import import_openvino
-
-        import_openvino()
-    elif backend == "torch":
-        from .backends.torch_backend import torch_device
-
-        torch_device(device)
-
-
 def _shipped_graph(model: PathLike, *, backend: str, iters: int | None, random_init: bool, precision: str,
                    graph_args: dict[str, Any]) -> dict[str, Any] | None:
     """The manifest entry of `model` when its exported graph (listed in the entry) is to run instead
@@ -345,15 +277,16 @@ def _shipped_graph(model: PathLike, *, backend: str, iters: int | None, random_i
     under "auto" only where auto would not pick torch anyway, unless torch is not installed."""
     from .weights import graph_entry
 
-    if backend == "torch" or random_init:
+    if random_init or (backend != "auto" and not registry.spec(backend).needs_graph):
         return None
     entry = graph_entry(model)
     if entry is None or iters not in (None, entry["graph"]["iters"]):
         return None
-    if backend == "auto" and _has("torch") and auto_backend(graph_args["device"], graph=False, random_init=False,
-                                                            precision=precision,
-                                                            providers=graph_args["providers"]) == "torch":
-        return None
+    if backend == "auto":
+        kind = auto_backend(graph_args["device"], graph=False, random_init=False, precision=precision,
+                            providers=graph_args["providers"])
+        if not registry.spec(kind).needs_graph and registry.installed(registry.spec(kind)):
+            return None
     return entry
 
 
@@ -397,12 +330,13 @@ def _open_checkpoint(model: PathLike, *, backend: str, variant: str | None, iter
     from .weights import load_model
 
     device, threads = graph_args["device"], graph_args["threads"]
-    _preflight(backend, device)
+    if backend != "auto":
+        registry.preflight(backend, device)
     kind = (auto_backend(device, graph=False, random_init=random_init, precision=precision,
                          providers=graph_args["providers"]) if backend == "auto" else backend)
     net, info = load_model(model, variant=variant, iters=iters, random_init=random_init)
     facts = _weights_facts(info)
-    if kind == "torch":
+    if not registry.spec(kind).needs_graph:
         return TorchBackend(net, device, threads, precision), facts
     with tempfile.TemporaryDirectory(prefix="litematch-") as workdir:
         try:
@@ -415,7 +349,7 @@ def _open_checkpoint(model: PathLike, *, backend: str, variant: str | None, iter
                           "using the torch backend", stacklevel=3)
             return TorchBackend(net, device, threads, precision), facts
         try:
-            return _graph_backend(kind, graph, precision=precision, **graph_args), facts
+            return registry.open_graph(kind, graph, _request(precision, graph_args)), facts
         except GraphLoadError as e:  # verified yet unreadable to the runtime: rebuild it once
             if info.random_init:
                 raise
@@ -424,7 +358,7 @@ def _open_checkpoint(model: PathLike, *, backend: str, variant: str | None, iter
             warn_discarded("ONNX graph", graph, str(e), "exporting the checkpoint again")
             discard(graph, record_path(graph))
             graph = _graph_of(net, info, Path(workdir))
-            return _graph_backend(kind, graph, precision=precision, **graph_args), facts
+            return registry.open_graph(kind, graph, _request(precision, graph_args)), facts
 
 
 # --------------------------------------------------------------------------- the matcher
@@ -447,8 +381,7 @@ class StereoMatcher:
                  strict_providers: bool = False, random_init: bool = False):
         from .backends import check_precision
 
-        if backend not in BACKENDS:
-            raise BackendError(f"unknown backend {backend!r}; use one of {', '.join(BACKENDS)}")
+        registry.spec(backend) if backend != registry.AUTO else None      # unknown names: a clear error
         check_precision(precision, PRECISIONS, "StereoMatcher")
         common = {"backend": backend, "variant": variant, "iters": iters, "random_init": random_init,
                   "precision": precision,

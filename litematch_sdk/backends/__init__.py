@@ -65,14 +65,14 @@ def check_precision(precision: str, supported: tuple[str, ...], what: str) -> No
                            "backend='openvino' (bf16 or f16 on the CPU) or backend='torch' (bf16/f16 autocast)")
 
 
-_LAZY = {"TorchBackend": ".torch_backend", "OrtBackend": ".ort_backend", "OpenVinoBackend": ".openvino_backend"}
-
-
 def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        from importlib import import_module
+    """The backend classes of the registry's table, imported on first use."""
+    from importlib import import_module
 
-        return getattr(import_module(_LAZY[name], __name__), name)
+    registry = import_module(f"{__name__}.registry")
+    for spec in registry.BACKENDS:
+        if spec.cls == name:
+            return getattr(registry.module(spec), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 

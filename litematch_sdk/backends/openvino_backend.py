@@ -199,3 +199,12 @@ def _compile_once(core: Any, model: Any, config: dict[str, Any], path: Path) -> 
     except Exception as e:
         raise BackendError(f"OpenVINO could not compile {path} for the CPU ({first_line(e)}); "
                            "use backend='onnxruntime' or 'torch'") from None
+
+
+def preflight(device: str) -> None:
+    import_openvino()
+
+
+def open_graph(path: Path, request: Any) -> OpenVinoBackend:
+    """The registry's opener: `request` is a `registry.GraphRequest`."""
+    return OpenVinoBackend(path, request.precision, request.threads)

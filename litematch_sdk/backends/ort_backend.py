@@ -54,6 +54,43 @@ def import_onnxruntime() -> Any:
     return onnxruntime
 
 
+def gpu_providers() -> list[str]:
+    """onnxruntime's TensorRT and CUDA providers present in this build (TensorRT first)."""
+    import importlib.util
+
+    if importlib.util.find_spec("onnxruntime") is None:
+        return []
+    import onnxruntime
+
+    available = onnxruntime.get_available_providers()
+    return [p for p in ("TensorrtExecutionProvider", "CUDAExecutionProvider") if p in available]
+
+
+def runs_on(kind: str) -> bool:
+    """CUDA needs a GPU provider in this onnxruntime build (for the backend registry's "auto")."""
+    return kind != "cuda" or bool(gpu_providers())
+
+
+def preflight(device: str) -> None:
+    import_onnxruntime()
+
+
+def default_providers(providers: str | Sequence[str] | None, device: str) -> str | Sequence[str]:
+    """The providers asked for, else those of `device`: the GPU ones present for CUDA."""
+    if providers is not None:
+        return providers
+    kind = str(device).split(":")[0]
+    if kind not in ("cpu", "cuda"):
+        raise BackendError(f"device {device!r} is not supported; use 'cpu' or 'cuda'")
+    return (gpu_providers() or "cuda") if kind == "cuda" else kind
+
+
+def open_graph(path: Path, request: Any) -> OrtBackend:
+    """The registry's opener: `request` is a `registry.GraphRequest`."""
+    return OrtBackend(path, default_providers(request.providers, request.device), request.threads,
+                      request.strict_providers, request.precision)
+
+
 def provider_names(providers: str | Sequence[str] | None) -> list[str]:
     """Full onnxruntime provider names for aliases such as 'cuda'; None means CPU only."""
     if providers is None:

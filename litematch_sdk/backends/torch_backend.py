@@ -36,6 +36,10 @@ def torch_device(device: str | torch.device) -> torch.device:
     return dev
 
 
+def preflight(device: str) -> None:
+    torch_device(device)
+
+
 class TorchBackend:
     """Runs `model` on `device`. Stateless per call, so one instance serves many threads.
 

@@ -9,8 +9,9 @@ from typing import Any
 
 import click
 
-from ..backends import PRECISIONS
-from ..bench import BACKENDS, WEIGHTS_NOTE, BenchConfig, BenchError, format_size, parse_size, plot_latency, run_bench
+from ..backends import PRECISIONS, registry
+from ..bench import WEIGHTS_NOTE, BenchConfig, BenchError, format_size, parse_size, plot_latency, run_bench
+from .common import device_option
 
 DEFAULT_SIZE = (384, 1248)
 
@@ -84,7 +85,7 @@ def _report(rows: list[dict[str, Any]]) -> str:
              f"floor = MACs / measured matmul throughput {r0['matmul_gmac_per_s']:.1f} GMAC/s; "
              f"peak MB = {r0['peak_mem_method']}; model weights: {WEIGHTS_NOTE}"]
     for r in rows:
-        ratios = [f"{r[f'speed_vs_{ref}']:.2f}x {ref} f32" for ref in ("torch", "onnxruntime")
+        ratios = [f"{r[f'speed_vs_{ref}']:.2f}x {ref} f32" for ref in registry.bench_references()
                   if f"speed_vs_{ref}" in r]
         if ratios:
             lines.append(f"{r['backend']} {r['precision']} at {r['size']}: {', '.join(ratios)} (speed, same run)")
@@ -96,7 +97,8 @@ def _report(rows: list[dict[str, Any]]) -> str:
 @click.command("bench")
 @click.option("--variant", type=click.Choice(["base", "ir"]), default="base", show_default=True)
 @click.option("--iters", type=int, default=None, help="IR iterations (ir variant only).")
-@click.option("--backend", type=click.Choice([*BACKENDS, "all"]), default="all", show_default=True)
+@click.option("--backend", type=click.Choice([*registry.names(), "all"]), default="all", show_default=True,
+              help="; ".join(f"{s.name}: {s.summary}" for s in registry.BACKENDS) + "; all: each of them.")
 @click.option("--size", type=SizeParam(), default=None, help=f"Image size [default: {format_size(DEFAULT_SIZE)}].")
 @click.option("--sizes", type=SizeParam(many=True), default=None,
               help="Several sizes, e.g. 256x512,384x1248: also fits latency ~ pixels^k.")
@@ -105,7 +107,7 @@ def _report(rows: list[dict[str, Any]]) -> str:
 @click.option("--warmup", type=int, default=3, show_default=True, help="Untimed runs before timing.")
 @click.option("--runs", type=int, default=20, show_default=True, help="Timed runs.")
 @click.option("--threads", type=int, default=None, help="CPU threads [default: torch's default].")
-@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
+@device_option()
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None, help="Write the rows as JSON.")
 @click.option("--baseline", type=click.Choice(["sgbm"]), default=None, help="Also time OpenCV StereoSGBM.")
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Latency vs pixels plot (PNG).")
@@ -120,7 +122,7 @@ def command(variant: str, iters: int | None, backend: str, size: tuple[int, int]
         _require_matplotlib()
     check_output_file(json_out, "--json")
     check_output_file(plot, "--plot")
-    cfg = BenchConfig(variant=variant, iters=iters, backends=BACKENDS if backend == "all" else (backend,),
+    cfg = BenchConfig(variant=variant, iters=iters, backends=registry.names() if backend == "all" else (backend,),
                       sizes=sizes or (size or DEFAULT_SIZE,), warmup=warmup, runs=runs, threads=threads,
                       device=device, baseline_sgbm=baseline == "sgbm", precision=precision)
     try:

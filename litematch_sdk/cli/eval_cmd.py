@@ -10,9 +10,9 @@ import click
 
 from ..backends import PRECISIONS
 from ..evaluate import EvalReport, evaluate
-from ..matcher import BACKENDS
 from ..metrics import DEFAULT_AGGREGATE
 from .bench_cmd import SizeParam, check_output_file, format_table, write_json
+from .common import backend_option
 
 DATASETS = ("synthetic", "sceneflow", "kitti2012", "kitti2015", "middlebury", "eth3d", "drivingstereo")
 SYNTHETIC_DEFAULTS = {"size": (256, 512), "pairs": 16}
@@ -91,7 +91,7 @@ def _tables(reports: dict[str, EvalReport]) -> str:
 @click.option("--dataset", type=click.Choice(DATASETS), required=True)
 @click.option("--root", type=click.Path(exists=True, file_okay=False), default=None, help="Dataset directory.")
 @click.option("--model", default="base", show_default=True, help="Manifest name, .pt checkpoint or .onnx graph.")
-@click.option("--backend", type=click.Choice(BACKENDS), default="auto", show_default=True)
+@backend_option()
 @click.option("--precision", type=click.Choice(PRECISIONS), default="auto", show_default=True,
               help="Compute precision; auto = bf16 on openvino where the CPU has it natively, else f32.")
 @click.option("--iters", type=int, default=None, help="IR iterations (ir models only).")

@@ -11,7 +11,7 @@ from typing import Any
 
 import click
 
-from ..backends import PRECISIONS
+from ..backends import PRECISIONS, registry
 from ..config import VARIANTS
 from ..extras import require
 from ..onnx_meta import DEFAULT_OPSET
@@ -124,7 +124,7 @@ def _openvino_check(report: Any, precision: str) -> str:
 @click.option("--fp16", is_flag=True, help="Half precision inside, float32 inputs and outputs.")
 @click.option("--verify/--no-verify", default=True, show_default=True,
               help="Check the graph and compare onnxruntime with torch before writing it.")
-@click.option("--backend", type=click.Choice(["onnxruntime", "openvino"]), default="onnxruntime", show_default=True,
+@click.option("--backend", type=click.Choice(registry.graph_backends()), default="onnxruntime", show_default=True,
               help="The runtime to prepare the graph for: openvino also compiles it at --precision (filling the "
                    "compiled-model cache, so the first prediction starts fast) and reports it against onnxruntime.")
 @click.option("--precision", type=click.Choice(PRECISIONS), default="auto", show_default=True,

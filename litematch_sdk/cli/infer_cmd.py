@@ -28,11 +28,12 @@ import click
 from ..backends import PRECISIONS
 from ..config import MAX_IR_ITERS, VARIANTS
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
-from ..matcher import BACKENDS, StereoMatcher
+from ..matcher import StereoMatcher
 from ..output_plan import check_output_dir, check_targets
 from ..outputs import DepthRange, Targets, batch_suffix, batch_targets, write_outputs
 from ..pairing import Pair, check_names, dir_pairs, glob_pairs, read_manifest
 from ..viz import COLORMAPS, Style
+from .common import backend_option, device_option
 from .infer_metric import MetricOutputs, metric_options
 
 USER_ERRORS = (ValueError, OSError)          # the SDK's input and weights errors are ValueErrors
@@ -169,11 +170,10 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
 @click.option("--variant", type=click.Choice(VARIANTS), default=None, help="Model variant. [default: base]")
 @click.option("--iters", type=click.IntRange(1, MAX_IR_ITERS), default=None,
               help=f"IR iterations (ir variant only; 1 to {MAX_IR_ITERS}, default 4).")
-@click.option("--backend", type=click.Choice(BACKENDS), default="auto", show_default=True,
-              help="auto: openvino, else onnxruntime, else torch on CPU; onnxruntime (CUDA) or torch on CUDA.")
+@backend_option()
 @click.option("--precision", type=click.Choice(PRECISIONS), default="auto", show_default=True,
               help="Compute precision; auto = bf16 on openvino where the CPU has it natively, else f32.")
-@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
+@device_option()
 @click.option("--cmap", default="turbo", show_default=True, help="Colour map of the disparity image.")
 @click.option("--raw", default=None, help="Also write raw disparity: .pfm, .npy or .png (KITTI 16-bit).")
 @click.option("--confidence", default=None, help="Also write the confidence as an 8-bit grey image.")

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import click
 
-from ..matcher import BACKENDS
+from .common import backend_option, device_option
 from .infer_cmd import USER_ERRORS, _messages_to_stderr
 
 
@@ -24,8 +24,8 @@ from .infer_cmd import USER_ERRORS, _messages_to_stderr
               help="Calibration file of a stereo camera for POST /v1/depth; repeat for several (named by file stem).")
 @click.option("--rig-unit", type=click.Choice(["m", "cm", "mm"]), default=None,
               help="Length unit of the rig files' baseline when they do not say. [default: the file's, else m]")
-@click.option("--backend", type=click.Choice(BACKENDS), default="auto", show_default=True)
-@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
+@backend_option()
+@device_option()
 @click.option("--threads", type=click.IntRange(min=1), default=None, help="Intra-op threads of the backend.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Predictions run at once (threads sharing the loaded models).")
