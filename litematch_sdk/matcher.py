@@ -382,7 +382,7 @@ class StereoMatcher:
         from .backends import check_precision
 
         registry.spec(backend) if backend != registry.AUTO else None      # unknown names: a clear error
-        check_precision(precision, PRECISIONS, "StereoMatcher")
+        precision = check_precision(precision, PRECISIONS, "StereoMatcher")
         common = {"backend": backend, "variant": variant, "iters": iters, "random_init": random_init,
                   "precision": precision,
                   "graph_args": {"device": device, "threads": threads, "providers": providers,

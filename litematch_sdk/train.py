@@ -31,6 +31,7 @@ from .data.textures import TexturePool
 from .hardware import cpu_has_native_bf16
 from .losses import stage1_loss, stage2_loss
 from .model import STAGE1_MODULES, LiteMatch, build_model
+from .precision import ALIASES as PRECISION_ALIASES
 from .train_ddp import DEFAULT_TIMEOUT_S, Job, joined
 
 
@@ -56,14 +57,14 @@ class TrainConfig:
     val_pairs: int = 8
     threads: int | None = None
     minutes: float | None = None     # wall-clock budget; the schedule then runs on elapsed time
-    precision: str = "auto"          # bf16 | fp32 | auto (bf16 where the device runs it natively)
+    precision: str = "auto"          # bf16 | f32 (fp32) | auto (bf16 where the device runs it natively)
     readout: str | None = None       # config.READOUTS; None: the --init checkpoint's (new models: the default)
     cvc_target: str = "onehot"       # losses.CVC_TARGETS: the paper's one-hot or the sub-bin two-hot
     workers: int = 0                 # processes rendering synthetic pairs (0: a thread of this process)
     ddp_timeout: float = DEFAULT_TIMEOUT_S   # under torchrun: seconds a collective waits for the other ranks
 
 
-PRECISIONS = ("auto", "bf16", "fp32")
+PRECISIONS = ("auto", "bf16", "f32")      # in litematch_sdk.precision's spelling; fp32 is accepted
 #: Supplement S3's optional joint fine-tune of a trained model: every parameter, L_stage1 + L_stage2.
 JOINT_STAGE = 3
 
@@ -104,14 +105,15 @@ def grow(model: LiteMatch, cfg: LiteMatchConfig) -> LiteMatch:
 
 
 def resolve_precision(precision: str, device: str) -> str:
-    """'auto' -> 'bf16' on CUDA with bf16 support or a CPU with AMX/AVX512-BF16, else 'fp32'."""
+    """'auto' -> 'bf16' on CUDA with bf16 support or a CPU with AMX/AVX512-BF16, else 'f32'."""
+    precision = PRECISION_ALIASES.get(precision, precision)
     if precision not in PRECISIONS:
         raise ValueError(f"unknown precision {precision!r}; choose one of {', '.join(PRECISIONS)}")
     if precision != "auto":
         return precision
     if device.startswith("cuda"):
-        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
-    return "bf16" if cpu_has_native_bf16() else "fp32"
+        return "bf16" if torch.cuda.is_bf16_supported() else "f32"
+    return "bf16" if cpu_has_native_bf16() else "f32"
 
 
 def autocast(precision: str, device: str) -> contextlib.AbstractContextManager:

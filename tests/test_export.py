@@ -281,7 +281,8 @@ def test_cli_exports_random_weights_loudly(base, tmp_path, monkeypatch):
 
     monkeypatch.setattr("litematch_sdk.export.export_onnx", fake_export)
     monkeypatch.chdir(tmp_path)
-    result = CliRunner().invoke(main, ["export", "--variant", "ir", "--iters", "3", "--random-weights", "--fp16"])
+    result = CliRunner().invoke(main, ["export", "--variant", "ir", "--iters", "3", "--random-weights",
+                                       "--precision", "fp16"])
     assert result.exit_code == 0, result.output
     (cfg, path, kw), = calls
     assert (cfg.variant, cfg.ir_iters, path) == ("ir", 3, Path("export/litematch-ir-it3-fp16.onnx"))

@@ -99,7 +99,7 @@ def test_models_health_ready_schema_and_page(api: TestClient, tiny_ckpt: Path) -
     models = api.get("/v1/models").json()
     assert models["default"] == "tiny"
     assert models["models"] == [{"name": "tiny", "variant": "base", "iters": None, "sha256": sha256_file(tiny_ckpt),
-                                 "backend": "torch", "device": "cpu", "precision": "fp32", "random_init": False}]
+                                 "backend": "torch", "device": "cpu", "precision": "f32", "random_init": False}]
     assert api.get("/healthz").json() == {"status": "ok"}
     ready = api.get("/readyz").json()
     assert ready["status"] == "ready" and ready["models"] == ["tiny"] and ready["capacity"] == 5

@@ -247,7 +247,8 @@ def test_precision_auto_follows_the_cpu_and_unknown_is_refused(monkeypatch: pyte
     monkeypatch.setattr(train_mod, "cpu_has_native_bf16", lambda: True)
     assert train_mod.resolve_precision("auto", "cpu") == "bf16"
     monkeypatch.setattr(train_mod, "cpu_has_native_bf16", lambda: False)
-    assert train_mod.resolve_precision("auto", "cpu") == "fp32"
+    assert train_mod.resolve_precision("auto", "cpu") == "f32"
+    assert train_mod.resolve_precision("fp32", "cpu") == "f32"                   # the other spelling, accepted
     assert train_mod.resolve_precision("bf16", "cpu") == "bf16"
     with pytest.raises(ValueError, match="unknown precision 'fp8'"):
         train_mod.resolve_precision("fp8", "cpu")

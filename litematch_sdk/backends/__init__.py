@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from ..precision import PRECISIONS, canonical
 from ..preprocess import Size
 
 if TYPE_CHECKING:
@@ -18,9 +19,8 @@ if TYPE_CHECKING:
     from .ort_backend import OrtBackend
     from .torch_backend import TorchBackend
 
-#: Compute precisions a caller may ask for. "auto" is each backend's fastest accurate choice:
-#: bf16 on OpenVINO where the CPU has native bf16, f32 everywhere else.
-PRECISIONS = ("auto", "bf16", "f16", "f32")
+#: `PRECISIONS` (`litematch_sdk.precision`): what a caller may ask for. "auto" is each backend's fastest
+#: accurate choice: bf16 on OpenVINO where the CPU has native bf16, f32 everywhere else.
 #: The `precision` an exported graph's metadata gives, in the names above.
 GRAPH_PRECISIONS = {"fp32": "f32", "fp16": "f16"}
 
@@ -56,13 +56,17 @@ class Backend(Protocol):
         ...
 
 
-def check_precision(precision: str, supported: tuple[str, ...], what: str) -> None:
-    """Raise a BackendError unless `precision` is known and among those `what` (a backend) runs."""
-    if precision not in PRECISIONS:
-        raise BackendError(f"unknown precision {precision!r}; use one of {', '.join(PRECISIONS)}")
+def check_precision(precision: str, supported: tuple[str, ...], what: str) -> str:
+    """`precision` in the SDK's spelling (fp32 -> f32, ...); a BackendError unless it is known and among
+    those `what` (a backend) runs."""
+    try:
+        precision = canonical(precision)
+    except ValueError as e:
+        raise BackendError(str(e)) from None
     if precision not in supported:
         raise BackendError(f"{what} runs precision {' or '.join(supported)}, not {precision!r}; use "
                            "backend='openvino' (bf16 or f16 on the CPU) or backend='torch' (bf16/f16 autocast)")
+    return precision
 
 
 def __getattr__(name: str) -> Any:

@@ -70,7 +70,7 @@ def native_bf16(core: Any) -> bool:
 
 def resolve_precision(core: Any, precision: str) -> str:
     """`precision` with "auto" made concrete: bf16 where native, else f32."""
-    check_precision(precision, PRECISIONS, "the openvino backend")
+    precision = check_precision(precision, PRECISIONS, "the openvino backend")
     if precision == "auto":
         return "bf16" if native_bf16(core) else "f32"
     return precision

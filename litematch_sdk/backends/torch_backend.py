@@ -56,7 +56,7 @@ class TorchBackend:
 
     def __init__(self, model: LiteMatch, device: str | torch.device = "cpu", threads: int | None = None,
                  precision: str = "auto"):
-        check_precision(precision, ("auto", "f32", *AUTOCAST), "the torch backend")
+        precision = check_precision(precision, ("auto", "f32", *AUTOCAST), "the torch backend")
         self.precision = "f32" if precision == "auto" else precision
         if threads is not None:
             if threads < 1:

@@ -9,9 +9,9 @@ from typing import Any
 
 import click
 
-from ..backends import PRECISIONS, registry
+from ..backends import registry
 from ..bench import WEIGHTS_NOTE, BenchConfig, BenchError, format_size, parse_size, plot_latency, run_bench
-from .common import device_option
+from .common import device_option, precision_option
 
 DEFAULT_SIZE = (384, 1248)
 
@@ -102,8 +102,8 @@ def _report(rows: list[dict[str, Any]]) -> str:
 @click.option("--size", type=SizeParam(), default=None, help=f"Image size [default: {format_size(DEFAULT_SIZE)}].")
 @click.option("--sizes", type=SizeParam(many=True), default=None,
               help="Several sizes, e.g. 256x512,384x1248: also fits latency ~ pixels^k.")
-@click.option("--precision", type=click.Choice(PRECISIONS), default="auto", show_default=True,
-              help="Compute precision; auto times OpenVINO in bf16 (where native) and f32, the others in f32.")
+@precision_option("Compute precision (fp32 / fp16 accepted); auto times OpenVINO in bf16 (where native) and "
+                  "f32, the others in f32.")
 @click.option("--warmup", type=int, default=3, show_default=True, help="Untimed runs before timing.")
 @click.option("--runs", type=int, default=20, show_default=True, help="Timed runs.")
 @click.option("--threads", type=int, default=None, help="CPU threads [default: torch's default].")

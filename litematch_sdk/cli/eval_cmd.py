@@ -8,11 +8,10 @@ from typing import Any
 
 import click
 
-from ..backends import PRECISIONS
 from ..evaluate import EvalReport, evaluate
 from ..metrics import DEFAULT_AGGREGATE
 from .bench_cmd import SizeParam, check_output_file, format_table, write_json
-from .common import backend_option
+from .common import backend_option, precision_option
 
 DATASETS = ("synthetic", "sceneflow", "kitti2012", "kitti2015", "middlebury", "eth3d", "drivingstereo")
 SYNTHETIC_DEFAULTS = {"size": (256, 512), "pairs": 16}
@@ -92,8 +91,8 @@ def _tables(reports: dict[str, EvalReport]) -> str:
 @click.option("--root", type=click.Path(exists=True, file_okay=False), default=None, help="Dataset directory.")
 @click.option("--model", default="base", show_default=True, help="Manifest name, .pt checkpoint or .onnx graph.")
 @backend_option()
-@click.option("--precision", type=click.Choice(PRECISIONS), default="auto", show_default=True,
-              help="Compute precision; auto = bf16 on openvino where the CPU has it natively, else f32.")
+@precision_option("Compute precision (fp32 / fp16 accepted for f32 / f16); auto = bf16 on openvino where "
+                  "the CPU has it natively, else f32.")
 @click.option("--iters", type=int, default=None, help="IR iterations (ir models only).")
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="Evaluate only the first N pairs.")
 @click.option("--size", type=SizeParam(), default=None, help="Synthetic pair size [default: 256x512].")

@@ -1,7 +1,7 @@
 """`litematch export`: the model as a verified ONNX graph (see export/README.md for its contract).
 
     litematch export --variant base                      # export/litematch-base.onnx, dynamic H, W
-    litematch export --variant ir --iters 8 --fp16       # export/litematch-ir-it8-fp16.onnx
+    litematch export --variant ir --iters 8 --precision f16   # export/litematch-ir-it8-fp16.onnx
     litematch export --variant base --static --height 384 --width 1248 --batch 2
 """
 from __future__ import annotations
@@ -11,10 +11,11 @@ from typing import Any
 
 import click
 
-from ..backends import PRECISIONS, registry
+from ..backends import registry
 from ..config import VARIANTS
 from ..extras import require
 from ..onnx_meta import DEFAULT_OPSET
+from .common import precision_option
 
 RANDOM_WARNING = ("WARNING: exporting a RANDOMLY INITIALISED model (--random-weights). Its disparities are "
                   "meaningless; the graph's metadata says random_init=true. Use it for testing only.")
@@ -121,14 +122,15 @@ def _openvino_check(report: Any, precision: str) -> str:
               help="Static width; with --dynamic, only the width traced and verified at.")
 @click.option("--batch", type=click.IntRange(min=1), default=None, help="Static batch size. [default: 1]")
 @click.option("--dynamic-batch", is_flag=True, help="Leave the batch dimension dynamic.")
-@click.option("--fp16", is_flag=True, help="Half precision inside, float32 inputs and outputs.")
+@click.option("--fp16", is_flag=True, hidden=True, help="Deprecated spelling of --precision f16.")
 @click.option("--verify/--no-verify", default=True, show_default=True,
               help="Check the graph and compare onnxruntime with torch before writing it.")
 @click.option("--backend", type=click.Choice(registry.graph_backends()), default="onnxruntime", show_default=True,
               help="The runtime to prepare the graph for: openvino also compiles it at --precision (filling the "
                    "compiled-model cache, so the first prediction starts fast) and reports it against onnxruntime.")
-@click.option("--precision", type=click.Choice(PRECISIONS), default="auto", show_default=True,
-              help="With --backend openvino: its compute precision (auto = bf16 where the CPU has it natively).")
+@precision_option("The graph's precision (f16 / fp16: half precision inside, float32 inputs and outputs; auto = "
+                  "f32); with --backend openvino, the precision OpenVINO compiles the f32 graph in (auto = bf16 "
+                  "where the CPU has it natively).")
 def command(variant: str | None, iters: int | None, weights: str | None, random_weights: bool, output: Path | None,
             opset: int, dynamic: bool, height: int | None, width: int | None, batch: int | None,
             dynamic_batch: bool, fp16: bool, verify: bool, backend: str, precision: str) -> None:
@@ -138,9 +140,15 @@ def command(variant: str | None, iters: int | None, weights: str | None, random_
     """
     require("torch", "`litematch export`")
     _check_options(variant, iters, weights, random_weights, not dynamic, height, width, batch, dynamic_batch)
-    if backend == "onnxruntime" and precision not in ("auto", "f32"):
-        raise click.UsageError(f"--precision {precision} applies to --backend openvino; onnxruntime runs the graph as "
-                               "exported (--fp16 for a half-precision graph)")
+    if fp16:                        # the old flag: an fp16 graph, whatever the backend compiles it in
+        if precision not in ("auto", "f16"):
+            raise click.UsageError(f"--fp16 and --precision {precision} disagree; use --precision f16 alone")
+        click.echo("--fp16 is deprecated: use --precision f16", err=True)
+    elif backend == "onnxruntime":
+        if precision == "bf16":
+            raise click.UsageError("--precision bf16 applies to --backend openvino; onnxruntime runs an f32 or f16 "
+                                   "graph (--precision f16 for a half-precision graph)")
+        fp16 = precision == "f16"
     if random_weights:
         click.secho(RANDOM_WARNING, fg="red", bold=True, err=True)
     model, info = _load(variant, iters, weights, random_weights)

@@ -25,7 +25,6 @@ from typing import Any
 
 import click
 
-from ..backends import PRECISIONS
 from ..config import MAX_IR_ITERS, VARIANTS
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
 from ..matcher import StereoMatcher
@@ -33,7 +32,7 @@ from ..output_plan import check_output_dir, check_targets
 from ..outputs import DepthRange, Targets, batch_suffix, batch_targets, write_outputs
 from ..pairing import Pair, check_names, dir_pairs, glob_pairs, read_manifest
 from ..viz import COLORMAPS, Style
-from .common import backend_option, device_option
+from .common import backend_option, device_option, precision_option
 from .infer_metric import MetricOutputs, metric_options
 
 USER_ERRORS = (ValueError, OSError)          # the SDK's input and weights errors are ValueErrors
@@ -171,8 +170,8 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
 @click.option("--iters", type=click.IntRange(1, MAX_IR_ITERS), default=None,
               help=f"IR iterations (ir variant only; 1 to {MAX_IR_ITERS}, default 4).")
 @backend_option()
-@click.option("--precision", type=click.Choice(PRECISIONS), default="auto", show_default=True,
-              help="Compute precision; auto = bf16 on openvino where the CPU has it natively, else f32.")
+@precision_option("Compute precision (fp32 / fp16 accepted for f32 / f16); auto = bf16 on openvino where "
+                  "the CPU has it natively, else f32.")
 @device_option()
 @click.option("--cmap", default="turbo", show_default=True, help="Colour map of the disparity image.")
 @click.option("--raw", default=None, help="Also write raw disparity: .pfm, .npy or .png (KITTI 16-bit).")

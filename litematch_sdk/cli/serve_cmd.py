@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import click
 
-from .common import backend_option, device_option
+from .common import backend_option, device_option, precision_option
 from .infer_cmd import USER_ERRORS, _messages_to_stderr
 
 
@@ -25,6 +25,8 @@ from .infer_cmd import USER_ERRORS, _messages_to_stderr
 @click.option("--rig-unit", type=click.Choice(["m", "cm", "mm"]), default=None,
               help="Length unit of the rig files' baseline when they do not say. [default: the file's, else m]")
 @backend_option()
+@precision_option("Compute precision of every model (fp32 / fp16 accepted); auto = bf16 on openvino where the "
+                  "CPU has it natively, else f32.")
 @device_option()
 @click.option("--threads", type=click.IntRange(min=1), default=None, help="Intra-op threads of the backend.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
@@ -51,7 +53,7 @@ from .infer_cmd import USER_ERRORS, _messages_to_stderr
 @click.option("--log-level", type=click.Choice(["critical", "error", "warning", "info", "debug"]),
               default="info", show_default=True)
 def command(host: str, port: int, models: tuple[str, ...], iters: int | None, rigs: tuple[str, ...],
-            rig_unit: str | None, backend: str, device: str,
+            rig_unit: str | None, backend: str, precision: str, device: str,
             threads: int | None, workers: int, queue: int, api_key: str | None, max_pixels: int,
             max_image_pixels: int, max_request_pixels: int, max_body_mb: float, timeout: float,
             header_timeout: float, max_connections: int, random_weights: bool,
@@ -78,7 +80,7 @@ def command(host: str, port: int, models: tuple[str, ...], iters: int | None, ri
         try:
             cameras = load_rigs(list(rigs), rig_unit)
             matchers = load_models(list(models) or ["base"], backend=backend, device=device, iters=iters,
-                                   threads=threads, random_init=random_weights)
+                                   threads=threads, random_init=random_weights, precision=precision)
         except USER_ERRORS as e:
             raise click.ClickException(str(e)) from None
         for name, m in matchers.items():

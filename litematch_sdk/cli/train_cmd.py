@@ -4,6 +4,7 @@ from __future__ import annotations
 import click
 
 from .. import config
+from .common import precision_option
 
 
 def _crop(value: str) -> tuple[int, int]:
@@ -66,9 +67,9 @@ def _check_resume(path: str | None) -> None:
 @click.option("--threads", type=click.IntRange(1), default=None)
 @click.option("--minutes", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Wall-clock budget: the LR schedule runs on elapsed time and training stops when it is spent.")
-@click.option("--precision", type=click.Choice(("auto", "bf16", "fp32")), default="auto", show_default=True,
-              help="bf16 autocast of the forward pass (fp32 master weights and losses); auto: bf16 where the "
-                   "CPU (AMX/AVX512-BF16) or CUDA device runs it natively.")
+@precision_option("bf16 autocast of the forward pass (f32 master weights and losses; fp32 is accepted for f32); "
+                  "auto: bf16 where the CPU (AMX/AVX512-BF16) or CUDA device runs it natively.",
+                  choices=("auto", "bf16", "f32"))
 @click.option("--ddp-timeout", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Under torchrun: seconds a rank waits for the others in a collective before the job fails "
                    "(a rank that died or stalled); default torch's 30 minutes.")

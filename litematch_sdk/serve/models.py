@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..matcher import StereoMatcher
+from ..precision import canonical
 
 if TYPE_CHECKING:
     from ..camera import StereoRig
@@ -28,7 +29,8 @@ def _unique(names: list[str], option: str) -> None:
 
 
 def load_models(specs: list[str], *, backend: str = "auto", device: str = "cpu", iters: int | None = None,
-                threads: int | None = None, random_init: bool = False) -> dict[str, StereoMatcher]:
+                threads: int | None = None, random_init: bool = False,
+                precision: str = "auto") -> dict[str, StereoMatcher]:
     """One `StereoMatcher` per spec (manifest name, .pt or .onnx), by `model_name`; the first is the default.
 
     Each has run once (`warm_up`) before this returns, so a server built on them is never ready
@@ -39,7 +41,7 @@ def load_models(specs: list[str], *, backend: str = "auto", device: str = "cpu",
     names = [model_name(s) for s in specs]
     _unique(names, "--model")
     matchers = {name: StereoMatcher(spec, backend=backend, device=device, iters=iters, threads=threads,
-                                    random_init=random_init) for name, spec in zip(names, specs)}
+                                    random_init=random_init, precision=precision) for name, spec in zip(names, specs)}
     for matcher in matchers.values():
         warm_up(matcher)
     return matchers
@@ -65,14 +67,15 @@ def load_rigs(paths: list[str], unit: str | None = None) -> "dict[str, StereoRig
 
 
 def _precision(matcher: StereoMatcher) -> str:
-    meta = getattr(matcher.backend, "meta", None)
-    if isinstance(meta, dict) and meta.get("precision"):
-        return str(meta["precision"])
-    model = getattr(matcher.backend, "model", None)
-    if model is not None:
-        dtype = next(model.parameters()).dtype
-        return {"float32": "fp32", "float16": "fp16", "bfloat16": "bf16"}.get(str(dtype).split(".")[-1], str(dtype))
-    return "unknown"
+    """The compute precision in the spelling result metadata uses (`litematch_sdk.precision`)."""
+    reported = matcher.info.get("precision")
+    if not reported:
+        meta = getattr(matcher.backend, "meta", None)
+        reported = meta.get("precision") if isinstance(meta, dict) else None
+    try:
+        return canonical(reported) if reported else "unknown"
+    except ValueError:
+        return str(reported)
 
 
 def describe(name: str, matcher: StereoMatcher) -> dict[str, Any]:

@@ -85,7 +85,7 @@ def export_command(name: str, *, fp16: bool = False, size: tuple[int, int] | Non
     """The ``litematch export`` command that regenerates the graph `add_graph` writes for `name`."""
     args = ["litematch", "export", "--weights", name, "-o", f"{name}.onnx"]
     if fp16:
-        args.append("--fp16")
+        args += ["--precision", "f16"]
     if size is not None:
         args += ["--height", str(size[0]), "--width", str(size[1])]
     return shlex.join(args)
