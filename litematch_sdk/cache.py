@@ -18,11 +18,11 @@ import json
 import os
 import shutil
 import stat
-import warnings
 from pathlib import Path
 from typing import Any
 
 from . import __version__
+from .caller import warn
 from .io import atomic_write
 
 ENV_HOME = "LITEMATCH_HOME"
@@ -207,4 +207,4 @@ def record_blobs(folder: Path) -> None:
 
 
 def warn_discarded(what: str, path: Path, why: str, then: str) -> None:
-    warnings.warn(f"discarding the cached {what} {path}: {why}; {then}", CacheWarning, stacklevel=4)
+    warn(f"discarding the cached {what} {path}: {why}; {then}", CacheWarning)

@@ -27,7 +27,6 @@ import sys
 import tempfile
 import threading
 import time
-import warnings
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +37,7 @@ import numpy as np
 from .backends import PRECISIONS, Backend, BackendError, registry
 from .backends.registry import GraphRequest, auto_backend  # noqa: F401  (auto_backend: public here)
 from .cache import onnx_cache_dir, onnx_cache_key  # noqa: F401  (public here since the first release)
+from .caller import warn
 from .disparity_range import DisparityRangeWarning, check_range, disparity_limit
 from .extras import require
 from .io import load_image, save_image, write_disparity
@@ -345,8 +345,7 @@ def _open_checkpoint(model: PathLike, *, backend: str, variant: str | None, iter
             if backend != "auto":
                 raise BackendError(f"exporting {info.name} to ONNX failed ({type(e).__name__}: {e}); "
                                    "use backend='torch'") from e
-            warnings.warn(f"could not export {info.name} to ONNX ({type(e).__name__}: {e}); "
-                          "using the torch backend", stacklevel=3)
+            warn(f"could not export {info.name} to ONNX ({type(e).__name__}: {e}); using the torch backend")
             return TorchBackend(net, device, threads, precision), facts
         try:
             return registry.open_graph(kind, graph, _request(precision, graph_args)), facts
@@ -428,7 +427,7 @@ class StereoMatcher:
             if message is None or self._range_warned:
                 return result
             self._range_warned = True
-        warnings.warn(message, DisparityRangeWarning, stacklevel=3)
+        warn(message, DisparityRangeWarning)
         return result
 
     def _warn_untrained(self) -> None:
@@ -436,7 +435,7 @@ class StereoMatcher:
             if self._warned:
                 return
             self._warned = True
-        warnings.warn(UNTRAINED_WARNING, UserWarning, stacklevel=3)
+        warn(UNTRAINED_WARNING, UserWarning)
 
     def plan(self, size: tuple[int, int], *, scale: float | None = None, max_side: int | None = None) -> Plan:
         """The sizes a prediction on an image of `size` (height, width) goes through."""

@@ -7,10 +7,11 @@ map with no finite value at all is an error rather than an all-black picture.
 """
 from __future__ import annotations
 
-import warnings
 from typing import Any
 
 import numpy as np
+
+from .caller import warn
 
 
 class NonFiniteOutputError(ValueError):
@@ -36,9 +37,9 @@ def screen_outputs(disp: np.ndarray, conf: np.ndarray) -> tuple[np.ndarray, np.n
     conf_finite = np.isfinite(conf)
     conf_nonfinite = int(conf.size - np.count_nonzero(conf_finite))
     if nonfinite or conf_nonfinite:
-        warnings.warn(f"the network returned NaN or inf for {nonfinite} of {disp.size} disparity and "
-                      f"{conf_nonfinite} confidence pixels; they are marked invalid (its weights or graph may be "
-                      "damaged)", UserWarning, stacklevel=3)
+        warn(f"the network returned NaN or inf for {nonfinite} of {disp.size} disparity and "
+             f"{conf_nonfinite} confidence pixels; they are marked invalid (its weights or graph may be "
+             "damaged)", UserWarning)
     conf = np.where(conf_finite, np.clip(conf, 0.0, 1.0), np.float32(0)).astype(np.float32)
     flags = {"nonfinite_pixels": nonfinite + conf_nonfinite, "out_of_range_pixels": int(np.count_nonzero(out_of_range))}
     return disp, conf, valid, flags

@@ -10,12 +10,12 @@ Imports neither torch nor (until a backend is built) openvino.
 from __future__ import annotations
 
 import threading
-import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..caller import warn
 from . import PRECISIONS, BackendError, GraphLoadError, check_precision
 from .graph import first_line, graph_facts, run_error
 
@@ -113,8 +113,8 @@ class OpenVinoBackend:
         self._outputs = [self.compiled.output(name) for name in facts.output_names]
         compiled = self.compiled.get_property("INFERENCE_PRECISION_HINT").to_string()
         if compiled != self.precision:
-            warnings.warn(f"OpenVINO compiled {self.path.name} in {compiled}, not the {self.precision} asked for "
-                          "(this CPU lacks it)", PrecisionFallbackWarning, stacklevel=4)
+            warn(f"OpenVINO compiled {self.path.name} in {compiled}, not the {self.precision} asked for "
+                 "(this CPU lacks it)", PrecisionFallbackWarning)
             self.precision = compiled
         self._local = threading.local()
         # read once: get_property waits for a running inference to end, and describe() is called per result

@@ -5,13 +5,13 @@ only runs ``.onnx`` graphs needs neither installed at import time.
 """
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..caller import warn
 from . import GRAPH_PRECISIONS, BackendError, GraphLoadError, check_precision
 from .graph import first_line, graph_facts, run_error
 
@@ -114,8 +114,7 @@ def _fallback(missing: list[str], available: Sequence[str], strict: bool) -> Non
            f"(available: {', '.join(available)}); ")
     if strict:
         raise BackendError(msg + f"refusing to fall back to {CPU} because strict_providers=True; {hints}")
-    # stacklevel 5: _fallback <- OrtBackend <- _open_* <- StereoMatcher <- the caller of StereoMatcher
-    warnings.warn(msg + f"falling back to {CPU}. To use them, {hints}", ProviderFallbackWarning, stacklevel=5)
+    warn(msg + f"falling back to {CPU}. To use them, {hints}", ProviderFallbackWarning)    # at the caller's line
 
 
 class OrtBackend:
