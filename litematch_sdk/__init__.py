@@ -4,7 +4,7 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 #: Public names loaded on first access, so ``import litematch_sdk`` stays light (no torch, no onnxruntime).
-_LAZY_EXPORTS = {"StereoMatcher": "matcher", "StereoResult": "matcher"}
+_LAZY_EXPORTS = {"StereoMatcher": "matcher", "StereoResult": "result"}
 
 
 def __getattr__(name: str) -> object:

@@ -5,362 +5,51 @@
     result = matcher.predict("left.png", "right.png")
     result.save("disparity.png")                          # coloured; .pfm / .npy write the raw values
 
-Backend "auto" (`auto_backend`) runs, on CPU, OpenVINO if installed, else onnxruntime, else
-torch; on CUDA, onnxruntime with its CUDA/TensorRT providers, else torch. The graph is the
-``.onnx`` given, or the one exported once from trained weights into ``<home>/onnx/<key>.onnx``
-(``<home>`` as in `litematch_sdk.cache.home_dir`: ``$LITEMATCH_HOME``, else
-``~/.cache/litematch``), used only after it proves it belongs to the checkpoint. Random-init
-weights (never cached) run on torch. A manifest name whose entry lists an exported graph
-(`litematch_sdk.weights.graph`, shipped for the released checkpoints) runs that graph, checked
-against the entry, with no export step and without torch: what a light install runs.
+Backend "auto" runs, on CPU, OpenVINO if installed, else onnxruntime, else torch; on CUDA,
+onnxruntime with its CUDA/TensorRT providers, else torch (`litematch_sdk.backends.registry`). How
+the model is found and opened is `litematch_sdk.opening`; the result is `litematch_sdk.result`.
 
 Input rules: left and right must have the same size, and each side must be at least the
 model's minimum side (`litematch_sdk.config.MIN_SIDE`, 32 px) both before and after the
-optional ``scale`` / ``max_side`` resize. The pair is padded on the right and bottom (edge
-replication) to the model's pad multiple and the outputs are cropped back exactly.
+optional ``scale`` / ``max_side`` resize. The pair is decoded once (float32, never rounded), its
+memory estimate checked from the image headers first, rectified by a ``rig`` when given, and padded
+on the right and bottom (edge replication) to the model's pad multiple; the outputs are cropped
+back exactly. The validity filters (`litematch_sdk.validity`) only remove pixels.
 """
 from __future__ import annotations
 
-import logging
-import os
 import sys
-import tempfile
 import threading
 import time
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .backends import PRECISIONS, Backend, BackendError, registry
-from .backends.registry import GraphRequest, auto_backend  # noqa: F401  (auto_backend: public here)
+from .backends import Backend, registry
+from .backends.registry import auto_backend  # noqa: F401  (public here since the first release)
 from .cache import onnx_cache_dir, onnx_cache_key  # noqa: F401  (public here since the first release)
 from .caller import warn
 from .disparity_range import DisparityRangeWarning, check_range, disparity_limit
-from .extras import require
-from .io import load_image, save_image, write_disparity
 from .memory import MemoryLimitError, check_memory
+from .opening import OpenRequest, PathLike, open_backend
 from .output_checks import screen_outputs
-from .pointcloud import PointCloud, disparity_to_depth, disparity_to_points
 from .preprocess import Plan, from_network, make_plan, to_network
+from .result import CONFIDENCE_RANGE, RAW_SUFFIXES, SAVE_KINDS, ImageSource, StereoResult  # noqa: F401
 from .stereo_input import load_pair, peek_size
 from .validity import ValidityOptions
-from .viz import ColorRange, DepthScale, Style, apply_range, color_range, depth_ticks, panel, png_text, with_colorbar
 
 if TYPE_CHECKING:
     from .camera import Rectification, StereoRig
 
-PathLike = str | os.PathLike
-ImageSource = Any            # a path, a numpy array or a PIL image: see litematch_sdk.io.load_image
 #: What ``backend=`` accepts, from the backend table (`litematch_sdk.backends.registry`).
 BACKENDS = registry.choices()
-SAVE_KINDS = ("color", "raw", "confidence")
-RAW_SUFFIXES = (".pfm", ".npy")
 #: The `predict` options a batched `predict_batch` honours (with their defaults); any other runs pairs one by one.
 BATCHABLE_OPTIONS = {"scale": None, "max_side": None, "bgr": False, "value_range": None}
-_LOG = logging.getLogger(__name__)
-#: The confidence colouring of `StereoResult.panel`.
-CONFIDENCE_RANGE = ColorRange(0.0, 1.0, "viridis", "", "confidence")
 UNTRAINED_WARNING = ("LiteMatch is running with UNTRAINED random weights: its disparity maps are meaningless. "
                      "Load a trained checkpoint (see `litematch weights list`) for real results.")
 
-
-# --------------------------------------------------------------------------- result
-
-@dataclass(frozen=True, eq=False)            # arrays: compare fields with numpy, not ==
-class StereoResult:
-    """One prediction at the input resolution.
-
-    `disparity` is float32 HxW in positive input pixels (x_right = x_left - d), `confidence`
-    float32 HxW in [0, 1], `valid` where the disparity is finite and > 0 and passed the
-    filters asked for (`litematch_sdk.validity`), and `metadata` records the backend, model,
-    sizes and the latency split. `image` is the uint8 RGB left view the disparity refers to
-    (the rectified one with a rig) and `rectification` the rectified geometry, when known.
-    """
-
-    disparity: np.ndarray
-    confidence: np.ndarray
-    valid: np.ndarray
-    metadata: dict[str, Any] = field(default_factory=dict)
-    image: np.ndarray | None = None
-    rectification: "Rectification | None" = None
-
-    def colorize(self, cmap: str = "turbo", vmin: float | None = None, vmax: float | None = None, *,
-                 colorbar: bool = False, fx: float | None = None, baseline: float | None = None) -> np.ndarray:
-        """The disparity as uint8 HxWx3 RGB; invalid pixels are black (see `litematch_sdk.viz.colorize`).
-
-        The range used (`vmin`/`vmax`, robust percentiles where None, and `cmap`) is recorded in
-        ``metadata["color_range"]``. `colorbar` adds a labelled bar on the right: in pixels of
-        disparity, or in metres of depth when `fx` (px) and `baseline` (m) are given or the result
-        was predicted with a rig (its focal length, baseline, unit and doffs: `viz.DepthScale`).
-        """
-        return self._colorized(cmap, vmin, vmax, colorbar, self.depth_scale(fx, baseline) if colorbar else None)
-
-    def _colorized(self, cmap: str, vmin: float | None, vmax: float | None, colorbar: bool,
-                   scale: DepthScale | None) -> np.ndarray:
-        """`colorize` with the bar's labels decided: metres of `scale`, or pixels when None."""
-        rng = color_range(self.disparity, self.valid, vmin=vmin, vmax=vmax, cmap=cmap)
-        self.metadata["color_range"] = rng.as_dict()
-        img = apply_range(self.disparity, rng, self.valid)
-        if not colorbar:
-            return img
-        if scale is None:
-            return with_colorbar(img, rng)
-        return with_colorbar(img, rng, depth_ticks(rng, scale), title="m")
-
-    def depth_scale(self, fx: float | None = None, baseline: float | None = None) -> DepthScale | None:
-        """How the pictures label metres: `fx` (px) with `baseline` (m) when given, else the rig's
-        rectified geometry after ``predict(..., rig=)``, else None (pixels)."""
-        if fx is not None or baseline is not None:
-            if fx is None or baseline is None:
-                raise ValueError("a colour bar or depth tile in metres needs both fx (focal length, px) "
-                                 "and baseline (m)")
-            return DepthScale(fx, baseline)
-        return None if self.rectification is None else DepthScale.of(self.rectification)
-
-    def panel(self, left: ImageSource | None = None, cmap: str = "turbo", vmin: float | None = None,
-              vmax: float | None = None, *, fx: float | None = None, baseline: float | None = None,
-              min_depth: float | None = None, max_depth: float | None = None) -> np.ndarray:
-        """A report figure (uint8 RGB): the left image (`left`, else the result's `image`), the
-        disparity with its bar (px, always), the confidence with its bar, and with metres (`fx`
-        and `baseline`, or a rig: see `depth_scale`) the depth with its bar (m, near in the warm
-        colours; depths outside [`min_depth`, `max_depth`], in the rig's unit, are left out as
-        `to_depth` leaves them out); the ranges go into ``metadata["color_range"]`` / ``["depth_color_range"]``."""
-        if left is None and self.image is None:
-            raise ValueError("the panel shows the left image: pass left= (this result carries no image)")
-        left_rgb = load_image(self.image if left is None else left)
-        if left_rgb.shape[:2] != self.disparity.shape:
-            raise ValueError(f"the left image is {left_rgb.shape[1]}x{left_rgb.shape[0]} (WxH) but the disparity "
-                             f"{self.disparity.shape[1]}x{self.disparity.shape[0]}; pass this prediction's left image")
-        scale = self.depth_scale(fx, baseline)
-        tiles = [("left", left_rgb), ("disparity (px)", self._colorized(cmap, vmin, vmax, True, None)),
-                 ("confidence", with_colorbar(apply_range(self.confidence, CONFIDENCE_RANGE), CONFIDENCE_RANGE))]
-        if scale is not None:
-            depth = scale.metres(self.disparity, self.valid, min_depth=min_depth, max_depth=max_depth)
-            near_far = color_range(depth, cmap=cmap)
-            rng = ColorRange(near_far.vmax, near_far.vmin, cmap, "m", "depth")       # near gets the warm end
-            self.metadata["depth_color_range"] = rng.as_dict()
-            tiles.append(("depth (m)", with_colorbar(apply_range(depth, rng), rng)))
-        return panel(tiles, columns=2 if len(tiles) == 4 else 3)
-
-    def render(self, style: Style, left: ImageSource | None = None,
-               depth_range: tuple[float | None, float | None] = (None, None)) -> np.ndarray:
-        """The picture `style` asks for: the panel (of `left`, else the result's `image`; its depth
-        tile keeps the depths in `depth_range`) or the coloured disparity."""
-        if style.panel:
-            return self.panel(left, style.cmap, style.vmin, style.vmax, fx=style.fx, baseline=style.baseline,
-                              min_depth=depth_range[0], max_depth=depth_range[1])
-        return self.colorize(style.cmap, style.vmin, style.vmax, colorbar=style.colorbar, fx=style.fx,
-                             baseline=style.baseline)
-
-    def _geometry(self, rig: "StereoRig | None") -> "Rectification":
-        if rig is not None:
-            h, w = self.disparity.shape
-            return rig.rectification((w, h))
-        if self.rectification is None:
-            raise ValueError("this result has no camera geometry: pass rig=StereoRig.from_file(...) (or fx and "
-                             "baseline to to_depth), or predict with rig=")
-        return self.rectification
-
-    def to_depth(self, fx: float | None = None, baseline: float | None = None, *, doffs: float = 0.0,
-                 rig: "StereoRig | None" = None, min_depth: float | None = None,
-                 max_depth: float | None = None) -> np.ndarray:
-        """Depth = f * B / (disparity + doffs) as float32 HxW, NaN where invalid or outside the range.
-
-        Give `fx` (rectified focal length, input pixels), `baseline` and `doffs` (cx_right -
-        cx_left, pixels), or a `rig`, or nothing after ``predict(..., rig=)``; the depth is in
-        the baseline's unit (the rig's `unit`). See `litematch_sdk.pointcloud.disparity_to_depth`.
-        """
-        if fx is None and baseline is None:
-            g = self._geometry(rig)
-            fx, baseline, doffs = g.focal, g.baseline, g.doffs
-        elif fx is None or baseline is None or rig is not None:
-            raise ValueError("give fx and baseline together, or a rig, not both")
-        return disparity_to_depth(self.disparity, fx, baseline, doffs, valid=self.valid,
-                                  min_depth=min_depth, max_depth=max_depth)
-
-    def to_points(self, rig: "StereoRig | None" = None, *, min_depth: float | None = None,
-                  max_depth: float | None = None) -> PointCloud:
-        """The valid pixels as a coloured point cloud in the rectified left camera's frame (rig unit).
-
-        XYZ by the rig's Q matrix (as `cv2.reprojectImageTo3D`), colours from `image` (white
-        when the result carries none); ``.save("cloud.ply")`` writes it.
-        """
-        points, mask = disparity_to_points(self.disparity, self._geometry(rig).Q, valid=self.valid,
-                                           min_depth=min_depth, max_depth=max_depth)
-        colors = (np.full((len(points), 3), 255, np.uint8) if self.image is None
-                  else np.asarray(self.image, np.uint8)[mask])
-        return PointCloud(points, colors, mask)
-
-    def confidence_image(self) -> np.ndarray:
-        """The confidence as a uint8 HxW grey image (0 -> 0, 1 -> 255)."""
-        return np.rint(np.clip(self.confidence, 0.0, 1.0) * 255).astype(np.uint8)
-
-    def save(self, path: PathLike, *, kind: str | None = None, cmap: str = "turbo") -> Path:
-        """Atomically write the result; returns the path.
-
-        `kind` is "color" (the coloured disparity, any image extension), "raw" (the disparity
-        values: .pfm, .npy, or .png as KITTI 16-bit) or "confidence" (8-bit grey image). When
-        None it follows the extension: .pfm / .npy -> raw, anything else -> color.
-        """
-        if kind is None:
-            kind = "raw" if Path(path).suffix.lower() in RAW_SUFFIXES else "color"
-        if kind == "color":
-            img = self.colorize(cmap)
-            return save_image(path, img, text=png_text(self.metadata["color_range"]))
-        if kind == "raw":
-            return write_disparity(path, self.disparity, self.valid)
-        if kind == "confidence":
-            return save_image(path, self.confidence_image())
-        raise ValueError(f"unknown save kind {kind!r}; use one of {', '.join(SAVE_KINDS)}")
-
-
-# --------------------------------------------------------------------------- backend selection
-
-def _is_onnx(model: Any) -> bool:
-    return isinstance(model, (str, os.PathLike)) and Path(model).suffix.lower() == ".onnx"
-
-
-def _request(precision: str, graph_args: dict[str, Any]) -> GraphRequest:
-    return GraphRequest(graph_args["device"], precision, graph_args["threads"], graph_args["providers"],
-                        graph_args["strict"])
-
-
-def _weights_facts(info: Any) -> dict[str, Any]:
-    return {"model": info.name, "weights_path": None if info.path is None else str(info.path),
-            "weights_sha256": info.sha256, "random_init": info.random_init}
-
-
-def _open_onnx(model: PathLike, *, backend: str, variant: str | None, iters: int | None, random_init: bool,
-               precision: str, graph_args: dict[str, Any]) -> tuple[Backend, dict[str, Any]]:
-    if backend != registry.AUTO and not registry.spec(backend).needs_graph:
-        first, *others = registry.graph_backends()
-        raise BackendError(f"{model} is an exported ONNX graph, which only {first} runs (or {', '.join(others)}); "
-                           f"use backend='auto', {', '.join(repr(r) for r in (first, *others))}, or pass the "
-                           f"checkpoint (.pt) to use {backend}")
-    if random_init:
-        raise BackendError(f"random_init does not apply to {model}: an ONNX graph carries its own weights")
-    kind = (auto_backend(graph_args["device"], graph=True, random_init=False, providers=graph_args["providers"])
-            if backend == "auto" else backend)
-    impl = registry.open_graph(kind, Path(model), _request(precision, graph_args))
-    for key, want in (("variant", variant), ("iters", iters)):
-        if want is not None and impl.meta.get(key) != want:
-            raise BackendError(f"{model} was exported with {key}={impl.meta.get(key)!r}, not {want!r}; "
-                               f"re-export the checkpoint with that {key}, or drop {key}")
-    return impl, {"model": str(model), "weights_path": None}
-
-
-def _export_random(net: Any, workdir: Path, info: Any) -> Path:
-    from .export import export_onnx
-
-    path = workdir / "random_init.onnx"
-    _LOG.info("exporting the random-init %s model to ONNX (this can take a few minutes)", info.variant)
-    export_onnx(net, path, dynamic=True, weights_sha256=None, iters=info.iters, random_init=True)
-    return path
-
-
-def _graph_of(net: Any, info: Any, workdir: Path) -> Path:
-    """The exported graph of `net`: verified from the cache for trained weights, in `workdir` for random ones."""
-    if info.random_init:
-        return _export_random(net, workdir, info)
-    from .export import cached_graph
-
-    return cached_graph(net, weights_sha256=info.sha256, variant=info.variant, iters=info.iters)
-
-
-def _shipped_graph(model: PathLike, *, backend: str, iters: int | None, random_init: bool, precision: str,
-                   graph_args: dict[str, Any]) -> dict[str, Any] | None:
-    """The manifest entry of `model` when its exported graph (listed in the entry) is to run instead
-    of its checkpoint: not for backend='torch', random weights or another IR iteration count, and
-    under "auto" only where auto would not pick torch anyway, unless torch is not installed."""
-    from .weights import graph_entry
-
-    if random_init or (backend != "auto" and not registry.spec(backend).needs_graph):
-        return None
-    entry = graph_entry(model)
-    if entry is None or iters not in (None, entry["graph"]["iters"]):
-        return None
-    if backend == "auto":
-        kind = auto_backend(graph_args["device"], graph=False, random_init=False, precision=precision,
-                            providers=graph_args["providers"])
-        if not registry.spec(kind).needs_graph and registry.installed(registry.spec(kind)):
-            return None
-    return entry
-
-
-def _open_shipped_graph(entry: dict[str, Any], *, backend: str, variant: str | None, precision: str,
-                        graph_args: dict[str, Any]) -> tuple[Backend, dict[str, Any]]:
-    """Run `entry`'s exported graph, verified against the manifest (size, sha256) and its metadata
-    against the entry's checkpoint."""
-    from .weights import check_graph_metadata, fetch_graph
-
-    path = fetch_graph(entry)
-    impl, _ = _open_onnx(path, backend=backend, variant=variant, iters=None, random_init=False, precision=precision,
-                         graph_args=graph_args)
-    check_graph_metadata(impl.meta, entry, path)
-    return impl, {"model": entry["name"], "weights_path": None, "weights_sha256": entry["sha256"],
-                  "random_init": False}
-
-
-def _torch_purpose(model: PathLike, backend: str, iters: int | None, random_init: bool) -> str:
-    """What needs torch when a checkpoint runs without its exported graph (for the missing-torch error)."""
-    if backend == "torch":
-        return "backend='torch'"
-    if random_init:
-        return "random_init=True (an untrained model is built in torch)"
-    if iters is not None:
-        return (f"running {model!r} with iters={iters} (an exported graph has its iteration count fixed; "
-                "`litematch weights list --json` shows the shipped graph's)")
-    return (f"running the checkpoint {model!r} (its manifest entry lists no exported graph; pass an exported "
-            ".onnx graph to run without torch)")
-
-
-def _open_checkpoint(model: PathLike, *, backend: str, variant: str | None, iters: int | None, random_init: bool,
-                     precision: str, graph_args: dict[str, Any]) -> tuple[Backend, dict[str, Any]]:
-    shipped = _shipped_graph(model, backend=backend, iters=iters, random_init=random_init, precision=precision,
-                             graph_args=graph_args)
-    if shipped is not None:
-        return _open_shipped_graph(shipped, backend=backend, variant=variant, precision=precision,
-                                   graph_args=graph_args)
-    require("torch", _torch_purpose(model, backend, iters, random_init))
-    from .backends import GraphLoadError
-    from .backends.torch_backend import TorchBackend
-    from .weights import load_model
-
-    device, threads = graph_args["device"], graph_args["threads"]
-    if backend != "auto":
-        registry.preflight(backend, device)
-    kind = (auto_backend(device, graph=False, random_init=random_init, precision=precision,
-                         providers=graph_args["providers"]) if backend == "auto" else backend)
-    net, info = load_model(model, variant=variant, iters=iters, random_init=random_init)
-    facts = _weights_facts(info)
-    if not registry.spec(kind).needs_graph:
-        return TorchBackend(net, device, threads, precision), facts
-    with tempfile.TemporaryDirectory(prefix="litematch-") as workdir:
-        try:
-            graph = _graph_of(net, info, Path(workdir))
-        except Exception as e:       # exporting can fail in many torch/onnx ways; auto falls back to torch
-            if backend != "auto":
-                raise BackendError(f"exporting {info.name} to ONNX failed ({type(e).__name__}: {e}); "
-                                   "use backend='torch'") from e
-            warn(f"could not export {info.name} to ONNX ({type(e).__name__}: {e}); using the torch backend")
-            return TorchBackend(net, device, threads, precision), facts
-        try:
-            return registry.open_graph(kind, graph, _request(precision, graph_args)), facts
-        except GraphLoadError as e:  # verified yet unreadable to the runtime: rebuild it once
-            if info.random_init:
-                raise
-            from .cache import discard, record_path, warn_discarded
-
-            warn_discarded("ONNX graph", graph, str(e), "exporting the checkpoint again")
-            discard(graph, record_path(graph))
-            graph = _graph_of(net, info, Path(workdir))
-            return registry.open_graph(kind, graph, _request(precision, graph_args)), facts
-
-
-# --------------------------------------------------------------------------- the matcher
 
 class StereoMatcher:
     """Stereo disparity from a rectified image pair, on torch or onnxruntime.
@@ -378,16 +67,8 @@ class StereoMatcher:
                  variant: str | None = None, iters: int | None = None, precision: str = "auto",
                  providers: str | Sequence[str] | None = None, threads: int | None = None,
                  strict_providers: bool = False, random_init: bool = False):
-        from .backends import check_precision
-
-        registry.spec(backend) if backend != registry.AUTO else None      # unknown names: a clear error
-        precision = check_precision(precision, PRECISIONS, "StereoMatcher")
-        common = {"backend": backend, "variant": variant, "iters": iters, "random_init": random_init,
-                  "precision": precision,
-                  "graph_args": {"device": device, "threads": threads, "providers": providers,
-                                 "strict": strict_providers}}
-        opener = _open_onnx if _is_onnx(model) else _open_checkpoint
-        impl, facts = opener(model, **common)
+        impl, facts = open_backend(OpenRequest(model, backend, device, variant, iters, precision, providers, threads,
+                                               strict_providers, random_init))
         self._setup(impl, facts)
 
     @classmethod
@@ -450,6 +131,7 @@ class StereoMatcher:
                 value_range: tuple[float, float] | None = None) -> StereoResult:
         """Disparity of a rectified pair (paths, numpy arrays or PIL images; see `io.load_image`).
         ARRAYS ARE TAKEN AS RGB: pass ``bgr=True`` for OpenCV (cv2.imread) arrays, else the disparity is wrong.
+        ARRAYS ARE TAKEN AS RGB: pass ``bgr=True`` for OpenCV (cv2.imread) arrays, else the disparity is wrong.
 
         `scale` (e.g. 0.5) or `max_side` (longest side limit) resizes the pair before the
         network; the outputs come back at the input size, disparity in input pixels. `rig` (a
@@ -463,17 +145,38 @@ class StereoMatcher:
         the metadata (`output_checks.screen_outputs`).
         """
         options = ValidityOptions(lr_check, min_confidence, speckle_size)
-        if rig is not None or options.active:
-            from .trusted import predict_trusted
-
-            return predict_trusted(self, left, right, rig=rig, options=options, bgr=bgr, value_range=value_range,
-                                   scale=scale, max_side=max_side)
         self._warn_untrained()
         t0 = time.perf_counter()
-        lt, rt, plan = self._inputs(left, right, scale, max_side, bgr, value_range)
+        l_img, r_img, plan, geometry = self._decode(left, right, scale, max_side, bgr, value_range, rig)
+        lt, rt = to_network(l_img, plan), to_network(r_img, plan)
         t1 = time.perf_counter()
         disp, conf = self.backend.run(lt, rt)
-        return self._finish(disp, conf, plan, t0, t1, time.perf_counter())
+        result = self._finish(disp, conf, plan, t0, t1, time.perf_counter())
+        if rig is None and not options.active:
+            return result
+        return self._trusted(result, l_img, r_img, plan, options, rig, geometry)
+
+    def _trusted(self, result: StereoResult, l_img: np.ndarray, r_img: np.ndarray, plan: Plan,
+                 options: ValidityOptions, rig: "StereoRig | None", geometry: "Rectification | None") -> StereoResult:
+        """`result` with the filters of `options` applied to `valid` and the (rectified) left view and
+        geometry attached. The left-right check runs the network once more on the mirrored pair: with
+        both views flipped left-right and swapped, the right view becomes a left view, so the network's
+        disparity of that pair, flipped back, is the right view's disparity."""
+        t0 = time.perf_counter()
+        d_right = None
+        if options.lr_check is not None:
+            disp, conf = self.backend.run(to_network(_mirrored(r_img), plan), to_network(_mirrored(l_img), plan))
+            d_right = screen_outputs(from_network(disp, plan, disparity=True),
+                                     from_network(conf, plan, disparity=False))[0][:, ::-1]
+        t1 = time.perf_counter()
+        valid, report = options.apply(result.disparity, result.confidence, d_right)
+        latency = {**result.metadata["latency_ms"], "mirrored": (t1 - t0) * 1e3,
+                   "filters": (time.perf_counter() - t1) * 1e3}
+        latency["total"] = latency["total"] + latency["mirrored"] + latency["filters"]
+        meta = {**result.metadata, "validity": report, "rig": None if rig is None else rig.describe(),
+                "latency_ms": latency}
+        return replace(result, valid=valid & result.valid, image=np.clip(np.rint(l_img), 0, 255).astype(np.uint8),
+                       rectification=geometry, metadata=meta)
 
     def _finish(self, disp: np.ndarray, conf: np.ndarray, plan: Plan, t0: float, t1: float, t2: float,
                 batch: int = 1) -> StereoResult:
@@ -493,8 +196,11 @@ class StereoMatcher:
         b = self.backend
         check_memory(plan.input_size, plan.padded_size, multiple=b.pad_multiple, min_side=b.min_side)
 
-    def _inputs(self, left: ImageSource, right: ImageSource, scale: float | None, max_side: int | None,
-                bgr: bool, value_range: tuple[float, float] | None) -> tuple[np.ndarray, np.ndarray, Plan]:
+    def _decode(self, left: ImageSource, right: ImageSource, scale: float | None, max_side: int | None,
+                bgr: bool, value_range: tuple[float, float] | None, rig: "StereoRig | None" = None,
+                ) -> tuple[np.ndarray, np.ndarray, Plan, "Rectification | None"]:
+        """The pair decoded once as float32 RGB 0..255 (rectified by `rig`, no rounding), its plan and the
+        rectified geometry; the memory estimate is checked from the image headers before decoding."""
         sizes = peek_size(left), peek_size(right)
         if None not in sizes and sizes[0] == sizes[1]:          # check before decoding anything
             self._check_memory(self.plan(sizes[0], scale=scale, max_side=max_side))
@@ -503,13 +209,18 @@ class StereoMatcher:
         except MemoryError:
             raise MemoryLimitError("ran out of memory decoding the images; shrink the image files first") from None
         if l_img.shape != r_img.shape:
+            fix = ("a rectified stereo pair has one size: resize or crop them to match" if rig is None
+                   else f"both cameras of {rig.source} must give one size")
             raise ValueError(f"left image is {l_img.shape[1]}x{l_img.shape[0]} (WxH) but right image is "
-                             f"{r_img.shape[1]}x{r_img.shape[0]}; a rectified stereo pair has one size: "
-                             "resize or crop them to match")
+                             f"{r_img.shape[1]}x{r_img.shape[0]}; {fix}")
+        geometry = None
+        if rig is not None:
+            geometry = rig.rectification((l_img.shape[1], l_img.shape[0]))
+            l_img, r_img = geometry.remap(l_img, r_img)
         plan = self.plan(l_img.shape[:2], scale=scale, max_side=max_side)
         if sizes[0] is None:
             self._check_memory(plan)
-        return to_network(l_img, plan), to_network(r_img, plan), plan
+        return l_img, r_img, plan, geometry
 
     def predict_batch(self, pairs: Iterable[tuple[ImageSource, ImageSource]], *, progress: bool = False,
                       batch_size: int = 1, **kw: Any) -> Iterator[StereoResult]:
@@ -535,7 +246,8 @@ class StereoMatcher:
                     continue
                 self._warn_untrained()
                 t0 = time.perf_counter()
-                lt, rt, plan = self._inputs(left, right, **{**BATCHABLE_OPTIONS, **kw})
+                l_img, r_img, plan, _ = self._decode(left, right, **{**BATCHABLE_OPTIONS, **kw})
+                lt, rt = to_network(l_img, plan), to_network(r_img, plan)
                 item = _Prepared(lt, rt, plan, t0, time.perf_counter())
                 if pending and pending[0].left.shape != lt.shape:
                     yield from self._run_batch(pending)
@@ -567,3 +279,7 @@ class _Prepared:
     plan: Plan
     t0: float
     t1: float
+
+
+def _mirrored(img: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(img[:, ::-1])

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .io import save_image
-from .matcher import StereoResult
 from .output_plan import write_together
 from .pointcloud import write_depth
+from .result import StereoResult
 from .viz import Style, png_text
 
 DepthRange = tuple[float | None, float | None]

@@ -32,7 +32,8 @@ import cv2
 import numpy as np
 
 from .io import temp_path, write_disparity
-from .matcher import StereoMatcher, StereoResult
+from .matcher import StereoMatcher
+from .result import StereoResult
 from .viz import ColorRange, Style, color_range
 
 #: Output video containers and the codec each is written with (.mkv: FFV1, lossless).

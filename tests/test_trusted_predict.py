@@ -116,9 +116,36 @@ def test_a_raw_rig_rectifies_before_the_network_with_a_random_model() -> None:
     res = matcher.predict(left, right, rig=rig, lr_check=2.0, speckle_size=20)
     want_left, _ = rig.rectify(left, right)
     np.testing.assert_array_equal(res.image, want_left)
-    plain = matcher.predict(*rig.rectify(left, right))
+    float_views = rig.rectification((W, H)).remap(left.astype(np.float32), right.astype(np.float32))
+    plain = matcher.predict(*float_views, value_range=(0, 255))     # rectified without rounding to uint8
     np.testing.assert_allclose(res.disparity, plain.disparity, atol=1e-4)     # the same network input
     assert not (res.valid & ~plain.valid).any()                     # filters only remove pixels
     kept = res.metadata["validity"]["kept"]
     assert list(kept) == ["disparity>0", "lr_check", "speckle"] and kept["speckle"] <= kept["lr_check"]
     assert res.metadata["random_init"] is True
+
+
+def test_a_filter_that_removes_nothing_changes_no_disparity_of_a_uint16_pair(tiny_ckpt: Path) -> None:
+    """Issue 30: the filtered path decoded the pair itself and rounded it to uint8, moving a uint16
+    pair's disparities by up to 0.1 px; now predict has one input path."""
+    rng = np.random.default_rng(5)
+    left = rng.integers(0, 65536, (64, 96, 3), dtype=np.uint16)
+    right = np.roll(left, -3, axis=1)
+    matcher = StereoMatcher(tiny_ckpt, backend="torch")
+    plain, filtered = matcher.predict(left, right), matcher.predict(left, right, min_confidence=0.0)
+    np.testing.assert_array_equal(filtered.disparity, plain.disparity)
+    np.testing.assert_array_equal(filtered.valid, plain.valid)
+    assert filtered.metadata["validity"]["kept"]
+
+
+def test_the_filtered_path_checks_memory_from_the_headers_first(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                                 tiny_ckpt: Path) -> None:
+    from litematch_sdk.memory import LIMIT_ENV, MemoryLimitError
+
+    left, right = images(4)
+    for name, img in (("l.png", left), ("r.png", right)):
+        cv2.imwrite(str(tmp_path / name), img)
+    monkeypatch.setenv(LIMIT_ENV, "1")
+    monkeypatch.setattr("litematch_sdk.matcher.load_pair", lambda *a, **k: pytest.fail("decoded first"))
+    with pytest.raises(MemoryLimitError):
+        StereoMatcher(tiny_ckpt, backend="torch").predict(tmp_path / "l.png", tmp_path / "r.png", lr_check=1.0)

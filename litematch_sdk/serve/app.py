@@ -23,7 +23,8 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 
 from .. import __version__
-from ..matcher import StereoMatcher, StereoResult
+from ..matcher import StereoMatcher
+from ..result import StereoResult
 from ..viz import COLORMAPS
 from . import errors
 from .errors import ApiError

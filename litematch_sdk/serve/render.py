@@ -20,8 +20,8 @@ import cv2
 import numpy as np
 
 from ..io import write_disparity
-from ..matcher import StereoResult
 from ..pointcloud import write_depth
+from ..result import StereoResult
 from ..viz import ROBUST_PERCENTILES, colorize
 
 MEDIA_TYPES = {"png": "image/png", "npy": "application/octet-stream", "pfm": "application/x-pfm",
