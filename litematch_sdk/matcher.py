@@ -34,6 +34,7 @@ from .caller import warn
 from .disparity_range import DisparityRangeWarning, check_range, disparity_limit
 from .memory import MemoryLimitError, check_memory
 from .opening import OpenRequest, PathLike, open_backend
+from .options import PredictOptions
 from .output_checks import screen_outputs
 from .preprocess import Plan, from_network, make_plan, to_network
 from .result import CONFIDENCE_RANGE, RAW_SUFFIXES, SAVE_KINDS, ImageSource, StereoResult  # noqa: F401
@@ -45,10 +46,33 @@ if TYPE_CHECKING:
 
 #: What ``backend=`` accepts, from the backend table (`litematch_sdk.backends.registry`).
 BACKENDS = registry.choices()
-#: The `predict` options a batched `predict_batch` honours (with their defaults); any other runs pairs one by one.
-BATCHABLE_OPTIONS = {"scale": None, "max_side": None, "bgr": False, "value_range": None}
 UNTRAINED_WARNING = ("LiteMatch is running with UNTRAINED random weights: its disparity maps are meaningless. "
                      "Load a trained checkpoint (see `litematch weights list`) for real results.")
+
+
+@dataclass(frozen=True)
+class MatcherSpec:
+    """How to build a `StereoMatcher` (its constructor's arguments), frozen: the one factory every
+    front end uses (``spec.build()``), picklable to Ray workers. `model` must be readable where the
+    matcher is built: a manifest name registered there, or a checkpoint / ``.onnx`` graph path."""
+
+    model: str = "base"
+    backend: str = "auto"
+    device: str = "cpu"
+    variant: str | None = None
+    iters: int | None = None
+    precision: str = "auto"
+    threads: int | None = None
+    random_init: bool = False
+    providers: str | tuple[str, ...] | None = None
+    strict_providers: bool = False
+
+    def build(self, threads: int | None = None) -> StereoMatcher:
+        """The matcher; `threads` overrides the spec's (a Ray actor's CPU share)."""
+        return StereoMatcher(self.model, backend=self.backend, device=self.device, variant=self.variant,
+                             iters=self.iters, precision=self.precision, providers=self.providers,
+                             threads=self.threads if threads is None else threads,
+                             strict_providers=self.strict_providers, random_init=self.random_init)
 
 
 class StereoMatcher:
@@ -124,11 +148,10 @@ class StereoMatcher:
         return make_plan(size, multiple=b.pad_multiple, min_side=b.min_side, fixed=b.fixed_size,
                          scale=scale, max_side=max_side)
 
-    def predict(self, left: ImageSource, right: ImageSource, *, scale: float | None = None,
-                max_side: int | None = None, bgr: bool = False, rig: "StereoRig | None" = None,
-                lr_check: float | None = None, min_confidence: float | None = None,
-                speckle_size: int | None = None,
-                value_range: tuple[float, float] | None = None) -> StereoResult:
+    def predict(self, left: ImageSource, right: ImageSource, options: PredictOptions | None = None, *,
+                scale: float | None = None, max_side: int | None = None, bgr: bool = False,
+                rig: "StereoRig | None" = None, lr_check: float | None = None, min_confidence: float | None = None,
+                speckle_size: int | None = None, value_range: tuple[float, float] | None = None) -> StereoResult:
         """Disparity of a rectified pair (paths, numpy arrays or PIL images; see `io.load_image`).
         ARRAYS ARE TAKEN AS RGB: pass ``bgr=True`` for OpenCV (cv2.imread) arrays, else the disparity is wrong.
         ARRAYS ARE TAKEN AS RGB: pass ``bgr=True`` for OpenCV (cv2.imread) arrays, else the disparity is wrong.
@@ -142,12 +165,22 @@ class StereoMatcher:
         of their values (else decided once for the pair, see `stereo_input.load_pair`). A size
         whose estimated memory does not fit is refused first (`memory.MemoryLimitError`).
         Disparities that are not finite or not in [0, width) are marked invalid and counted in
-        the metadata (`output_checks.screen_outputs`).
+        the metadata (`output_checks.screen_outputs`). `options` (a `PredictOptions`) gives all of
+        these at once, as the CLI, video, Ray and serve do; it does not mix with the keywords.
         """
-        options = ValidityOptions(lr_check, min_confidence, speckle_size)
+        given = (scale, max_side, rig, lr_check, min_confidence, speckle_size, value_range)
+        if options is None:
+            options = PredictOptions(scale, max_side, bgr, rig, lr_check, min_confidence, speckle_size, value_range)
+        elif bgr or any(v is not None for v in given):
+            raise TypeError("give predict's options either as a PredictOptions or as keywords, not both")
+        return self._predict(left, right, options)
+
+    def _predict(self, left: ImageSource, right: ImageSource, o: PredictOptions) -> StereoResult:
+        rig = o.rig
+        options = ValidityOptions(o.lr_check, o.min_confidence, o.speckle_size)
         self._warn_untrained()
         t0 = time.perf_counter()
-        l_img, r_img, plan, geometry = self._decode(left, right, scale, max_side, bgr, value_range, rig)
+        l_img, r_img, plan, geometry = self._decode(left, right, o.scale, o.max_side, o.bgr, o.value_range, rig)
         lt, rt = to_network(l_img, plan), to_network(r_img, plan)
         t1 = time.perf_counter()
         disp, conf = self.backend.run(lt, rt)
@@ -222,10 +255,11 @@ class StereoMatcher:
             self._check_memory(plan)
         return l_img, r_img, plan, geometry
 
-    def predict_batch(self, pairs: Iterable[tuple[ImageSource, ImageSource]], *, progress: bool = False,
-                      batch_size: int = 1, **kw: Any) -> Iterator[StereoResult]:
+    def predict_batch(self, pairs: Iterable[tuple[ImageSource, ImageSource]], options: PredictOptions | None = None,
+                      *, progress: bool = False, batch_size: int = 1, **kw: Any) -> Iterator[StereoResult]:
         """Predict each (left, right) pair, streaming: a pair is read only when its turn comes, and
-        results come in input order. `kw` goes to `predict`; with `progress` a bar is drawn on stderr.
+        results come in input order. `options` (or `kw`, predict's keywords) go to `predict`; with
+        `progress` a bar is drawn on stderr.
 
         `batch_size` N > 1 runs up to N consecutive pairs of one network size in one forward pass
         where the backend takes a batch (torch; a graph exported with ``--dynamic-batch``) and no
@@ -236,17 +270,22 @@ class StereoMatcher:
 
         if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}")
-        if getattr(self.backend, "max_batch", 1) is not None or set(kw) - set(BATCHABLE_OPTIONS):
+        if options is None:
+            options = PredictOptions(**kw)
+        elif kw:
+            raise TypeError("give predict's options either as a PredictOptions or as keywords, not both")
+        if getattr(self.backend, "max_batch", 1) is not None or not options.batchable:
             batch_size = 1                   # a graph of fixed batch, or per-pair extra passes
         pending: list[_Prepared] = []
         with click.progressbar(pairs, label="stereo", file=sys.stderr, hidden=not progress) as bar:
             for left, right in bar:
                 if batch_size == 1:
-                    yield self.predict(left, right, **kw)
+                    yield self._predict(left, right, options)
                     continue
                 self._warn_untrained()
                 t0 = time.perf_counter()
-                l_img, r_img, plan, _ = self._decode(left, right, **{**BATCHABLE_OPTIONS, **kw})
+                l_img, r_img, plan, _ = self._decode(left, right, options.scale, options.max_side, options.bgr,
+                                                     options.value_range)
                 lt, rt = to_network(l_img, plan), to_network(r_img, plan)
                 item = _Prepared(lt, rt, plan, t0, time.perf_counter())
                 if pending and pending[0].left.shape != lt.shape:

@@ -33,6 +33,7 @@ import numpy as np
 
 from .io import temp_path, write_disparity
 from .matcher import StereoMatcher
+from .options import PredictOptions
 from .result import StereoResult
 from .viz import ColorRange, Style, color_range
 
@@ -327,16 +328,19 @@ def clip_style(style: Style, results: list[StereoResult]) -> Style:
     return replace(style, vmin=rng.vmin, vmax=rng.vmax)
 
 
-def run(matcher: StereoMatcher, source: FrameSource, sink: VideoSink | None, *, style: Style = Style(),
-        every: int = 1, raw_dir: str | os.PathLike | None = None, predict_kw: dict[str, Any] | None = None,
-        progress: bool = True, stop: threading.Event | None = None,
+def run(matcher: StereoMatcher, source: FrameSource, sink: VideoSink | None, *,
+        options: PredictOptions = PredictOptions(), style: Style | None = None, every: int = 1,
+        raw_dir: str | os.PathLike | None = None, progress: bool = True, stop: threading.Event | None = None,
         on_frame: Callable[[StereoFrame, StereoResult], None] | None = None) -> VideoSummary:
     """Predict every `every`-th frame of `source` and write its picture (`StereoResult.render`
     with one colour range for the clip, see `clip_style`) to `sink`, and with `raw_dir` its raw
-    disparity as ``frame_<index>.npy`` (the source's frame index). `predict_kw` goes to
-    `StereoMatcher.predict`. Stops at the end of the source or after the frame during which
-    `stop` was set. The caller closes `sink` (a `VideoSink` context does).
+    disparity as ``frame_<index>.npy`` (the source's frame index). `options` go to
+    `StereoMatcher.predict` (the frames are BGR); `style`, when given, replaces ``options.style``.
+    Stops at the end of the source or after the frame during which `stop` was set. The caller closes
+    `sink` (a `VideoSink` context does).
     """
+    options = options.but(bgr=True, **({} if style is None else {"style": style}))
+    style = options.style
     raw = None if raw_dir is None else Path(raw_dir)
     bar = Progress(None if source.frame_count is None else -(-source.frame_count // every),
                    sys.stderr if progress else None)
@@ -355,7 +359,7 @@ def run(matcher: StereoMatcher, source: FrameSource, sink: VideoSink | None, *, 
 
     try:
         for frame in frames:
-            result = matcher.predict(frame.left, frame.right, bgr=True, **(predict_kw or {}))
+            result = matcher.predict(frame.left, frame.right, options)
             if raw is not None:
                 write_disparity(raw / f"frame_{frame.index:06d}.npy", result.disparity, result.valid)
             if on_frame is not None:

@@ -36,6 +36,7 @@ from litematch_sdk.distributed import (
 )
 from litematch_sdk.io import read_disparity
 from litematch_sdk.model import build_model
+from litematch_sdk.options import PredictOptions
 from litematch_sdk.pairing import Pair
 from litematch_sdk.weights import save_checkpoint, sha256_file
 
@@ -237,15 +238,17 @@ def test_a_batch_spec_with_a_rig_pickles_small_and_depth_needs_the_rig(tmp_path:
     (tmp_path / "calib.txt").write_text(CALIB_TXT)
     rig = StereoRig.from_file(tmp_path / "calib.txt")
     rig.rectification((96, 64))
-    spec_ = BatchSpec(tmp_path / "out", depth=".npy", ply=True, rig=rig, lr_check=1.0)
+    spec_ = BatchSpec(tmp_path / "out", depth=".npy", ply=True, options=PredictOptions(rig=rig, lr_check=1.0))
     blob = pickle.dumps(spec_)
     assert len(blob) < 4096
     back = pickle.loads(blob)
-    assert back.rig is not rig and back.rig.rectification((96, 64)).doffs == 2.0 and back.rig.unit == "mm"
+    back_rig = back.options.rig
+    assert back_rig is not rig and back_rig.rectification((96, 64)).doffs == 2.0 and back_rig.unit == "mm"
     targets = back.targets("a")
-    assert back.predict_kw["lr_check"] == 1.0 and (targets.depth, targets.ply) == (tmp_path / "out" / "a_depth.npy",
+    assert back.options.lr_check == 1.0 and (targets.depth, targets.ply) == (tmp_path / "out" / "a_depth.npy",
                                                                                   tmp_path / "out" / "a.ply")
-    with pytest.raises(ValueError, match=r"depth and ply outputs need the calibration: pass BatchSpec\(rig="):
+    with pytest.raises(ValueError, match=r"depth and ply outputs need the calibration: "
+                                         r"pass BatchSpec\(options=PredictOptions\(rig="):
         infer_pairs([(tmp_path / "l.png", tmp_path / "r.png")], BatchSpec(tmp_path / "out", depth=".npy"))
 
 
@@ -294,7 +297,8 @@ def test_a_rerun_with_other_options_redoes_the_pairs(data: dict, tmp_path: Path,
 
     monkeypatch.setattr("litematch_sdk.distributed.job._run", fake_run)
     out = tmp_path / "out"
-    turbo, bone = BatchSpec(out, raw=".npy"), BatchSpec(out, raw=".npy", style=Style(cmap="bone"))
+    turbo = BatchSpec(out, raw=".npy")
+    bone = BatchSpec(out, raw=".npy", options=PredictOptions(style=Style(cmap="bone")))
     assert infer_pairs(data["pairs"], turbo, spec(data)).ok == 4
     assert infer_pairs(data["pairs"], turbo, spec(data)).skipped == 4                  # same options: resumes
     again = infer_pairs(data["pairs"], bone, spec(data))

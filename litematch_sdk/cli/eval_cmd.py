@@ -55,10 +55,10 @@ def _samples(dataset: str, root: str | None, size: tuple[int, int] | None, pairs
 
 
 def _matcher(model: str, backend: str, precision: str, iters: int | None, random_weights: bool) -> Any:
-    from ..matcher import StereoMatcher
+    from ..matcher import MatcherSpec
 
     try:
-        return StereoMatcher(model, backend=backend, precision=precision, iters=iters, random_init=random_weights)
+        return MatcherSpec(model, backend=backend, precision=precision, iters=iters, random_init=random_weights).build()
     except ValueError as e:
         raise click.ClickException(str(e)) from None
 

@@ -27,9 +27,10 @@ import click
 
 from ..config import MAX_IR_ITERS, VARIANTS
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
-from ..matcher import StereoMatcher
+from ..matcher import MatcherSpec, StereoMatcher
+from ..options import PredictOptions
 from ..output_plan import check_output_dir, check_targets
-from ..outputs import DepthRange, Targets, batch_suffix, batch_targets, write_outputs
+from ..outputs import Targets, batch_suffix, batch_targets, write_outputs
 from ..pairing import Pair, check_names, dir_pairs, glob_pairs, read_manifest
 from ..viz import COLORMAPS, Style
 from .common import backend_option, device_option, precision_option
@@ -110,7 +111,7 @@ def _labelled(targets: Targets, labels: tuple[str, ...]) -> list[tuple[Path, str
 
 
 def _run_batch(matcher: StereoMatcher, pairs: list[Pair], failures: list[str], out_dir: Path,
-               suffixes: tuple[Any, ...], predict_kw: dict[str, Any], style: Style, depth_range: DepthRange) -> None:
+               suffixes: tuple[Any, ...], options: PredictOptions) -> None:
     for msg in failures:
         click.echo(f"failed: {msg}", err=True)
     total, done = len(pairs) + len(failures), 0
@@ -118,8 +119,8 @@ def _run_batch(matcher: StereoMatcher, pairs: list[Pair], failures: list[str], o
         for pair in bar:
             left, right = pair.left, pair.right
             try:
-                write_outputs(matcher.predict(left, right, **predict_kw), left,
-                              batch_targets(out_dir, pair.name, *suffixes), style, depth_range)
+                write_outputs(matcher.predict(left, right, options), left,
+                              batch_targets(out_dir, pair.name, *suffixes), options.style, options.depth_range)
                 done += 1
             except (*USER_ERRORS, MemoryError) as e:
                 why = e if not isinstance(e, MemoryError) else "out of memory: run it smaller with --max-side"
@@ -227,17 +228,17 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
     """Predict disparity for LEFT RIGHT, or for a batch of pairs (--left-dir/--right-dir, globs or
     --manifest), on this machine or, with --ray, on a Ray cluster (resumable: done pairs are skipped)."""
     style = _style(cmap, vmin, vmax, colorbar, panel, fx, baseline, metric_kw["calib"])
+    spec = MatcherSpec(model or variant or "base", backend=backend, device=device, variant=variant, iters=iters,
+                       precision=precision, random_init=random_weights)
     if (video or camera) and any(v not in (None, ()) for v in metric_kw.values()):
         raise click.UsageError("--calib, --depth, --ply and the filters apply to image pairs, not --video/--camera")
     if video or camera:
         from .infer_video import run_video
 
         with _messages_to_stderr():
-            return run_video(left, right, output, camera=camera, sbs=sbs, every=every, raw_dir=raw_dir, style=style,
-                             predict_kw={"scale": scale, "max_side": max_side}, user_errors=USER_ERRORS,
-                             matcher_kw={"model": model or variant or "base", "backend": backend, "device": device,
-                                         "precision": precision, "variant": variant, "iters": iters,
-                                         "random_init": random_weights})
+            return run_video(left, right, output, camera=camera, sbs=sbs, every=every, raw_dir=raw_dir,
+                             options=PredictOptions(scale=scale, max_side=max_side, style=style),
+                             matcher=spec, user_errors=USER_ERRORS)
     if sbs or every != 1 or raw_dir is not None:
         raise click.UsageError("--sbs, --every and --raw-dir apply to --video and --camera")
     mode = _mode(left, right, (left_dir, right_dir), (left_glob, right_glob), manifest)
@@ -261,26 +262,21 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
         _check_outputs([t for p in pairs for t in _labelled(batch_targets(output, p.name, *suffixes),
                                                               (f"the output of {p.left}",) * 5)],
                        [f for p in pairs for f in (p.left, p.right)], output)
-    predict_kw = {"scale": scale, "max_side": max_side, **metric.predict_kw}
+    options = metric.options(scale=scale, max_side=max_side, style=style)
     if ray_address is not None:
-        from ..distributed import BatchSpec, MatcherSpec
+        from ..distributed import BatchSpec
         from .infer_ray import run_on_ray
 
-        lo, hi = metric.depth_range
-        batch = BatchSpec(output, *suffixes[:2], style, depth=suffixes[2], ply=suffixes[3], min_depth=lo, max_depth=hi,
-                          **predict_kw)
+        batch = BatchSpec(output, *suffixes[:2], depth=suffixes[2], ply=suffixes[3], options=options)
         return run_on_ray(pairs, orphans, batch, address=ray_address, workers=workers, cpus_per_worker=cpus_per_worker,
-                          random_weights=random_weights,
-                          matcher=MatcherSpec(model or variant or "base", backend=backend, device=device,
-                                              variant=variant, iters=iters, precision=precision))
+                          random_weights=random_weights, matcher=spec)
     with _messages_to_stderr():
         try:
-            matcher = StereoMatcher(model or variant or "base", backend=backend, precision=precision, device=device,
-                                    variant=variant, iters=iters, random_init=random_weights)
+            matcher = spec.build()
             if mode != "pair":
-                return _run_batch(matcher, pairs, orphans, output, suffixes, predict_kw, style, metric.depth_range)
-            for path in write_outputs(matcher.predict(left, right, **predict_kw), left, targets, style,
-                                      metric.depth_range):
+                return _run_batch(matcher, pairs, orphans, output, suffixes, options)
+            for path in write_outputs(matcher.predict(left, right, options), left, targets, style,
+                                      options.depth_range):
                 click.echo(f"wrote {path}")
         except USER_ERRORS as e:
             raise click.ClickException(str(e)) from None

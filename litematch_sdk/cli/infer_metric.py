@@ -20,6 +20,7 @@ from typing import Any
 import click
 
 from ..camera import FORMATS, CalibrationError, StereoRig
+from ..options import PredictOptions
 from ..pointcloud import DEPTH_EXTENSIONS, METRES_PER_UNIT
 
 _OPTIONS = [
@@ -112,7 +113,7 @@ class MetricOutputs:
             raise click.ClickException(str(e)) from None
         return cls(rig, depth, ply, (min_depth, max_depth), filters)
 
-    @property
-    def predict_kw(self) -> dict[str, Any]:
-        """What `StereoMatcher.predict` takes from these options."""
-        return {**self.filters, **({} if self.rig is None else {"rig": self.rig})}
+    def options(self, **more: Any) -> PredictOptions:
+        """The predict options these camera options stand for, with `more` (size, style)."""
+        lo, hi = self.depth_range
+        return PredictOptions(rig=self.rig, min_depth=lo, max_depth=hi, **self.filters, **more)

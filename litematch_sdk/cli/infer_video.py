@@ -10,11 +10,11 @@ the last frame), 1 on an error (nothing is left under the output name).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import click
 
-from ..viz import Style
+from ..matcher import MatcherSpec
+from ..options import PredictOptions
 
 #: Exit code of a run that Ctrl-C stopped (128 + SIGINT), after a clean close of the video.
 INTERRUPTED_EXIT = 130
@@ -38,11 +38,10 @@ def _check_paths(sources: list[Path], output: Path, raw_dir: Path | None) -> Non
 
 
 def run_video(left: Path | None, right: Path | None, output: Path, *, camera: bool, sbs: bool, every: int,
-              raw_dir: Path | None, style: Style, predict_kw: dict[str, Any], matcher_kw: dict[str, Any],
+              raw_dir: Path | None, options: PredictOptions, matcher: MatcherSpec,
               user_errors: tuple[type[Exception], ...]) -> None:
     """Open the source, run `litematch_sdk.video.run` into `output`, report and set the exit code."""
     from .. import video
-    from ..matcher import StereoMatcher
 
     kind = "--camera" if camera else "--video"
     if left is None or (right is None) != sbs:
@@ -55,10 +54,9 @@ def run_video(left: Path | None, right: Path | None, output: Path, *, camera: bo
             _check_paths([p for p in (left, right) if p is not None], output, raw_dir)
             source = video.open_videos(left, right, sbs=sbs)
         try:
-            matcher = StereoMatcher(**matcher_kw)
+            built = matcher.build()
             with video.stop_on_interrupt() as stop, video.VideoSink(output, source.output_fps(every)) as sink:
-                summary = video.run(matcher, source, sink, style=style, every=every, raw_dir=raw_dir,
-                                    predict_kw=predict_kw, stop=stop)
+                summary = video.run(built, source, sink, options=options, every=every, raw_dir=raw_dir, stop=stop)
                 if summary.frames == 0:
                     raise video.VideoError(f"no frame could be read from {', '.join(source.names)}; check that "
                                            "the video is not empty or the camera delivers frames")

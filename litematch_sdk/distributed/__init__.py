@@ -9,9 +9,10 @@ files are complete. Importing this package does not import Ray; running a job do
 """
 from __future__ import annotations
 
+from ..options import PredictOptions
 from .job import DistributedError, JobSummary, RayExposedWarning, infer_pairs, plan_pairs
 from .ray_import import RAY_EXTRA, RayMissingError, import_ray
 from .worker import BatchSpec, MatcherSpec, PairPredictor
 
-__all__ = ["BatchSpec", "DistributedError", "JobSummary", "MatcherSpec", "PairPredictor", "RAY_EXTRA",
-           "RayExposedWarning", "RayMissingError", "import_ray", "infer_pairs", "plan_pairs"]
+__all__ = ["BatchSpec", "DistributedError", "JobSummary", "MatcherSpec", "PairPredictor", "PredictOptions",
+           "RAY_EXTRA", "RayExposedWarning", "RayMissingError", "import_ray", "infer_pairs", "plan_pairs"]

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from ..caller import warn
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
 from ..outputs import batch_suffix
 from ..pairing import Pair, check_names, dir_pairs, read_manifest
@@ -91,8 +92,9 @@ def _as_pairs(source: PairSource) -> tuple[list[Pair], list[str]]:
 
 def _checked(batch: BatchSpec, out_dir: Path) -> BatchSpec:
     """`batch` writing into `out_dir`, its extensions normalised (``pfm`` -> ``.pfm``) and checked."""
-    if (batch.depth is not None or batch.ply) and batch.rig is None:
-        raise ValueError("depth and ply outputs need the calibration: pass BatchSpec(rig=StereoRig.from_file(...))")
+    if (batch.depth is not None or batch.ply) and batch.options.rig is None:
+        raise ValueError("depth and ply outputs need the calibration: pass "
+                         "BatchSpec(options=PredictOptions(rig=StereoRig.from_file(...)))")
     return replace(batch, out_dir=out_dir, raw=batch_suffix(batch.raw, DISPARITY_EXTENSIONS, "raw"),
                    confidence=batch_suffix(batch.confidence, tuple(SAVE_FORMATS), "confidence"),
                    depth=batch_suffix(batch.depth, DEPTH_EXTENSIONS, "depth"))
@@ -101,12 +103,15 @@ def _checked(batch: BatchSpec, out_dir: Path) -> BatchSpec:
 def options_key(batch: BatchSpec, matcher: MatcherSpec) -> str:
     """A digest of everything that decides a pair's files but the folder: the matcher's arguments,
     the outputs asked for, the picture's style, predict's options and the rig's geometry."""
+    o = batch.options
     opts: dict[str, Any] = {"matcher": {f.name: getattr(matcher, f.name) for f in fields(matcher)},
                             "batch": {f.name: getattr(batch, f.name) for f in fields(batch)
-                                      if f.name not in ("out_dir", "rig", "style")},
-                            "style": {f.name: getattr(batch.style, f.name) for f in fields(batch.style)}}
-    if batch.rig is not None:
-        r = batch.rig
+                                      if f.name not in ("out_dir", "options")},
+                            "predict": {f.name: getattr(o, f.name) for f in fields(o)
+                                        if f.name not in ("rig", "style")},
+                            "style": {f.name: getattr(o.style, f.name) for f in fields(o.style)}}
+    if o.rig is not None:
+        r = o.rig
         opts["rig"] = {"unit": r.unit, "size": r.size, "rectified": r.rectified,
                        **{k: getattr(r, k).tolist() for k in ("K1", "D1", "K2", "D2", "R", "T")},
                        "saved": None if r.saved is None else {k: v.tolist() for k, v in sorted(r.saved.items())}}
@@ -153,7 +158,7 @@ def _connect(ray: Any, address: str | None) -> bool:
     if address in (None, "local"):
         ip = ray.util.get_node_ip_address()
         if not _is_loopback(ip):
-            warnings.warn(RAY_EXPOSED_WARNING.format(ip=ip, env=RAY_LOOPBACK_ENV), RayExposedWarning, stacklevel=3)
+            warn(RAY_EXPOSED_WARNING.format(ip=ip, env=RAY_LOOPBACK_ENV), RayExposedWarning)    # at the caller
     return True
 
 

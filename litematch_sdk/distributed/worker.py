@@ -13,15 +13,13 @@ import socket
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
+from ..matcher import MatcherSpec
+from ..options import PredictOptions
 from ..outputs import Targets, batch_targets, write_outputs
-from ..viz import Style
-
-if TYPE_CHECKING:
-    from ..camera import StereoRig
 
 #: The columns of a result row, in the order of a results.jsonl line.
 RESULT_COLUMNS = ("name", "left", "right", "status", "error", "latency_ms", "model_ms", "backend",
@@ -29,62 +27,26 @@ RESULT_COLUMNS = ("name", "left", "right", "status", "error", "latency_ms", "mod
 
 
 @dataclass(frozen=True)
-class MatcherSpec:
-    """How every actor builds its `StereoMatcher` (the arguments of its constructor).
-
-    `model` must be readable on every node: a manifest name registered there, or a checkpoint
-    or ``.onnx`` graph on storage all nodes share.
-    """
-
-    model: str = "base"
-    backend: str = "auto"
-    device: str = "cpu"
-    variant: str | None = None
-    iters: int | None = None
-    precision: str = "auto"
-
-    def build(self, threads: int) -> Any:
-        from ..matcher import StereoMatcher
-
-        return StereoMatcher(self.model, backend=self.backend, device=self.device, variant=self.variant,
-                             iters=self.iters, threads=threads, precision=self.precision)
-
-
-@dataclass(frozen=True)
 class BatchSpec:
-    """What each pair computes and writes: the output folder, the files, the picture and predict options.
+    """What each pair computes and writes: the output folder, the files and the predict options.
 
-    As in ``litematch infer``, the pair `name` writes ``name.png`` (drawn as `style` says: colour
-    map and range, colour bar, panel) and, for the extensions given, ``name_disp<raw>``,
-    ``name_conf<confidence>``, ``name_depth<depth>`` and with `ply` ``name.ply``. `rig` (a
-    `StereoRig`, pickled to every actor) rectifies each raw pair and gives depth, the point cloud
-    and the bar in metres; `lr_check`, `min_confidence` and `speckle_size` are predict's filters,
-    `min_depth`/`max_depth` (the rig's unit) bound the depth and the cloud.
+    As in ``litematch infer``, the pair `name` writes ``name.png`` (drawn as ``options.style`` says:
+    colour map and range, colour bar, panel) and, for the extensions given, ``name_disp<raw>``,
+    ``name_conf<confidence>``, ``name_depth<depth>`` and with `ply` ``name.ply``. `options` (a
+    `PredictOptions`, pickled to every actor with its rig) is what ``litematch infer`` passes to
+    predict on one machine: the rig that rectifies each raw pair and gives depth, the point cloud
+    and the bar in metres, the filters and the depth bounds.
     """
 
     out_dir: Path
     raw: str | None = None
     confidence: str | None = None
-    style: Style = Style()
-    scale: float | None = None
-    max_side: int | None = None
-    rig: "StereoRig | None" = None
     depth: str | None = None
     ply: bool = False
-    lr_check: float | None = None
-    min_confidence: float | None = None
-    speckle_size: int | None = None
-    min_depth: float | None = None
-    max_depth: float | None = None
+    options: PredictOptions = PredictOptions()
 
     def targets(self, name: str) -> Targets:
         return batch_targets(Path(self.out_dir), name, self.raw, self.confidence, self.depth, self.ply)
-
-    @property
-    def predict_kw(self) -> dict[str, Any]:
-        """The keyword arguments of `StereoMatcher.predict` for every pair."""
-        return {"scale": self.scale, "max_side": self.max_side, "rig": self.rig, "lr_check": self.lr_check,
-                "min_confidence": self.min_confidence, "speckle_size": self.speckle_size}
 
 
 class PairPredictor:
@@ -108,9 +70,9 @@ class PairPredictor:
         status, error, model_ms, written = "ok", "", math.nan, []
         try:
             b = self.batch
-            result = self.matcher.predict(left, right, **b.predict_kw)
+            result = self.matcher.predict(left, right, b.options)
             model_ms = float(result.metadata["latency_ms"]["model"])
-            written = write_outputs(result, Path(left), b.targets(name), b.style, (b.min_depth, b.max_depth))
+            written = write_outputs(result, Path(left), b.targets(name), b.options.style, b.options.depth_range)
         except Exception as e:          # a bad pair (or a bug on one pair) is reported, never fatal to the job
             status, error = "failed", f"{type(e).__name__}: {e}"
         return {"name": name, "left": left, "right": right, "status": status, "error": error,

@@ -24,6 +24,7 @@ from fastapi.staticfiles import StaticFiles
 
 from .. import __version__
 from ..matcher import StereoMatcher
+from ..options import PredictOptions
 from ..result import StereoResult
 from ..viz import COLORMAPS
 from . import errors
@@ -162,8 +163,8 @@ def _predict(name: str, matcher: StereoMatcher, metrics: Metrics, left: bytes, r
         alive()
         r_img = decode_image("right", right)
         alive()
-        result = matcher.predict(l_img, r_img, scale=form.scale, max_side=form.max_side, bgr=True,
-                                 **({} if rig is None else {"rig": rig}))
+        result = matcher.predict(l_img, r_img, PredictOptions(scale=form.scale, max_side=form.max_side, bgr=True,
+                                                              rig=rig))
         del l_img, r_img
         alive()
         q = quantity(result)

@@ -6,7 +6,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..matcher import StereoMatcher
+from ..matcher import MatcherSpec, StereoMatcher
 from ..precision import canonical
 
 if TYPE_CHECKING:
@@ -40,8 +40,9 @@ def load_models(specs: list[str], *, backend: str = "auto", device: str = "cpu",
         raise ValueError("give at least one model (--model base)")
     names = [model_name(s) for s in specs]
     _unique(names, "--model")
-    matchers = {name: StereoMatcher(spec, backend=backend, device=device, iters=iters, threads=threads,
-                                    random_init=random_init, precision=precision) for name, spec in zip(names, specs)}
+    matchers = {name: MatcherSpec(spec, backend=backend, device=device, iters=iters, threads=threads,
+                                  random_init=random_init, precision=precision).build()
+                for name, spec in zip(names, specs)}
     for matcher in matchers.values():
         warm_up(matcher)
     return matchers
