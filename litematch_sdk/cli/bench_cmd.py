@@ -2,68 +2,16 @@
 from __future__ import annotations
 
 import importlib.util
-import json
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import click
 
 from ..backends import registry
-from ..bench import WEIGHTS_NOTE, BenchConfig, BenchError, format_size, parse_size, plot_latency, run_bench
-from .common import device_option, precision_option
+from ..bench import WEIGHTS_NOTE, BenchConfig, BenchError, format_size, plot_latency, run_bench
+from .common import SizeParam, check_output_file, device_option, format_table, precision_option, write_json
 
 DEFAULT_SIZE = (384, 1248)
-
-
-class SizeParam(click.ParamType):
-    """``HxW`` (or, with ``many``, a comma-separated list of them) -> (H, W) tuple(s)."""
-
-    name = "HxW"
-
-    def __init__(self, many: bool = False) -> None:
-        self.many = many
-        if many:
-            self.name = "HxW,HxW,..."
-
-    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
-        if isinstance(value, tuple):
-            return value
-        try:
-            return tuple(parse_size(v) for v in value.split(",")) if self.many else parse_size(value)
-        except ValueError as e:
-            self.fail(str(e), param, ctx)
-
-
-def format_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    """A left-aligned first column and right-aligned numbers; floats with 2 decimals, None as '-'."""
-    def cell(v: Any) -> str:
-        return "-" if v is None else f"{v:.2f}" if isinstance(v, float) else str(v)
-    text = [[str(h) for h in header]] + [[cell(v) for v in row] for row in rows]
-    widths = [max(len(r[i]) for r in text) for i in range(len(header))]
-    lines = ["  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
-             for r in text]
-    lines.insert(1, "-" * len(lines[0]))
-    return "\n".join(lines)
-
-
-def check_output_file(path: str | None, option: str) -> None:
-    """Refuse an output file that cannot be written, before the work that fills it."""
-    from ..output_plan import check_writable
-
-    if path is not None:
-        try:
-            check_writable(Path(path), option)
-        except ValueError as e:
-            raise click.ClickException(str(e)) from None
-
-
-def write_json(path: str, data: Any) -> None:
-    """Atomically write `data` as indented JSON (non-JSON values such as paths as strings)."""
-    from ..io import atomic_write
-
-    text = json.dumps(data, indent=2, default=str) + "\n"
-    atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def _require_matplotlib() -> None:

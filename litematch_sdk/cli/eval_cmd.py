@@ -10,8 +10,7 @@ import click
 
 from ..evaluate import EvalReport, evaluate
 from ..metrics import DEFAULT_AGGREGATE
-from .bench_cmd import SizeParam, check_output_file, format_table, write_json
-from .common import backend_option, precision_option
+from .common import SizeParam, backend_option, check_output_file, format_table, precision_option, write_json
 
 DATASETS = ("synthetic", "sceneflow", "kitti2012", "kitti2015", "middlebury", "eth3d", "drivingstereo")
 SYNTHETIC_DEFAULTS = {"size": (256, 512), "pairs": 16}

@@ -1,5 +1,9 @@
 """`litematch infer`: disparity for one stereo pair or a batch of pairs.
 
+The command is the flags and the dispatch; each mode runs in its own module: one pair
+(`infer_pair`), a batch here or on Ray (`infer_batch`, `infer_ray`), video and cameras
+(`infer_video`); the camera options are `infer_metric`'s and the shared helpers `common`'s.
+
 One pair:  ``litematch infer LEFT RIGHT -o OUT.png [--raw OUT.pfm] [--confidence CONF.png]``
 Batch:     ``litematch infer --left-dir L --right-dir R -o OUTDIR`` (pairs share a stem),
            ``litematch infer --left-glob 'l/*.png' --right-glob 'r/*.png' -o OUTDIR`` (by stem) or
@@ -15,120 +19,17 @@ exit code is then 1. Every output is checked before the model runs (`litematch_s
 """
 from __future__ import annotations
 
-import contextlib
-import logging
-import sys
-import warnings
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import click
 
 from ..config import MAX_IR_ITERS, VARIANTS
-from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
-from ..matcher import MatcherSpec, StereoMatcher
+from ..matcher import MatcherSpec
 from ..options import PredictOptions
-from ..output_plan import check_output_dir, check_targets
-from ..outputs import Targets, batch_suffix, batch_targets, write_outputs
-from ..pairing import Pair, check_names, dir_pairs, glob_pairs, read_manifest
 from ..viz import COLORMAPS, Style
-from .common import backend_option, device_option, precision_option
+from .common import USER_ERRORS, backend_option, device_option, messages_to_stderr, precision_option
 from .infer_metric import MetricOutputs, metric_options
-
-USER_ERRORS = (ValueError, OSError)          # the SDK's input and weights errors are ValueErrors
-
-
-def _check_suffix(path: Path, allowed: Any, option: str) -> None:
-    if path.suffix.lower() not in allowed:
-        raise click.ClickException(f"{option} {path}: unsupported extension {path.suffix or '(none)'!r}; "
-                                   f"use one of {', '.join(allowed)}")
-
-
-def _batch_suffix(value: str | None, allowed: Any, option: str) -> str | None:
-    try:
-        return batch_suffix(value, allowed, option)
-    except ValueError as e:
-        raise click.ClickException(str(e)) from None
-
-
-def _batch_pairs(mode: str, dirs: tuple[Any, Any], globs: tuple[Any, Any],
-                 manifest: Path | None) -> tuple[list[Pair], list[str]]:
-    """The pairs of a batch, and a message for each image that has no partner."""
-    try:
-        if mode == "dirs":
-            return dir_pairs(*dirs)
-        return glob_pairs(*globs) if mode == "globs" else (read_manifest(manifest), [])
-    except ValueError as e:
-        raise click.ClickException(str(e)) from None
-
-
-@contextlib.contextmanager
-def _messages_to_stderr() -> Iterator[None]:
-    """Warnings (random weights, provider fallback) as ``warning:`` lines and the SDK's progress
-    log (the one-time ONNX export of a checkpoint) as ``note:`` lines, on stderr."""
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("note: %(message)s"))
-    log = logging.getLogger("litematch_sdk")
-    level = log.level
-    log.addHandler(handler)
-    log.setLevel(logging.INFO)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("always")
-            warnings.showwarning = lambda message, *_, **__: click.echo(f"warning: {message}", err=True)
-            yield
-    finally:
-        log.removeHandler(handler)
-        log.setLevel(level)
-
-
-def _pair_targets(output: Path, raw: str | None, confidence: str | None, metric: MetricOutputs) -> Targets:
-    targets = Targets(output, raw and Path(raw), confidence and Path(confidence), metric.depth and Path(metric.depth),
-                      metric.ply and Path(metric.ply))
-    _check_suffix(targets.color, SAVE_FORMATS, "-o")
-    if targets.raw is not None:
-        _check_suffix(targets.raw, DISPARITY_EXTENSIONS, "--raw")
-    if targets.confidence is not None:
-        _check_suffix(targets.confidence, SAVE_FORMATS, "--confidence")
-    return targets
-
-
-def _check_outputs(targets: list[tuple[Path, str]], inputs: list[Path], out_dir: Path | None = None) -> None:
-    """Refuse, before the model runs, outputs that collide, replace an input (or, for a batch in
-    `out_dir`, an image in an input folder) or cannot be written (`litematch_sdk.output_plan`)."""
-    try:
-        if out_dir is not None:
-            check_output_dir(out_dir)
-        check_targets(targets, inputs, protect_folders=out_dir is not None)
-    except ValueError as e:
-        raise click.ClickException(str(e)) from None
-
-
-def _labelled(targets: Targets, labels: tuple[str, ...]) -> list[tuple[Path, str]]:
-    files = (targets.color, targets.raw, targets.confidence, targets.depth, targets.ply)
-    return [(p, label) for p, label in zip(files, labels) if p is not None]
-
-
-def _run_batch(matcher: StereoMatcher, pairs: list[Pair], failures: list[str], out_dir: Path,
-               suffixes: tuple[Any, ...], options: PredictOptions) -> None:
-    for msg in failures:
-        click.echo(f"failed: {msg}", err=True)
-    total, done = len(pairs) + len(failures), 0
-    with click.progressbar(pairs, label="infer", file=sys.stderr) as bar:
-        for pair in bar:
-            left, right = pair.left, pair.right
-            try:
-                write_outputs(matcher.predict(left, right, options), left,
-                              batch_targets(out_dir, pair.name, *suffixes), options.style, options.depth_range)
-                done += 1
-            except (*USER_ERRORS, MemoryError) as e:
-                why = e if not isinstance(e, MemoryError) else "out of memory: run it smaller with --max-side"
-                failures.append(f"{left} / {right}: {why}")
-                click.echo(f"\nfailed: {left} / {right}: {why}", err=True)
-    click.echo(f"wrote {done} of {total} results to {out_dir}")
-    if failures:
-        raise click.ClickException(f"{len(failures)} of {total} pairs failed")
 
 
 def _mode(left: Path | None, right: Path | None, dirs: tuple[Any, Any], globs: tuple[Any, Any],
@@ -235,7 +136,7 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
     if video or camera:
         from .infer_video import run_video
 
-        with _messages_to_stderr():
+        with messages_to_stderr():
             return run_video(left, right, output, camera=camera, sbs=sbs, every=every, raw_dir=raw_dir,
                              options=PredictOptions(scale=scale, max_side=max_side, style=style),
                              matcher=spec, user_errors=USER_ERRORS)
@@ -247,36 +148,14 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
     if scale is not None and max_side is not None:
         raise click.UsageError("give either --scale or --max-side, not both")
     metric = MetricOutputs.from_options(batch=mode != "pair", **metric_kw)
-    if mode == "pair":
-        targets = _pair_targets(output, raw, confidence, metric)
-        _check_outputs(_labelled(targets, ("-o", "--raw", "--confidence", "--depth", "--ply")), [left, right])
-    else:
-        suffixes = (_batch_suffix(raw, DISPARITY_EXTENSIONS, "--raw"),
-                    _batch_suffix(confidence, tuple(SAVE_FORMATS), "--confidence"),
-                    metric.depth, metric.ply is not None)
-        pairs, orphans = _batch_pairs(mode, (left_dir, right_dir), (left_glob, right_glob), manifest)
-        try:
-            check_names(pairs, output)
-        except ValueError as e:
-            raise click.ClickException(str(e)) from None
-        _check_outputs([t for p in pairs for t in _labelled(batch_targets(output, p.name, *suffixes),
-                                                              (f"the output of {p.left}",) * 5)],
-                       [f for p in pairs for f in (p.left, p.right)], output)
     options = metric.options(scale=scale, max_side=max_side, style=style)
-    if ray_address is not None:
-        from ..distributed import BatchSpec
-        from .infer_ray import run_on_ray
+    if mode == "pair":
+        from .infer_pair import run_pair
 
-        batch = BatchSpec(output, *suffixes[:2], depth=suffixes[2], ply=suffixes[3], options=options)
-        return run_on_ray(pairs, orphans, batch, address=ray_address, workers=workers, cpus_per_worker=cpus_per_worker,
-                          random_weights=random_weights, matcher=spec)
-    with _messages_to_stderr():
-        try:
-            matcher = spec.build()
-            if mode != "pair":
-                return _run_batch(matcher, pairs, orphans, output, suffixes, options)
-            for path in write_outputs(matcher.predict(left, right, options), left, targets, style,
-                                      options.depth_range):
-                click.echo(f"wrote {path}")
-        except USER_ERRORS as e:
-            raise click.ClickException(str(e)) from None
+        return run_pair(left, right, output, raw, confidence, metric, spec, options)
+    from .infer_batch import run_batch
+
+    ray = None if ray_address is None else {"address": ray_address, "workers": workers,
+                                            "cpus_per_worker": cpus_per_worker, "random_weights": random_weights}
+    sources = {"dirs": (left_dir, right_dir), "globs": (left_glob, right_glob), "manifest": manifest}
+    return run_batch(mode, output, raw, confidence, metric, sources, spec, options, ray)

@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import click
 
-from .common import backend_option, device_option, precision_option
-from .infer_cmd import USER_ERRORS, _messages_to_stderr
+from .common import USER_ERRORS, backend_option, device_option, messages_to_stderr, precision_option
 
 
 @click.command("serve")
@@ -76,7 +75,7 @@ def command(host: str, port: int, models: tuple[str, ...], iters: int | None, ri
     warning = exposure_warning(settings)
     if warning:
         click.echo(f"warning: {warning}", err=True)
-    with _messages_to_stderr():
+    with messages_to_stderr():
         try:
             cameras = load_rigs(list(rigs), rig_unit)
             matchers = load_models(list(models) or ["base"], backend=backend, device=device, iters=iters,
