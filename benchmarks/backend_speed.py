@@ -25,8 +25,8 @@ import numpy as np
 
 from litematch_sdk.backends.openvino_backend import OpenVinoBackend, resolve_precision, shared_core
 from litematch_sdk.backends.ort_backend import OrtBackend
-from litematch_sdk.bench import parse_size
 from litematch_sdk.data.synthetic import render_pair
+from litematch_sdk.evaluation.bench import parse_size
 
 FIRST_RUN = ("import sys, time; t0 = time.perf_counter(); import numpy as np; "
              "from pathlib import Path; from litematch_sdk.backends.openvino_backend import OpenVinoBackend; "
@@ -38,8 +38,8 @@ FIRST_RUN = ("import sys, time; t0 = time.perf_counter(); import numpy as np; "
 def export_random(path: Path) -> None:
     import torch
 
-    from litematch_sdk.export import export_onnx
     from litematch_sdk.model import build_model
+    from litematch_sdk.runtime.export import export_onnx
 
     torch.manual_seed(0)
     export_onnx(build_model("base").eval(), path, dynamic=True, verify=False)

@@ -17,9 +17,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from litematch_sdk.baselines import sgbm_disparity
+from litematch_sdk.evaluation.baselines import sgbm_disparity
 from litematch_sdk.io import load_image, read_pfm, save_image
-from litematch_sdk.viz import apply_range, color_range, panel, with_colorbar
+from litematch_sdk.runtime.viz import apply_range, color_range, panel, with_colorbar
 
 SAMPLE = Path(__file__).resolve().parents[1] / "examples" / "data"
 MAX_WIDTH = 2000            # px of the saved figure

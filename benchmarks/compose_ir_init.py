@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 
-from litematch_sdk.train import is_stage1_param
+from litematch_sdk.training.train import is_stage1_param
 from litematch_sdk.weights import load_model, read_checkpoint, save_checkpoint
 
 

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from litematch_sdk.config import LiteMatchConfig
+from litematch_sdk.core.config import LiteMatchConfig
 from litematch_sdk.data.synthetic import render_pair
-from litematch_sdk.disparity_range import check_range
 from litematch_sdk.io import read_disparity
+from litematch_sdk.runtime.disparity_range import check_range
 
 SAMPLE = Path(__file__).resolve().parents[1] / "examples" / "data" / "disp_gt.pfm"
 

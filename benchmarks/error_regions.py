@@ -21,8 +21,8 @@ import cv2
 import numpy as np
 
 from litematch_sdk import StereoMatcher
-from litematch_sdk.baselines import sgbm_disparity
 from litematch_sdk.data.datasets import open_dataset
+from litematch_sdk.evaluation.baselines import sgbm_disparity
 
 EDGE_GRADIENT = 8.0      # px of disparity change per Sobel response: a depth discontinuity
 EDGE_REACH = 7           # dilation window (px) around it

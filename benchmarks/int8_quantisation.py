@@ -36,13 +36,13 @@ import numpy as np
 
 from litematch_sdk.backends.openvino_backend import DEVICE, OpenVinoBackend, resolve_precision
 from litematch_sdk.backends.ort_backend import OrtBackend
-from litematch_sdk.bench import parse_size
 from litematch_sdk.data.datasets import open_dataset
 from litematch_sdk.data.sample import StereoSample
 from litematch_sdk.data.synthetic import HELDOUT_SEED_BASE, render_pair
+from litematch_sdk.evaluation.bench import parse_size
+from litematch_sdk.evaluation.metrics import error_counts
 from litematch_sdk.io import load_image, read_disparity
-from litematch_sdk.matcher import StereoMatcher
-from litematch_sdk.metrics import error_counts
+from litematch_sdk.runtime.matcher import StereoMatcher
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "weights_manifest/files/litematch-base-synth-v3.onnx"

@@ -21,8 +21,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from litematch_sdk.bench import parse_size
 from litematch_sdk.data.synthetic import heldout_set
+from litematch_sdk.evaluation.bench import parse_size
 from litematch_sdk.weights import load_model
 
 

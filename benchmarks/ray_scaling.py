@@ -21,8 +21,8 @@ import cv2
 import numpy as np
 
 from litematch_sdk.distributed import BatchSpec, MatcherSpec, import_ray, infer_pairs
+from litematch_sdk.io.pairing import Pair
 from litematch_sdk.model import build_model
-from litematch_sdk.pairing import Pair
 from litematch_sdk.weights import save_checkpoint
 
 

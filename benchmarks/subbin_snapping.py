@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from litematch_sdk.config import MIN_SIDE, PAD_MULTIPLE
+from litematch_sdk.core.config import MIN_SIDE, PAD_MULTIPLE
 from litematch_sdk.data.datasets import open_dataset
-from litematch_sdk.preprocess import make_plan, to_network
+from litematch_sdk.runtime.preprocess import make_plan, to_network
 from litematch_sdk.weights import load_model
 
 NEAR = 1 / 8        # "near an integer": within 1/8 bin (0.5 px at full resolution)

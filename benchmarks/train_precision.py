@@ -22,9 +22,9 @@ from pathlib import Path
 import torch
 
 from litematch_sdk.data.synthetic import render_pair
-from litematch_sdk.losses import stage1_loss
 from litematch_sdk.model import build_model
-from litematch_sdk.train import TrainConfig, autocast, is_stage1_param, to_float32, to_tensors, train
+from litematch_sdk.training.losses import stage1_loss
+from litematch_sdk.training.train import TrainConfig, autocast, is_stage1_param, to_float32, to_tensors, train
 
 LINE = re.compile(r"step (\d+) loss ([\d.]+)")
 

@@ -7,7 +7,7 @@ Middlebury pair.
     python benchmarks/trust_filters.py --sdk /tmp/lm-old ...   # run the network of another checkout
 
 The network runs once per pair and once on the mirrored pair (the right view's disparity); each
-filter setting is then applied to those same outputs with `litematch_sdk.validity`, so rows differ
+filter setting is then applied to those same outputs with `litematch_sdk.runtime.validity`, so rows differ
 only by the filter. Errors are pooled over the ground-truth-valid pixels kept (EPE px, D1 and
 Bad-1 %); "kept" is the share of those pixels. "occluded caught" is the share of the generator's
 occluded pixels that the filters drop (synthetic only, which knows its occlusions).

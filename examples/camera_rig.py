@@ -23,9 +23,9 @@ import numpy as np
 
 from litematch_sdk import StereoMatcher
 from litematch_sdk.camera import StereoRig, write_opencv
+from litematch_sdk.geometry.pointcloud import write_depth
 from litematch_sdk.io import save_image
-from litematch_sdk.matcher import BACKENDS
-from litematch_sdk.pointcloud import write_depth
+from litematch_sdk.runtime.matcher import BACKENDS
 
 
 def parse_args() -> argparse.Namespace:

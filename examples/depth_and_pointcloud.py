@@ -14,9 +14,9 @@ import sys
 from pathlib import Path
 
 from litematch_sdk import StereoMatcher
+from litematch_sdk.geometry.pointcloud import depth_to_points, write_ply
 from litematch_sdk.io import load_image, write_pfm
-from litematch_sdk.matcher import BACKENDS
-from litematch_sdk.pointcloud import depth_to_points, write_ply
+from litematch_sdk.runtime.matcher import BACKENDS
 
 DATA = Path(__file__).parent / "data"
 

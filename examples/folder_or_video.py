@@ -21,7 +21,7 @@ from pathlib import Path
 from litematch_sdk import StereoMatcher, StereoResult
 from litematch_sdk import video as stereo_video
 from litematch_sdk.io import save_image
-from litematch_sdk.matcher import BACKENDS
+from litematch_sdk.runtime.matcher import BACKENDS
 
 Named = Iterator[tuple[str, StereoResult]]
 DEFAULT_FPS = 10.0

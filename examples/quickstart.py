@@ -13,9 +13,9 @@ import sys
 from pathlib import Path
 
 from litematch_sdk import StereoMatcher, StereoResult
+from litematch_sdk.evaluation.metrics import error_counts
 from litematch_sdk.io import read_disparity
-from litematch_sdk.matcher import BACKENDS
-from litematch_sdk.metrics import error_counts
+from litematch_sdk.runtime.matcher import BACKENDS
 
 DATA = Path(__file__).parent / "data"
 

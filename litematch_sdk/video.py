@@ -32,10 +32,10 @@ import cv2
 import numpy as np
 
 from .io import temp_path, write_disparity
-from .matcher import StereoMatcher
-from .options import PredictOptions
-from .result import StereoResult
-from .viz import ColorRange, Style, color_range
+from .runtime.matcher import StereoMatcher
+from .runtime.options import PredictOptions
+from .runtime.result import StereoResult
+from .runtime.viz import ColorRange, Style, color_range
 
 #: Output video containers and the codec each is written with (.mkv: FFV1, lossless).
 VIDEO_CODECS = {".mp4": "mp4v", ".avi": "MJPG", ".mkv": "FFV1"}

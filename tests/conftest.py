@@ -37,7 +37,7 @@ def tiny_ckpt(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def tiny_graph(tiny_ckpt: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """`tiny_ckpt` exported once per test session (dynamic, smallest trace size; the backend tests
     check its parity), shared because one export takes tens of seconds on a 2-core machine."""
-    from litematch_sdk.export import export_onnx
+    from litematch_sdk.runtime.export import export_onnx
     from litematch_sdk.weights import load_model
 
     threads = torch.get_num_threads()

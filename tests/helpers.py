@@ -20,7 +20,7 @@ import torch
 import torch.nn as nn
 from PIL import Image
 
-from litematch_sdk.config import LiteMatchConfig
+from litematch_sdk.core.config import LiteMatchConfig
 from litematch_sdk.model import build_model
 
 #: A ~0.16M-parameter LiteMatch (16 disparity bins), so building, exporting and running it stays cheap.
@@ -45,7 +45,7 @@ def echo_graph(path: Path, *, size: tuple[int, int] | None = None, **meta: Any) 
     import onnx
     from onnx import TensorProto, helper
 
-    from litematch_sdk.onnx_meta import build_metadata, write_metadata
+    from litematch_sdk.core.onnx_meta import build_metadata, write_metadata
 
     h, w = size or ("H", "W")
     io_ = lambda name, c: helper.make_tensor_value_info(name, TensorProto.FLOAT, [1, c, h, w])
@@ -190,6 +190,20 @@ def save_base_ckpt(env: SimpleNamespace) -> Path:
     from litematch_sdk.weights import save_checkpoint
 
     return save_checkpoint(env.tmp / "tiny-base.pt", tiny_model("base"), meta={"stage": 2, "steps": 10})
+
+
+def weights_fixtures() -> tuple[Any, Any]:
+    """The fixtures ``env`` (autouse: the sandbox above) and ``base_ckpt`` of a weights test module:
+    ``env, base_ckpt = weights_fixtures()`` at its top."""
+    @pytest.fixture(autouse=True)
+    def env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> SimpleNamespace:
+        return weights_env(tmp_path, monkeypatch)
+
+    @pytest.fixture
+    def base_ckpt(env: SimpleNamespace) -> Path:
+        return save_base_ckpt(env)
+
+    return env, base_ckpt
 
 
 def released(src: Path, name: str, urls: tuple[str, ...] = (), aliases: tuple[str, ...] = ()) -> dict:

@@ -3,9 +3,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from litematch_sdk.baselines import fill_holes_kitti, sgbm_disparity
 from litematch_sdk.data.synthetic import HELDOUT_SEED_BASE, render_pair
-from litematch_sdk.metrics import error_counts
+from litematch_sdk.evaluation.baselines import fill_holes_kitti, sgbm_disparity
+from litematch_sdk.evaluation.metrics import error_counts
 
 
 def test_fill_holes_row_hand_computed() -> None:

@@ -8,8 +8,8 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from litematch_sdk.bench import ROW_KEYS, latency_exponent, parse_size
 from litematch_sdk.cli import main
+from litematch_sdk.evaluation.bench import ROW_KEYS, latency_exponent, parse_size
 
 
 def test_bench_cli_torch_rows(tmp_path: Path) -> None:
@@ -68,7 +68,7 @@ def test_bench_plot_without_matplotlib_names_the_install(monkeypatch: pytest.Mon
 # --------------------------------------------------------------------------- OpenVINO rows and precision (issue 12)
 
 def test_all_backends_give_openvino_rows_in_bf16_and_f32(monkeypatch: pytest.MonkeyPatch) -> None:
-    from litematch_sdk.bench import BACKENDS, BenchConfig, BenchError, targets
+    from litematch_sdk.evaluation.bench import BACKENDS, BenchConfig, BenchError, targets
 
     monkeypatch.setattr("litematch_sdk.backends.openvino_backend.native_bf16", lambda core: True)
     assert targets(BenchConfig(backends=BACKENDS)) == [("torch", "f32"), ("onnxruntime", "f32"),
@@ -91,7 +91,7 @@ def test_all_backends_give_openvino_rows_in_bf16_and_f32(monkeypatch: pytest.Mon
 
 
 def test_an_openvino_measurement_times_the_graph(tiny_graph: Path) -> None:
-    from litematch_sdk.bench import Measurement, measure
+    from litematch_sdk.evaluation.bench import Measurement, measure
 
     out = measure(Measurement("openvino", "f32", "base", None, (64, 128), 1, 2, 1, "cpu", str(tiny_graph)))
     assert len(out["times_ms"]) == 2 and min(out["times_ms"]) > 0 and out["setup_ms"] > 0
@@ -99,7 +99,7 @@ def test_an_openvino_measurement_times_the_graph(tiny_graph: Path) -> None:
 
 
 def test_speed_ratios_compare_with_the_f32_rows_of_the_same_size() -> None:
-    from litematch_sdk.bench import add_speed_ratios
+    from litematch_sdk.evaluation.bench import add_speed_ratios
 
     rows = [{"backend": b, "precision": p, "size": s, "median_ms": ms} for b, p, s, ms in (
         ("torch", "f32", "64x128", 300.0), ("onnxruntime", "f32", "64x128", 200.0),

@@ -14,7 +14,7 @@ import pytest
 from helpers import D1, D2, K1, K2, H, R, T, W  # the synthetic rig
 from litematch_sdk.camera import CalibrationError, StereoRig
 from litematch_sdk.data.synthetic import render_pair
-from litematch_sdk.pointcloud import disparity_to_depth, disparity_to_points, disparity_to_xyz
+from litematch_sdk.geometry.pointcloud import disparity_to_depth, disparity_to_points, disparity_to_xyz
 
 #: Iterative undistortion run to convergence (OpenCV's default stops after 5 steps).
 CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)

@@ -31,7 +31,7 @@ from litematch_sdk import StereoMatcher
 
 backend, graph, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
 if backend == "torch":
-    from litematch_sdk.config import LiteMatchConfig
+    from litematch_sdk.core.config import LiteMatchConfig
     from litematch_sdk.model import build_model
     sys.path.insert(0, sys.argv[4])
     from helpers import TINY

@@ -7,7 +7,7 @@ from typing import Any
 import pytest
 import torch
 
-from litematch_sdk.config import MAX_WIDTH, LiteMatchConfig, config_errors
+from litematch_sdk.core.config import MAX_WIDTH, LiteMatchConfig, config_errors
 from litematch_sdk.weights import WeightsError, load_model, read_checkpoint
 from litematch_sdk.weights.checkpoint import FORMAT
 

@@ -9,10 +9,16 @@ import numpy as np
 import pytest
 
 from litematch_sdk import StereoMatcher
-from litematch_sdk.config import LiteMatchConfig
+from litematch_sdk.core.config import LiteMatchConfig
 from litematch_sdk.data.synthetic import render_pair
-from litematch_sdk.disparity_range import TOP_BINS, WARN_SHARE, DisparityRangeWarning, check_range, disparity_limit
 from litematch_sdk.io import read_disparity
+from litematch_sdk.runtime.disparity_range import (
+    TOP_BINS,
+    WARN_SHARE,
+    DisparityRangeWarning,
+    check_range,
+    disparity_limit,
+)
 
 SAMPLE_GT = Path(__file__).resolve().parents[1] / "examples" / "data" / "disp_gt.pfm"
 CFG = LiteMatchConfig()

@@ -35,9 +35,9 @@ from litematch_sdk.distributed import (
     plan_pairs,
 )
 from litematch_sdk.io import read_disparity
+from litematch_sdk.io.pairing import Pair
 from litematch_sdk.model import build_model
-from litematch_sdk.options import PredictOptions
-from litematch_sdk.pairing import Pair
+from litematch_sdk.runtime.options import PredictOptions
 from litematch_sdk.weights import save_checkpoint, sha256_file
 
 needs_ray = pytest.mark.skipif(find_spec("ray") is None,
@@ -282,7 +282,7 @@ def test_a_rerun_with_other_options_redoes_the_pairs(data: dict, tmp_path: Path,
     """A rerun with --cmap bone said "4 already complete" and kept the turbo pictures; now only a
     rerun with the same options resumes, and another redoes (overwrites) every pair. Ray's part is
     faked: what is planned is what this checks."""
-    from litematch_sdk.viz import Style
+    from litematch_sdk.runtime.viz import Style
 
     ran: list[list[str]] = []
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from litematch_sdk.matcher import StereoMatcher
+from litematch_sdk.runtime.matcher import StereoMatcher
 
 REPO = Path(__file__).resolve().parents[1]
 README = (REPO / "README.md").read_text()
@@ -39,8 +39,8 @@ def test_the_ros_node_snippet_is_python_and_uses_the_module() -> None:
     section = README.split("\n### ROS 2: `stereo_msgs/DisparityImage`\n", 1)[1].split("\n## ", 1)[0]
     code = section.split("```python\n", 1)[1].split("```", 1)[0]
     ast.parse(code)
-    assert "from litematch_sdk.ros import disparity_image, fill_message" in code
-    import litematch_sdk.ros as ros
+    assert "from litematch_sdk.geometry.ros import disparity_image, fill_message" in code
+    import litematch_sdk.geometry.ros as ros
 
     assert callable(ros.disparity_image) and callable(ros.fill_message)
 

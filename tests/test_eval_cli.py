@@ -11,8 +11,8 @@ from click.testing import CliRunner
 
 from litematch_sdk.cli import main
 from litematch_sdk.data.sample import StereoSample
-from litematch_sdk.evaluate import evaluate
-from litematch_sdk.metrics import METRIC_KEYS
+from litematch_sdk.evaluation.evaluate import evaluate
+from litematch_sdk.evaluation.metrics import METRIC_KEYS
 
 
 def _sample(name: str, noc: bool) -> StereoSample:

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from litematch_sdk.evaluation.metrics import error_counts
+from litematch_sdk.geometry.pointcloud import depth_to_points
 from litematch_sdk.io import load_image, read_disparity, read_pfm, save_image, write_disparity
-from litematch_sdk.metrics import error_counts
-from litematch_sdk.pointcloud import depth_to_points
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 DATA = EXAMPLES / "data"

@@ -20,8 +20,17 @@ import torch
 from click.testing import CliRunner
 
 from litematch_sdk.cli import main
-from litematch_sdk.config import DISPARITY_CONVENTION, PAD_MULTIPLE, LiteMatchConfig
-from litematch_sdk.export import (
+from litematch_sdk.core.config import DISPARITY_CONVENTION, PAD_MULTIPLE, LiteMatchConfig
+from litematch_sdk.core.onnx_meta import (
+    INPUT_NAMES,
+    METADATA_KEYS,
+    OUTPUT_NAMES,
+    build_metadata,
+    missing_keys,
+    read_metadata,
+)
+from litematch_sdk.model import build_model
+from litematch_sdk.runtime.export import (
     FP32_MAX_ABS_TOL,
     ExportError,
     Parity,
@@ -31,15 +40,6 @@ from litematch_sdk.export import (
     fixture_pair,
     to_fp16,
     verify_graph,
-)
-from litematch_sdk.model import build_model
-from litematch_sdk.onnx_meta import (
-    INPUT_NAMES,
-    METADATA_KEYS,
-    OUTPUT_NAMES,
-    build_metadata,
-    missing_keys,
-    read_metadata,
 )
 
 EXPORT_SIZE, OTHER_SIZE = (64, 128), (96, 160)
@@ -279,7 +279,7 @@ def test_cli_exports_random_weights_loudly(base, tmp_path, monkeypatch):
         Path(path).write_bytes(report.path.read_bytes())
         return dataclasses.replace(report, path=Path(path))
 
-    monkeypatch.setattr("litematch_sdk.export.export_onnx", fake_export)
+    monkeypatch.setattr("litematch_sdk.runtime.export.export_onnx", fake_export)
     monkeypatch.chdir(tmp_path)
     result = CliRunner().invoke(main, ["export", "--variant", "ir", "--iters", "3", "--random-weights",
                                        "--precision", "fp16"])

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from litematch_sdk import StereoMatcher
-from litematch_sdk.matcher import MatcherSpec
-from litematch_sdk.options import PREDICT_FIELDS, PredictOptions
+from litematch_sdk.runtime.matcher import MatcherSpec
+from litematch_sdk.runtime.options import PREDICT_FIELDS, PredictOptions
 
 PACKAGE = Path(__file__).resolve().parents[1] / "litematch_sdk"
 FRONT_ENDS = [*sorted((PACKAGE / "cli").glob("*.py")), PACKAGE / "video.py", *sorted((PACKAGE / "serve").glob("*.py")),
-              *sorted((PACKAGE / "distributed").glob("*.py")), PACKAGE / "evaluate.py"]
+              *sorted((PACKAGE / "distributed").glob("*.py")), PACKAGE / "evaluation" / "evaluate.py"]
 
 
 def calls(path: Path) -> list[ast.Call]:

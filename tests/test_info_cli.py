@@ -11,9 +11,9 @@ import pytest
 from click.testing import CliRunner
 
 from litematch_sdk.cli import main
-from litematch_sdk.config import variant_config
+from litematch_sdk.core.config import variant_config
+from litematch_sdk.core.onnx_meta import build_metadata, write_metadata
 from litematch_sdk.model import build_model
-from litematch_sdk.onnx_meta import build_metadata, write_metadata
 
 CLI_DIR = Path(__file__).resolve().parents[1] / "litematch_sdk" / "cli"
 

@@ -11,7 +11,7 @@ from PIL import Image
 
 from litematch_sdk import StereoMatcher
 from litematch_sdk.io import ImageError, load_image
-from litematch_sdk.stereo_input import is_grey, load_pair, peek_size
+from litematch_sdk.io.stereo_input import is_grey, load_pair, peek_size
 
 
 class RecordingBackend:

@@ -24,10 +24,10 @@ from click.testing import CliRunner
 from helpers import tiny_model
 from litematch_sdk import StereoMatcher
 from litematch_sdk.cli import main
-from litematch_sdk.export import FP16_MEAN_ABS_TOL, FP32_MAX_ABS_TOL
+from litematch_sdk.core.onnx_meta import read_metadata
 from litematch_sdk.io import load_image
-from litematch_sdk.matcher import auto_backend
-from litematch_sdk.onnx_meta import read_metadata
+from litematch_sdk.runtime.export import FP16_MEAN_ABS_TOL, FP32_MAX_ABS_TOL
+from litematch_sdk.runtime.matcher import auto_backend
 from litematch_sdk.weights import (
     ChecksumError,
     WeightsError,
@@ -151,7 +151,7 @@ def test_the_recorded_command_repeats_the_export_of_add_graph(copy: SimpleNamesp
                                                              monkeypatch: pytest.MonkeyPatch) -> None:
     """`litematch export` with the recorded command calls the exporter exactly as add_graph did (the
     dynamo export is deterministic, so the graph is the same up to its export date)."""
-    import litematch_sdk.export as export
+    import litematch_sdk.runtime.export as export
 
     defaults = {k: p.default for k, p in inspect.signature(export.export_onnx).parameters.items()}
     calls = []
@@ -220,7 +220,7 @@ def test_a_listed_graph_of_other_weights_is_refused(copy: SimpleNamespace) -> No
 LIGHT_PREDICT = """
 import json
 from litematch_sdk import StereoMatcher
-from litematch_sdk.extras import MissingExtraError
+from litematch_sdk.core.extras import MissingExtraError
 import numpy as np
 auto = StereoMatcher("tinybase")
 ort = StereoMatcher("tinybase", backend="onnxruntime")
@@ -233,7 +233,8 @@ for kwargs in ({{"model": "tiny", "backend": "torch"}}, {{"model": "tiny", "rand
         StereoMatcher(**kwargs)
     except MissingExtraError as e:
         errors.append(str(e))
-for module in ("litematch_sdk.export", "litematch_sdk.weights.checkpoint", "litematch_sdk.backends.torch_backend"):
+for module in ("litematch_sdk.runtime.export", "litematch_sdk.weights.checkpoint",
+               "litematch_sdk.backends.torch_backend"):
     try:
         __import__(module)
     except MissingExtraError as e:

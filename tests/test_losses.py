@@ -3,7 +3,7 @@ import math
 
 import torch
 
-from litematch_sdk.losses import cvc_loss, downsample_gt, stage1_loss, stage2_loss
+from litematch_sdk.training.losses import cvc_loss, downsample_gt, stage1_loss, stage2_loss
 
 
 def test_cvc_per_pixel_decomposition():

@@ -16,8 +16,8 @@ from helpers import echo_graph, rgb
 from litematch_sdk import StereoMatcher
 from litematch_sdk.backends import BackendError
 from litematch_sdk.cli import main
-from litematch_sdk.config import LiteMatchConfig
-from litematch_sdk.onnx_meta import build_metadata, metadata_errors
+from litematch_sdk.core.config import LiteMatchConfig
+from litematch_sdk.core.onnx_meta import build_metadata, metadata_errors
 
 pytestmark = [pytest.mark.usefixtures("isolated_home")]
 GRAPH_BACKENDS = ["onnxruntime", "openvino"]

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from litematch_sdk.metrics import METRIC_KEYS, ErrorCounts, aggregate, error_counts, region_counts
+from litematch_sdk.evaluation.metrics import METRIC_KEYS, ErrorCounts, aggregate, error_counts, region_counts
 
 # errors 4 (gt 10: > 3 px and > 5 % -> D1), 4 (gt 100: > 3 px but only 4 % -> not D1), 0.5, 1.0, 0,
 # and 20 at an invalid pixel that must not count.

@@ -2,8 +2,8 @@
 import pytest
 import torch
 
-from litematch_sdk.bench import count_macs
-from litematch_sdk.config import LiteMatchConfig, variant_config
+from litematch_sdk.core.config import LiteMatchConfig, variant_config
+from litematch_sdk.evaluation.bench import count_macs
 from litematch_sdk.model import STAGE1_MODULES, build_model
 from litematch_sdk.model.budget import (
     COMPONENT_TOLERANCE,

@@ -16,7 +16,7 @@ from helpers import echo_graph, rgb
 from litematch_sdk import StereoMatcher
 from litematch_sdk.backends import BackendError
 from litematch_sdk.backends.openvino_backend import OpenVinoBackend, import_openvino, native_bf16, resolve_precision
-from litematch_sdk.matcher import auto_backend
+from litematch_sdk.runtime.matcher import auto_backend
 
 pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),
               pytest.mark.usefixtures("isolated_home")]

@@ -12,8 +12,8 @@ from click.testing import CliRunner, Result
 
 from helpers import write_pair
 from litematch_sdk.cli import main
-from litematch_sdk.output_plan import OutputError, check_targets, check_writable, write_together
-from litematch_sdk.stems import LEFT_MARKERS, RIGHT_MARKERS, glob_root, match_stems, stem_key
+from litematch_sdk.io.output_plan import OutputError, check_targets, check_writable, write_together
+from litematch_sdk.io.stems import LEFT_MARKERS, RIGHT_MARKERS, glob_root, match_stems, stem_key
 
 ROOT = os.geteuid() == 0 if hasattr(os, "geteuid") else False
 

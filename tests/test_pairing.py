@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from litematch_sdk.pairing import Pair, PairingError, check_names, read_manifest
+from litematch_sdk.io.pairing import Pair, PairingError, check_names, read_manifest
 
 
 def test_csv_and_jsonl_manifests_resolve_paths_next_to_the_manifest(tmp_path: Path) -> None:

@@ -14,8 +14,8 @@ from PIL import Image
 from litematch_sdk.camera import StereoRig
 from litematch_sdk.cli import main
 from litematch_sdk.io import load_image, read_disparity
-from litematch_sdk.result import CONFIDENCE_RANGE, StereoResult
-from litematch_sdk.viz import (
+from litematch_sdk.runtime.result import CONFIDENCE_RANGE, StereoResult
+from litematch_sdk.runtime.viz import (
     PNG_TEXT_KEY,
     ColorRange,
     DepthScale,

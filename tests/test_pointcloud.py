@@ -3,7 +3,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from litematch_sdk.pointcloud import depth_to_points, write_ply
+from litematch_sdk.geometry.pointcloud import depth_to_points, write_ply
 
 NAN = np.nan
 #: fx=2, fy=4, cx=1, cy=0.5; x = (u - cx) z / fx, y = (v - cy) z / fy.

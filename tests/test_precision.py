@@ -15,8 +15,8 @@ import pytest
 
 from litematch_sdk import StereoMatcher
 from litematch_sdk.backends.openvino_backend import import_openvino, native_bf16
+from litematch_sdk.evaluation.metrics import error_counts
 from litematch_sdk.io import load_image, read_disparity
-from litematch_sdk.metrics import error_counts
 
 pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),
               pytest.mark.usefixtures("isolated_home")]

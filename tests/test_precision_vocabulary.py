@@ -1,4 +1,4 @@
-"""One precision vocabulary (`litematch_sdk.precision`): fp32 / fp16 are accepted wherever a
+"""One precision vocabulary (`litematch_sdk.core.precision`): fp32 / fp16 are accepted wherever a
 precision is, and the SDK reports f32 / f16 / bf16 everywhere (issue 30 item 4)."""
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from helpers import echo_graph
 from litematch_sdk import StereoMatcher
 from litematch_sdk.backends import BackendError
 from litematch_sdk.cli import main
-from litematch_sdk.precision import PRECISIONS, canonical
+from litematch_sdk.core.precision import PRECISIONS, canonical
 
 pytestmark = pytest.mark.usefixtures("isolated_home")
 
@@ -45,7 +45,7 @@ def test_every_precision_option_accepts_the_aliases() -> None:
 
 
 def test_train_takes_f32() -> None:
-    from litematch_sdk.train import resolve_precision
+    from litematch_sdk.training.train import resolve_precision
 
     assert resolve_precision("f32", "cpu") == resolve_precision("fp32", "cpu") == "f32"
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from litematch_sdk import config
-from litematch_sdk.preprocess import (
+from litematch_sdk.runtime.preprocess import (
     Plan,
     from_network,
     make_plan,

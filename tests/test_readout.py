@@ -5,10 +5,10 @@ import math
 import pytest
 import torch
 
-from litematch_sdk.config import LEGACY_VALUES, READOUTS, LiteMatchConfig
-from litematch_sdk.losses import cvc_loss, cvc_target_volume
+from litematch_sdk.core.config import LEGACY_VALUES, READOUTS, LiteMatchConfig
 from litematch_sdk.model.cost_volume import READOUTS as READOUT_FUNCTIONS
 from litematch_sdk.model.cost_volume import soft_argmax, subbin_argmax
+from litematch_sdk.training.losses import cvc_loss, cvc_target_volume
 from litematch_sdk.weights import load_model
 
 

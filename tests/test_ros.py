@@ -1,4 +1,4 @@
-"""`litematch_sdk.ros`: a result as stereo_msgs/DisparityImage fields, checked against the result,
+"""`litematch_sdk.geometry.ros`: a result as stereo_msgs/DisparityImage fields, checked against the result,
 and copied into message-shaped objects as a ROS 2 node would (no ROS needed)."""
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ import pytest
 
 from litematch_sdk import StereoMatcher
 from litematch_sdk.camera import StereoRig
-from litematch_sdk.matcher import StereoResult
-from litematch_sdk.ros import DELTA_D, disparity_image, fill_message, image_array
+from litematch_sdk.geometry.ros import DELTA_D, disparity_image, fill_message, image_array
+from litematch_sdk.runtime.matcher import StereoResult
 
 #: f = 80 px, baseline 250 mm, doffs = cx1 - cx0 = 2 px (as tests/test_pictures.py's rig).
 RIG_TXT = ("cam0=[80 0 47.5; 0 80 31.5; 0 0 1]\ncam1=[80 0 49.5; 0 80 31.5; 0 0 1]\ndoffs=2\nbaseline=250\n"

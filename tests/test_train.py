@@ -12,9 +12,17 @@ from litematch_sdk.cli import main
 from litematch_sdk.data.synthetic import render_pair
 from litematch_sdk.data.textures import TexturePool
 from litematch_sdk.io import save_image
-from litematch_sdk.losses import own_count, stage1_loss, stage2_loss
 from litematch_sdk.model import build_model
-from litematch_sdk.train import TrainConfig, grown_config, is_stage1_param, one_cycle, to_tensors, train, training_loss
+from litematch_sdk.training.losses import own_count, stage1_loss, stage2_loss
+from litematch_sdk.training.train import (
+    TrainConfig,
+    grown_config,
+    is_stage1_param,
+    one_cycle,
+    to_tensors,
+    train,
+    training_loss,
+)
 from litematch_sdk.weights import load_model, read_checkpoint, save_checkpoint
 
 #: The shortest run that validates and checkpoints.
@@ -105,7 +113,7 @@ def test_readout_override_keeps_every_weight_and_twohot_trains(tmp_path: Path):
 
 
 def test_worker_processes_render_the_same_batches_as_the_trainer_thread(tmp_path: Path):
-    from litematch_sdk.train import dataset_batches
+    from litematch_sdk.training.train import dataset_batches
 
     tex = tmp_path / "tex"
     tex.mkdir()
@@ -187,7 +195,7 @@ def test_recorded_train_command_parses_back_to_the_same_config(tmp_path: Path):
     from dataclasses import asdict
 
     from litematch_sdk.cli.train_cmd import command
-    from litematch_sdk.provenance import train_command
+    from litematch_sdk.data.provenance import train_command
 
     tex = tmp_path / "tex"
     tex.mkdir()
@@ -219,8 +227,8 @@ def test_bf16_steps_lower_the_loss_and_keep_fp32_where_it_matters():
     # The tiny config: on a CPU without native bf16 (AVX2 only) the emulated bf16 backward of
     # the full base model took 10 minutes here; what is tested does not depend on the size.
     from helpers import TINY
-    from litematch_sdk.config import LiteMatchConfig
-    from litematch_sdk.train import autocast, to_float32, to_tensors
+    from litematch_sdk.core.config import LiteMatchConfig
+    from litematch_sdk.training.train import autocast, to_float32, to_tensors
 
     torch.manual_seed(0)
     # soft-argmax, what a volume trained from scratch uses (the sub-bin arg-max's L1 reaches 3 bins)
@@ -242,7 +250,7 @@ def test_bf16_steps_lower_the_loss_and_keep_fp32_where_it_matters():
 
 
 def test_precision_auto_follows_the_cpu_and_unknown_is_refused(monkeypatch: pytest.MonkeyPatch):
-    import litematch_sdk.train as train_mod
+    import litematch_sdk.training.train as train_mod
 
     monkeypatch.setattr(train_mod, "cpu_has_native_bf16", lambda: True)
     assert train_mod.resolve_precision("auto", "cpu") == "bf16"
@@ -255,7 +263,7 @@ def test_precision_auto_follows_the_cpu_and_unknown_is_refused(monkeypatch: pyte
 
 
 def test_cli_minutes_alone_is_not_capped_by_the_default_step_count(monkeypatch: pytest.MonkeyPatch, tmp_path: Path):
-    import litematch_sdk.train as train_mod
+    import litematch_sdk.training.train as train_mod
 
     seen = {}
     monkeypatch.setattr(train_mod, "train", lambda cfg, log: seen.setdefault("cfg", cfg) and tmp_path / "last.pt")
@@ -267,7 +275,7 @@ def test_cli_minutes_alone_is_not_capped_by_the_default_step_count(monkeypatch: 
 
 
 def test_prefetch_raises_what_the_renderer_raised_instead_of_hanging():
-    from litematch_sdk.train import prefetch
+    from litematch_sdk.training.train import prefetch
 
     def batches():
         yield [1]

@@ -22,7 +22,7 @@ import torch
 from helpers import tiny_model
 from litematch_sdk import StereoMatcher
 from litematch_sdk.data.synthetic import render_pair
-from litematch_sdk.train import TrainConfig, is_stage1_param, train
+from litematch_sdk.training.train import TrainConfig, is_stage1_param, train
 from litematch_sdk.weights import read_checkpoint, save_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
@@ -181,7 +181,7 @@ def test_a_stalled_rank_fails_the_job_with_a_clear_message(home: Path):
 
 
 def test_the_global_batch_splits_evenly_and_torchrun_variables_are_checked():
-    from litematch_sdk.train_ddp import Job, Ranks, rank_device, ranks_from_env
+    from litematch_sdk.training.train_ddp import Job, Ranks, rank_device, ranks_from_env
 
     assert [Job(Ranks(r, 2), "cpu").share(4) for r in (0, 1)] == [range(0, 2), range(2, 4)]
     assert Job(Ranks(), "cpu").share(3) == range(3)

@@ -12,7 +12,7 @@ import torch
 
 from litematch_sdk import StereoMatcher, config
 from litematch_sdk.camera import StereoRig
-from litematch_sdk.pointcloud import disparity_to_depth
+from litematch_sdk.geometry.pointcloud import disparity_to_depth
 
 pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),
               pytest.mark.usefixtures("isolated_home")]
@@ -140,12 +140,12 @@ def test_a_filter_that_removes_nothing_changes_no_disparity_of_a_uint16_pair(tin
 
 def test_the_filtered_path_checks_memory_from_the_headers_first(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                                  tiny_ckpt: Path) -> None:
-    from litematch_sdk.memory import LIMIT_ENV, MemoryLimitError
+    from litematch_sdk.runtime.memory import LIMIT_ENV, MemoryLimitError
 
     left, right = images(4)
     for name, img in (("l.png", left), ("r.png", right)):
         cv2.imwrite(str(tmp_path / name), img)
     monkeypatch.setenv(LIMIT_ENV, "1")
-    monkeypatch.setattr("litematch_sdk.matcher.load_pair", lambda *a, **k: pytest.fail("decoded first"))
+    monkeypatch.setattr("litematch_sdk.runtime.matcher.load_pair", lambda *a, **k: pytest.fail("decoded first"))
     with pytest.raises(MemoryLimitError):
         StereoMatcher(tiny_ckpt, backend="torch").predict(tmp_path / "l.png", tmp_path / "r.png", lr_check=1.0)

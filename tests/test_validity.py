@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from litematch_sdk.data.synthetic import render_pair
-from litematch_sdk.validity import ValidityOptions, lr_consistent, speckle_free
+from litematch_sdk.runtime.validity import ValidityOptions, lr_consistent, speckle_free
 
 
 def toy_scene(h: int = 4, w: int = 40) -> tuple[np.ndarray, np.ndarray]:

@@ -8,7 +8,7 @@ import pytest
 from PIL import Image
 
 from litematch_sdk.io import save_image
-from litematch_sdk.viz import (
+from litematch_sdk.runtime.viz import (
     PNG_TEXT_KEY,
     ColorRange,
     apply_range,

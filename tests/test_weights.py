@@ -12,8 +12,8 @@ import pytest
 import torch
 import torch.nn as nn
 
-from helpers import TINY, released, save_base_ckpt, tiny_model, weights_env
-from litematch_sdk.config import LiteMatchConfig
+from helpers import TINY, released, tiny_model, weights_fixtures
+from litematch_sdk.core.config import LiteMatchConfig
 from litematch_sdk.weights import (
     FOREIGN_KEY_MAPS,
     FORMAT,
@@ -49,14 +49,7 @@ def outputs(model: nn.Module) -> torch.Tensor:
         return model(*tiny_pair())
 
 
-@pytest.fixture(autouse=True)
-def env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> SimpleNamespace:
-    return weights_env(tmp_path, monkeypatch)
-
-
-@pytest.fixture
-def base_ckpt(env: SimpleNamespace) -> Path:
-    return save_base_ckpt(env)
+env, base_ckpt = weights_fixtures()      # the sandboxed manifest and home (autouse), the tiny base checkpoint
 
 
 # --------------------------------------------------------------------------- checkpoint format

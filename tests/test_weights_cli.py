@@ -8,19 +8,11 @@ from types import SimpleNamespace
 import pytest
 from click.testing import CliRunner, Result
 
-from helpers import released, save_base_ckpt, tiny_model, weights_env
+from helpers import released, tiny_model, weights_fixtures
 from litematch_sdk.cli import main
 from litematch_sdk.weights import add_entry, cache_path, find_entry, save_checkpoint, sha256_file
 
-
-@pytest.fixture(autouse=True)
-def env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> SimpleNamespace:
-    return weights_env(tmp_path, monkeypatch)
-
-
-@pytest.fixture
-def base_ckpt(env: SimpleNamespace) -> Path:
-    return save_base_ckpt(env)
+env, base_ckpt = weights_fixtures()      # the sandboxed manifest and home (autouse), the tiny base checkpoint
 
 
 def run(*args: str) -> Result:
@@ -109,7 +101,7 @@ def test_fetch_prints_the_verified_path_or_explains(base_ckpt: Path, env: Simple
 
 
 def test_add_records_trainer_provenance_and_eval_metrics(base_ckpt: Path) -> None:
-    from litematch_sdk.train import TrainConfig, train
+    from litematch_sdk.training.train import TrainConfig, train
 
     tmp = base_ckpt.parent
     ckpt = train(TrainConfig(stage=1, steps=1, batch=1, crop=(64, 96), val_pairs=1, init=str(base_ckpt),

@@ -1,7 +1,7 @@
 """Inference backends behind `StereoMatcher`: PyTorch, onnxruntime and OpenVINO.
 
 A backend runs the network on one padded pair and reports the model facts the
-pre-processing needs. ``TorchBackend`` reads them from `litematch_sdk.config`,
+pre-processing needs. ``TorchBackend`` reads them from `litematch_sdk.core.config`,
 ``OrtBackend`` and ``OpenVinoBackend`` from the ONNX graph's metadata. Importing this package
 imports no runtime; the backend classes are loaded on first use.
 """
@@ -11,15 +11,15 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..precision import PRECISIONS, canonical
-from ..preprocess import Size
+from ..core.precision import PRECISIONS, canonical
+from ..runtime.preprocess import Size
 
 if TYPE_CHECKING:
     from .openvino_backend import OpenVinoBackend
     from .ort_backend import OrtBackend
     from .torch_backend import TorchBackend
 
-#: `PRECISIONS` (`litematch_sdk.precision`): what a caller may ask for. "auto" is each backend's fastest
+#: `PRECISIONS` (`litematch_sdk.core.precision`): what a caller may ask for. "auto" is each backend's fastest
 #: accurate choice: bf16 on OpenVINO where the CPU has native bf16, f32 everywhere else.
 #: The `precision` an exported graph's metadata gives, in the names above.
 GRAPH_PRECISIONS = {"fp32": "f32", "fp16": "f16"}

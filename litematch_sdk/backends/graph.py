@@ -1,7 +1,7 @@
 """What the onnxruntime and OpenVINO backends share: a graph's checked metadata and run errors.
 
 Both read the same exported graph and take every pre-processing fact from its metadata (one
-source of truth: `litematch_sdk.config` via `litematch export`). Imports neither runtime.
+source of truth: `litematch_sdk.core.config` via `litematch export`). Imports neither runtime.
 """
 from __future__ import annotations
 
@@ -33,8 +33,8 @@ class GraphFacts:
 def graph_facts(meta: dict[str, Any], path: Path, inputs: Sequence[str], outputs: Sequence[str]) -> GraphFacts:
     """Check `meta` (a graph's decoded metadata) against this SDK and the graph's own `inputs` and
     `outputs`; raise a BackendError naming every problem and the fix."""
-    from .. import config
-    from ..onnx_meta import metadata_errors, missing_keys
+    from ..core import config
+    from ..core.onnx_meta import metadata_errors, missing_keys
 
     missing = missing_keys(meta)
     if missing:

@@ -3,7 +3,7 @@
 OpenVINO reads the same ``.onnx`` file as onnxruntime, unchanged, with its metadata (one source
 of truth). ``precision="auto"`` compiles with ``INFERENCE_PRECISION_HINT=bf16`` on CPUs that
 report native bf16 (AVX512-BF16 / AMX) and f32 elsewhere. Compiled blobs are cached under
-``<home>/openvino/<graph sha256>/`` (`litematch_sdk.cache`), verified before each use, so a second
+``<home>/openvino/<graph sha256>/`` (`litematch_sdk.runtime.cache`), verified before each use, so a second
 process starts fast. Each thread gets its own infer request, so one backend serves many threads.
 Imports neither torch nor (until a backend is built) openvino.
 """
@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ..caller import warn
+from ..core.caller import warn
 from . import PRECISIONS, BackendError, GraphLoadError, check_precision
 from .graph import first_line, graph_facts, run_error
 
@@ -105,7 +105,7 @@ class OpenVinoBackend:
         if threads is not None:
             config["INFERENCE_NUM_THREADS"] = int(threads)
         if cache_dir is True:
-            from ..cache import openvino_cache_dir, sha256_of
+            from ..runtime.cache import openvino_cache_dir, sha256_of
 
             cache_dir = openvino_cache_dir(sha256_of(self.path))
         self.cache_dir = cache_dir or None
@@ -161,7 +161,7 @@ def _read(core: Any, path: Path) -> Any:
 
 def _metadata(model: Any) -> dict[str, Any]:
     """The graph's LiteMatch metadata: OpenVINO keeps ONNX metadata_props under rt_info["framework"]."""
-    from ..onnx_meta import read_metadata
+    from ..core.onnx_meta import read_metadata
 
     info = model.get_rt_info()
     props = info["framework"] if "framework" in info else {}
@@ -172,7 +172,7 @@ def _compile(core: Any, model: Any, config: dict[str, Any], cache: Path | None, 
     """Compile `model`, through the verified blob cache `cache` when given."""
     if cache is None:
         return _compile_once(core, model, config, path)
-    from ..cache import blobs_problem, discard, record_blobs, warn_discarded
+    from ..runtime.cache import blobs_problem, discard, record_blobs, warn_discarded
 
     why = blobs_problem(cache)
     if why is not None:

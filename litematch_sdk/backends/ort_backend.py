@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from ..caller import warn
+from ..core.caller import warn
 from . import GRAPH_PRECISIONS, BackendError, GraphLoadError, check_precision
 from .graph import first_line, graph_facts, run_error
 
@@ -128,7 +128,7 @@ class OrtBackend:
     def __init__(self, path: str | Path, providers: str | Sequence[str] | None = None,
                  threads: int | None = None, strict: bool = False, precision: str = "auto"):
         ort = import_onnxruntime()
-        from ..onnx_meta import read_metadata
+        from ..core.onnx_meta import read_metadata
 
         self.path = Path(path)
         if not self.path.is_file():

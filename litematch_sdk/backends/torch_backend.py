@@ -6,8 +6,8 @@ from typing import Any
 
 import numpy as np
 
-from .. import config
-from ..extras import require
+from ..core import config
+from ..core.extras import require
 from . import BackendError, check_precision
 
 torch = require("torch", "the torch backend (backend='torch')")

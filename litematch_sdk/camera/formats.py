@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from ..io import atomic_path
-from .rig import CalibrationError, Rectification, StereoRig
+from .rig import READERS, CalibrationError, Rectification, StereoRig
 
 PathLike = str | os.PathLike
 FORMATS = ("OpenCV YAML/XML (cv2.FileStorage: K1 D1 K2 D2 R T), ROS camera_info YAML (left + right), "
@@ -411,3 +411,6 @@ def _read_middlebury(path: Path) -> dict[str, Any]:
     zero = np.zeros(5)
     return {"K1": k1, "D1": zero, "K2": k2, "D2": zero, "R": np.eye(3), "T": [-float(calib["baseline"]), 0.0, 0.0],
             "size": size, "unit": "mm", "rectified": True}
+
+
+READERS.append(read_rig)            # StereoRig.from_file reads with it

@@ -16,7 +16,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ..pointcloud import METRES_PER_UNIT
+from ..geometry.pointcloud import METRES_PER_UNIT
 
 PathLike = str | os.PathLike
 #: Distortion-vector lengths OpenCV's pinhole model takes (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1..s4 [tx ty]]]]).
@@ -26,6 +26,11 @@ DISTORTION_LENGTHS = (0, 4, 5, 8, 12, 14)
 ROTATION_TOLERANCE = 1e-3
 #: The shortest baseline taken for a camera (1 µm): below it depth is noise, and 1e-300 underflows to 0.
 MIN_BASELINE_M = 1e-6
+
+
+#: The calibration-file reader, `litematch_sdk.camera.formats.read_rig`: it registers itself when it loads
+#: (importing litematch_sdk.camera loads it), so the file formats depend on the rig and not the way back.
+READERS: list[Any] = []
 
 
 class CalibrationError(ValueError):
@@ -279,9 +284,7 @@ class StereoRig:
         more (KITTI ``("02", "03")``, Kalibr ``("cam0", "cam1")``). `unit` overrides the length
         unit of T (OpenCV files do not say; metres is assumed). See `litematch_sdk.camera.formats`.
         """
-        from .formats import read_rig
-
-        return read_rig(path, path2, cameras=cameras, unit=unit)
+        return READERS[0](path, path2, cameras=cameras, unit=unit)
 
     # ------------------------------------------------------------------ geometry
 

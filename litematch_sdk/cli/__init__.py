@@ -12,7 +12,7 @@ from importlib import import_module
 import click
 
 from .. import __version__
-from ..extras import MissingExtraError, is_missing, missing_extra
+from ..core.extras import MissingExtraError, is_missing, missing_extra
 
 #: command name -> module (each exposes a module-level `command`)
 SUBCOMMANDS = {

@@ -8,8 +8,8 @@ from typing import Any
 
 import click
 
-from ..evaluate import EvalReport, evaluate
-from ..metrics import DEFAULT_AGGREGATE
+from ..evaluation.evaluate import EvalReport, evaluate
+from ..evaluation.metrics import DEFAULT_AGGREGATE
 from .common import SizeParam, backend_option, check_output_file, format_table, precision_option, write_json
 
 DATASETS = ("synthetic", "sceneflow", "kitti2012", "kitti2015", "middlebury", "eth3d", "drivingstereo")
@@ -54,7 +54,7 @@ def _samples(dataset: str, root: str | None, size: tuple[int, int] | None, pairs
 
 
 def _matcher(model: str, backend: str, precision: str, iters: int | None, random_weights: bool) -> Any:
-    from ..matcher import MatcherSpec
+    from ..runtime.matcher import MatcherSpec
 
     try:
         return MatcherSpec(model, backend=backend, precision=precision, iters=iters, random_init=random_weights).build()
@@ -111,7 +111,7 @@ def command(ctx: click.Context, dataset: str, root: str | None, model: str, back
     methods = {"model": (f"LiteMatch {matcher.info['model']}" + (" (random weights)" if random_weights else ""),
                          matcher)}
     if baseline == "sgbm":
-        from ..baselines import sgbm_disparity
+        from ..evaluation.baselines import sgbm_disparity
 
         methods["sgbm"] = ("SGBM", sgbm_disparity)
     reports = {key: _run(fn, samples, limit, label) for key, (label, fn) in methods.items()}

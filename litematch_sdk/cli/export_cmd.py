@@ -12,9 +12,9 @@ from typing import Any
 import click
 
 from ..backends import registry
-from ..config import VARIANTS
-from ..extras import require
-from ..onnx_meta import DEFAULT_OPSET
+from ..core.config import VARIANTS
+from ..core.extras import require
+from ..core.onnx_meta import DEFAULT_OPSET
 from .common import precision_option
 
 RANDOM_WARNING = ("WARNING: exporting a RANDOMLY INITIALISED model (--random-weights). Its disparities are "
@@ -50,7 +50,7 @@ def _check_options(variant: str | None, iters: int | None, weights: str | None, 
     if batch is not None and dynamic_batch:
         raise click.UsageError("--batch fixes the batch size; it cannot be combined with --dynamic-batch")
     if height is not None or width is not None:
-        from ..export import DEFAULT_EXAMPLE_SIZE, check_size
+        from ..runtime.export import DEFAULT_EXAMPLE_SIZE, check_size
 
         try:
             check_size(height or DEFAULT_EXAMPLE_SIZE[0], width or DEFAULT_EXAMPLE_SIZE[1], dynamic=not static)
@@ -90,7 +90,7 @@ def _openvino_check(report: Any, precision: str) -> str:
     from ..backends import BackendError
     from ..backends.openvino_backend import OpenVinoBackend
     from ..backends.ort_backend import OrtBackend
-    from ..export import DEFAULT_EXAMPLE_SIZE, fixture_pair
+    from ..runtime.export import DEFAULT_EXAMPLE_SIZE, fixture_pair
 
     meta = report.metadata
     size = DEFAULT_EXAMPLE_SIZE if meta["dynamic"] else (meta["height"], meta["width"])
@@ -155,7 +155,7 @@ def command(variant: str | None, iters: int | None, weights: str | None, random_
     path = output or default_output(info.variant, info.iters, fp16, None if dynamic else (height, width))
     source = "random weights" if info.random_init else f"weights {info.name}"
     click.echo(f"exporting {info.variant} ({source}) to {path}; tracing takes a minute or two ...")
-    from ..export import ExportError, export_onnx
+    from ..runtime.export import ExportError, export_onnx
 
     try:
         report = export_onnx(model, path, opset=opset, dynamic=dynamic, height=height, width=width,

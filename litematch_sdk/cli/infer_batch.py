@@ -9,10 +9,10 @@ from typing import Any
 import click
 
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
-from ..matcher import MatcherSpec, StereoMatcher
-from ..options import PredictOptions
-from ..outputs import batch_suffix, batch_targets, write_outputs
-from ..pairing import Pair, check_names, dir_pairs, glob_pairs, read_manifest
+from ..io.pairing import Pair, check_names, dir_pairs, glob_pairs, read_manifest
+from ..runtime.matcher import MatcherSpec, StereoMatcher
+from ..runtime.options import PredictOptions
+from ..runtime.outputs import batch_suffix, batch_targets, write_outputs
 from .common import USER_ERRORS, check_outputs, labelled, messages_to_stderr
 from .infer_metric import MetricOutputs
 

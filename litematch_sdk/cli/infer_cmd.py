@@ -14,8 +14,8 @@ Cluster:   any batch with ``--ray local|auto|ADDRESS --workers N`` runs on Ray (
 In batch mode each pair writes ``OUTDIR/<name>.png`` (coloured disparity; the name is the left stem
 unless a manifest gives one), and ``--raw`` / ``--confidence`` take only an extension (e.g. ``--raw
 .pfm``) and write ``<name>_disp.<ext>`` / ``<name>_conf.<ext>``. A failing pair is reported and
-skipped, and so is an image without a partner (pairing by stem: `litematch_sdk.stems`); the
-exit code is then 1. Every output is checked before the model runs (`litematch_sdk.output_plan`).
+skipped, and so is an image without a partner (pairing by stem: `litematch_sdk.io.stems`); the
+exit code is then 1. Every output is checked before the model runs (`litematch_sdk.io.output_plan`).
 """
 from __future__ import annotations
 
@@ -24,10 +24,10 @@ from typing import Any
 
 import click
 
-from ..config import MAX_IR_ITERS, VARIANTS
-from ..matcher import MatcherSpec
-from ..options import PredictOptions
-from ..viz import COLORMAPS, Style
+from ..core.config import MAX_IR_ITERS, VARIANTS
+from ..runtime.matcher import MatcherSpec
+from ..runtime.options import PredictOptions
+from ..runtime.viz import COLORMAPS, Style
 from .common import USER_ERRORS, backend_option, device_option, messages_to_stderr, precision_option
 from .infer_metric import MetricOutputs, metric_options
 

@@ -20,8 +20,8 @@ from typing import Any
 import click
 
 from ..camera import FORMATS, CalibrationError, StereoRig
-from ..options import PredictOptions
-from ..pointcloud import DEPTH_EXTENSIONS, METRES_PER_UNIT
+from ..geometry.pointcloud import DEPTH_EXTENSIONS, METRES_PER_UNIT
+from ..runtime.options import PredictOptions
 
 _OPTIONS = [
     click.option("--calib", multiple=True, type=click.Path(dir_okay=False, path_type=Path),
@@ -70,7 +70,7 @@ class MetricOutputs:
     """The camera options of one `litematch infer` run, checked, with the rig read once.
 
     `depth` is a path (one pair) or an extension (batch, ``.npy``); `ply` a path, or ``.ply`` in a
-    batch. Both are written with the pair's other files (`litematch_sdk.outputs.write_outputs`).
+    batch. Both are written with the pair's other files (`litematch_sdk.runtime.outputs.write_outputs`).
     """
 
     rig: StereoRig | None = None

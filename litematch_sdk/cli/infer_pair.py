@@ -7,9 +7,9 @@ from typing import Any
 import click
 
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
-from ..matcher import MatcherSpec
-from ..options import PredictOptions
-from ..outputs import Targets, write_outputs
+from ..runtime.matcher import MatcherSpec
+from ..runtime.options import PredictOptions
+from ..runtime.outputs import Targets, write_outputs
 from .common import USER_ERRORS, check_outputs, labelled, messages_to_stderr
 from .infer_metric import MetricOutputs
 

@@ -8,7 +8,7 @@ from typing import Any
 import click
 
 from ..distributed import BatchSpec, DistributedError, MatcherSpec, RayExposedWarning, RayMissingError, infer_pairs
-from ..pairing import Pair
+from ..io.pairing import Pair
 
 
 def run_on_ray(pairs: list[Pair], unpaired: list[str], batch: BatchSpec, *, address: str, workers: int,

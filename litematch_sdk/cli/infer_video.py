@@ -13,8 +13,8 @@ from pathlib import Path
 
 import click
 
-from ..matcher import MatcherSpec
-from ..options import PredictOptions
+from ..runtime.matcher import MatcherSpec
+from ..runtime.options import PredictOptions
 
 #: Exit code of a run that Ctrl-C stopped (128 + SIGINT), after a clean close of the video.
 INTERRUPTED_EXIT = 130

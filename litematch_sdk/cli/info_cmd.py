@@ -13,7 +13,7 @@ from typing import Any
 
 import click
 
-from ..config import MIN_SIDE, PAD_MULTIPLE, VARIANTS
+from ..core.config import MIN_SIDE, PAD_MULTIPLE, VARIANTS
 
 #: The paper's evaluation size (KITTI, padded), at which GMACs are reported by default.
 DEFAULT_SIZE = "384x1248"
@@ -40,7 +40,7 @@ def model_info(variant: str, iters: int | None, size: tuple[int, int]) -> dict[s
     at one iteration (what Table 3 counts) and per further iteration."""
     import torch
 
-    from ..bench import count_macs
+    from ..evaluation.bench import count_macs
     from ..model import build_model
     from ..model.budget import PAPER_GMACS, PAPER_TOTALS, component_table
 
@@ -78,7 +78,7 @@ def _onnx_summary(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     import onnx
     from google.protobuf.message import DecodeError
 
-    from ..onnx_meta import graph_summary, read_metadata
+    from ..core.onnx_meta import graph_summary, read_metadata
 
     try:
         proto = onnx.load(str(path), load_external_data=False)
@@ -93,7 +93,7 @@ def _ort_summary(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     """Metadata, inputs and outputs read by onnxruntime, for an install without onnx (the light
     install); the node count and op histogram are then None."""
     from ..backends.ort_backend import import_onnxruntime
-    from ..onnx_meta import read_metadata
+    from ..core.onnx_meta import read_metadata
 
     ort = import_onnxruntime()
     opts = ort.SessionOptions()
@@ -115,7 +115,7 @@ def _ort_summary(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
 def graph_info(path: Path) -> dict[str, Any]:
     """Metadata, inputs/outputs, node count and op histogram of an ONNX file (imports onnx, not
     torch; without onnx, onnxruntime reads all but the nodes)."""
-    from ..onnx_meta import missing_keys
+    from ..core.onnx_meta import missing_keys
 
     has_onnx = importlib.util.find_spec("onnx") is not None
     meta, summary = _onnx_summary(path) if has_onnx else _ort_summary(path)

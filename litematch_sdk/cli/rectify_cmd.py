@@ -18,8 +18,8 @@ import numpy as np
 
 from ..camera import FORMATS, CalibrationError, StereoRig, write_opencv
 from ..camera.overlay import epipolar_overlay
+from ..geometry.pointcloud import METRES_PER_UNIT
 from ..io import load_image, save_image
-from ..pointcloud import METRES_PER_UNIT
 
 OUTPUT_NAMES = ("left.png", "right.png", "epipolar.png", "rectified.yaml")
 

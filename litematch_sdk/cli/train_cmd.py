@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from .. import config
+from ..core import config
 from .common import precision_option
 
 
@@ -94,8 +94,8 @@ def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, ini
     litematch train --stage 3 --variant base --init runs/base/last.pt --lr 1e-4 --out runs/joint
     torchrun --nproc-per-node 4 -m litematch_sdk.cli train --stage 1 --batch 8 --device cuda --out runs/stage1
     """
-    from ..train import TrainConfig, train
-    from ..train_ddp import RankFailure, ranks_from_env
+    from ..training.train import TrainConfig, train
+    from ..training.train_ddp import RankFailure, ranks_from_env
 
     if device.startswith("cuda"):
         import torch

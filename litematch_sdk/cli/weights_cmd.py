@@ -10,8 +10,8 @@ from typing import Any
 
 import click
 
-from ..config import VARIANTS, LiteMatchConfig
-from ..extras import is_missing
+from ..core.config import VARIANTS, LiteMatchConfig
+from ..core.extras import is_missing
 from ..weights import (
     WeightsError,
     add_entry,

@@ -9,7 +9,7 @@ files are complete. Importing this package does not import Ray; running a job do
 """
 from __future__ import annotations
 
-from ..options import PredictOptions
+from ..runtime.options import PredictOptions
 from .job import DistributedError, JobSummary, RayExposedWarning, infer_pairs, plan_pairs
 from .ray_import import RAY_EXTRA, RayMissingError, import_ray
 from .worker import BatchSpec, MatcherSpec, PairPredictor

@@ -25,11 +25,11 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from ..caller import warn
+from ..core.caller import warn
+from ..geometry.pointcloud import DEPTH_EXTENSIONS
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
-from ..outputs import batch_suffix
-from ..pairing import Pair, check_names, dir_pairs, read_manifest
-from ..pointcloud import DEPTH_EXTENSIONS
+from ..io.pairing import Pair, check_names, dir_pairs, read_manifest
+from ..runtime.outputs import batch_suffix
 from .ray_import import import_ray
 from .results import ResultsLog, last_options, last_status, normalise
 from .worker import RESULT_COLUMNS, BatchSpec, MatcherSpec, PairPredictor

@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from ..matcher import MatcherSpec
-from ..options import PredictOptions
-from ..outputs import Targets, batch_targets, write_outputs
+from ..runtime.matcher import MatcherSpec
+from ..runtime.options import PredictOptions
+from ..runtime.outputs import Targets, batch_targets, write_outputs
 
 #: The columns of a result row, in the order of a results.jsonl line.
 RESULT_COLUMNS = ("name", "left", "right", "status", "error", "latency_ms", "model_ms", "backend",

@@ -11,7 +11,8 @@
 """
 from __future__ import annotations
 
-from ..config import LiteMatchConfig, variant_config
+from ..core.config import LiteMatchConfig, variant_config
+from . import corr_transformer  # noqa: F401  (registers E_corr's transformer form)
 from .litematch import STAGE1_MODULES, LiteMatch, check_pair
 
 

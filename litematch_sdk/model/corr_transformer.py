@@ -14,9 +14,9 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from ..config import LiteMatchConfig
+from ..core.config import LiteMatchConfig
 from .layers import lrelu
-from .refinement import MotionEncoder, PyramidEncoder
+from .refinement import CORR_ENCODERS, MotionEncoder, PyramidEncoder
 
 
 class TransformerCorrespondenceEncoder(nn.Module):
@@ -35,3 +35,6 @@ class TransformerCorrespondenceEncoder(nn.Module):
     def forward(self, cost: torch.Tensor, disp_n: torch.Tensor, f_l: torch.Tensor) -> list[torch.Tensor]:
         x = self.motion(cost, disp_n, lrelu(self.feat(f_l)))
         return [out(level) for out, level in zip(self.out, self.pyramid(x))]
+
+
+CORR_ENCODERS["transformer"] = TransformerCorrespondenceEncoder     # NonIterativeRefinement builds it by name

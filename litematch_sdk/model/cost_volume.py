@@ -5,7 +5,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..config import LiteMatchConfig
+from ..core.config import LiteMatchConfig
 from .layers import lrelu
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from ..config import LiteMatchConfig
+from ..core.config import LiteMatchConfig
 from .layers import ResidualBlock, TransformerBlock, conv3x3, lrelu
 
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import torch.nn as nn
 
-from ..config import LiteMatchConfig
+from ..core.config import LiteMatchConfig
 from .cross_view_encoder import ConvStem
 from .layers import lrelu
 

@@ -20,7 +20,7 @@ from typing import NamedTuple
 import torch
 import torch.nn as nn
 
-from ..config import LiteMatchConfig
+from ..core.config import LiteMatchConfig
 from .conv_gru import ConvGRU, pool2x, resize_to
 from .cost_lookup import cost_pyramid, lookup_pyramid
 from .ir_context import ContextEncoder

@@ -5,7 +5,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..config import MIN_SIDE, NORM_MEAN, NORM_STD, PAD_MULTIPLE, LiteMatchConfig
+from ..core.config import MIN_SIDE, NORM_MEAN, NORM_STD, PAD_MULTIPLE, LiteMatchConfig
 from .cost_volume import CostVolumeRefinement, correlation_volume, peak_probability, read_disparity
 from .cross_view_encoder import CrossViewEncoder
 from .fusion import GatedFusion

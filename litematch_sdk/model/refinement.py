@@ -5,7 +5,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..config import LiteMatchConfig
+from ..core.config import LiteMatchConfig
 from .layers import TransformerBlock, conv3x3, lrelu
 
 
@@ -134,6 +134,11 @@ class HierarchicalDecoder(nn.Module):
         return x
 
 
+#: E_corr by `LiteMatchConfig.e_corr`; corr_transformer adds "transformer" when it loads (litematch_sdk.model
+#: loads it), so it builds on this module without this module importing it back.
+CORR_ENCODERS: dict[str, type[nn.Module]] = {"conv": CorrespondenceEncoder}
+
+
 class NonIterativeRefinement(nn.Module):
     """M, D'2 = T_de(Psi({[E_geo,i, E_corr,i]})), i in {4, 8, 16} (eq. 10).
 
@@ -144,12 +149,10 @@ class NonIterativeRefinement(nn.Module):
         super().__init__()
         self.bins = cfg.disp_bins
         self.geo = DisparityContextEncoder(cfg)
+        self.corr: nn.Module = CORR_ENCODERS[cfg.e_corr](cfg)
         if cfg.e_corr == "transformer":
-            from .corr_transformer import TransformerCorrespondenceEncoder  # it builds on this module
-            self.corr: nn.Module = TransformerCorrespondenceEncoder(cfg)
             corr_dims = cfg.refine_dims                                      # Psi: 2C -> C
         else:
-            self.corr = CorrespondenceEncoder(cfg)
             corr_dims = (cfg.corr_dim,) * len(cfg.refine_dims)
         self.psi = nn.ModuleList(nn.Conv2d(d + c, d, 1) for d, c in zip(cfg.refine_dims, corr_dims))
         self.decoder = HierarchicalDecoder(cfg)

@@ -23,10 +23,10 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 
 from .. import __version__
-from ..matcher import StereoMatcher
-from ..options import PredictOptions
-from ..result import StereoResult
-from ..viz import COLORMAPS
+from ..runtime.matcher import StereoMatcher
+from ..runtime.options import PredictOptions
+from ..runtime.result import StereoResult
+from ..runtime.viz import COLORMAPS
 from . import errors
 from .errors import ApiError
 from .guard import DEADLINE_KEY, GuardMiddleware

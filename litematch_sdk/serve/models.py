@@ -6,8 +6,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..matcher import MatcherSpec, StereoMatcher
-from ..precision import canonical
+from ..core.precision import canonical
+from ..runtime.matcher import MatcherSpec, StereoMatcher
 
 if TYPE_CHECKING:
     from ..camera import StereoRig
@@ -68,7 +68,7 @@ def load_rigs(paths: list[str], unit: str | None = None) -> "dict[str, StereoRig
 
 
 def _precision(matcher: StereoMatcher) -> str:
-    """The compute precision in the spelling result metadata uses (`litematch_sdk.precision`)."""
+    """The compute precision in the spelling result metadata uses (`litematch_sdk.core.precision`)."""
     reported = matcher.info.get("precision")
     if not reported:
         meta = getattr(matcher.backend, "meta", None)

@@ -19,10 +19,10 @@ from urllib.parse import quote
 import cv2
 import numpy as np
 
+from ..geometry.pointcloud import write_depth
 from ..io import write_disparity
-from ..pointcloud import write_depth
-from ..result import StereoResult
-from ..viz import ROBUST_PERCENTILES, colorize
+from ..runtime.result import StereoResult
+from ..runtime.viz import ROBUST_PERCENTILES, colorize
 
 MEDIA_TYPES = {"png": "image/png", "npy": "application/octet-stream", "pfm": "application/x-pfm",
                "json": "application/json"}

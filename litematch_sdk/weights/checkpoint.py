@@ -20,8 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from .. import __version__
-from ..config import LiteMatchConfig
-from ..extras import require
+from ..core.config import LiteMatchConfig
+from ..core.extras import require
 from ..io import atomic_write
 from .files import FORMAT, ChecksumError, PathLike, UnsafeCheckpointError, WeightsError, sha256_file
 

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..config import VARIANTS, LiteMatchConfig, check_iters, variant_config
-from ..extras import require
+from ..core.config import VARIANTS, LiteMatchConfig, check_iters, variant_config
+from ..core.extras import require
 from .checkpoint import Checkpoint, PathLike, WeightsError, read_checkpoint, remap_state_dict, sha256_file
 from .fetch import resolve_entry
 from .manifest import find_entry

@@ -17,11 +17,11 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from ..cache import home_dir
-from ..config import LiteMatchConfig
+from ..core.config import LiteMatchConfig
+from ..data.provenance import KEYS as PROVENANCE_KEYS
+from ..data.provenance import of_meta
 from ..io import atomic_write
-from ..provenance import KEYS as PROVENANCE_KEYS
-from ..provenance import of_meta
+from ..runtime.cache import home_dir
 from .files import FORMAT, PathLike, WeightsError, sha256_file
 
 PACKAGE = "litematch_sdk.weights_manifest"
@@ -256,7 +256,7 @@ def param_count(config: LiteMatchConfig) -> int:
 
 
 def _provenance(meta: dict[str, Any]) -> dict[str, Any]:
-    """The trainer's record (see `litematch_sdk.provenance`), with every required key present."""
+    """The trainer's record (see `litematch_sdk.data.provenance`), with every required key present."""
     return of_meta(meta) or dict.fromkeys(PROVENANCE_KEYS)
 
 

@@ -1,0 +1,1 @@
+"""Measuring: metrics, the SGBM baseline, the evaluation loop and the latency benchmark."""

@@ -1,0 +1,1 @@
+"""Training LiteMatch: the trainer, its DistributedDataParallel plumbing and the losses."""

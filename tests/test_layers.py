@@ -1,0 +1,138 @@
+"""The package's layers (docs/design.md): no import cycle between modules and no import from a lower
+layer up to a higher one, read from the source with `ast` (imports under ``if TYPE_CHECKING:`` are
+annotations, not imports, and are left out)."""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1] / "litematch_sdk"
+#: Bottom to top; a module may import its own layer and the ones below.
+LAYERS = [
+    {"litematch_sdk", "core"},
+    {"io"},
+    {"geometry", "camera"},
+    {"model", "data"},
+    {"runtime", "backends", "weights"},
+    {"training", "evaluation"},
+    {"cli", "serve", "distributed", "video"},
+]
+#: At most this many modules sit at the package top (beside the layer subpackages).
+TOP_MODULES = 8
+MAX_LINES = 450
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {module_name(p): p for p in PACKAGE.rglob("*.py")}
+
+
+def _runtime_nodes(tree: ast.AST) -> list[ast.AST]:
+    """Every node but those under ``if TYPE_CHECKING:``."""
+    out, todo = [], [tree]
+    while todo:
+        node = todo.pop()
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            todo.extend(node.orelse)
+            continue
+        out.append(node)
+        todo.extend(ast.iter_child_nodes(node))
+    return out
+
+
+def imports(name: str) -> set[str]:
+    """The package's modules `name` imports (a ``from pkg import mod`` names the module)."""
+    path = MODULES[name]
+    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    found = set()
+    for node in _runtime_nodes(ast.parse(path.read_text())):
+        targets = []
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            targets = [f"{target}.{a.name}" for a in node.names if f"{target}.{a.name}" in MODULES] or [target]
+        elif isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        for t in targets:
+            while t and t not in MODULES:
+                t = t.rpartition(".")[0]
+            if t and t != name:
+                found.add(t)
+    return found
+
+
+def layer(name: str) -> int:
+    parts = name.split(".")
+    key = parts[1] if len(parts) > 1 else parts[0]
+    for i, members in enumerate(LAYERS):
+        if key in members:
+            return i
+    raise AssertionError(f"{name} is in no layer: add its folder to LAYERS and docs/design.md")
+
+
+GRAPH = {m: imports(m) for m in MODULES}
+
+
+def test_no_module_imports_a_higher_layer() -> None:
+    upward = [f"{m} ({layer(m)}) imports {t} ({layer(t)})" for m, ts in GRAPH.items() for t in ts
+              if layer(t) > layer(m)]
+    assert not upward
+
+
+def test_no_import_cycles() -> None:
+    """Tarjan's strongly connected components of the module graph: every one is a single module.
+    A package's ``__init__`` importing its own submodules (re-exports) is not a cycle back."""
+    graph = {m: {t for t in ts if not m.startswith(t + ".")} for m, ts in GRAPH.items()}
+    index, low, stack, on, cycles, counter = {}, {}, [], set(), [], [0]
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                cycles.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    assert not cycles
+
+
+def test_the_top_is_short_and_files_are_small() -> None:
+    top = sorted(p.name for p in PACKAGE.glob("*.py"))
+    assert len(top) <= TOP_MODULES, top
+    long = {str(p.relative_to(PACKAGE)): n for p in PACKAGE.rglob("*.py")
+            if (n := len(p.read_text().splitlines())) > MAX_LINES}
+    assert not long
+
+
+def test_old_flat_names_still_import_the_same_modules() -> None:
+    import importlib
+
+    import litematch_sdk
+
+    for layer_name, names in litematch_sdk.MOVED.items():
+        for n in names:
+            assert importlib.import_module(f"litematch_sdk.{n}") is importlib.import_module(
+                f"litematch_sdk.{layer_name}.{n}")
