@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from litematch_sdk.backends.openvino_backend import OpenVinoBackend, import_openvino, resolve_precision
+from litematch_sdk.backends.openvino_backend import OpenVinoBackend, resolve_precision, shared_core
 from litematch_sdk.backends.ort_backend import OrtBackend
-from litematch_sdk.bench import parse_size
 from litematch_sdk.data.synthetic import render_pair
+from litematch_sdk.evaluation.bench import parse_size
 
 FIRST_RUN = ("import sys, time; t0 = time.perf_counter(); import numpy as np; "
              "from pathlib import Path; from litematch_sdk.backends.openvino_backend import OpenVinoBackend; "
@@ -38,8 +38,8 @@ FIRST_RUN = ("import sys, time; t0 = time.perf_counter(); import numpy as np; "
 def export_random(path: Path) -> None:
     import torch
 
-    from litematch_sdk.export import export_onnx
     from litematch_sdk.model import build_model
+    from litematch_sdk.runtime.export import export_onnx
 
     torch.manual_seed(0)
     export_onnx(build_model("base").eval(), path, dynamic=True, verify=False)
@@ -61,7 +61,7 @@ def main() -> None:
     pair = render_pair(0, h, w)
     left, right = (np.ascontiguousarray(a.transpose(2, 0, 1)[None], dtype=np.float32) for a in (pair.left, pair.right))
     out: dict = {"size": f"{h}x{w}", "threads": t, "loadavg_start": os.getloadavg()[0]}
-    auto = resolve_precision(import_openvino().Core(), "auto")
+    auto = resolve_precision(shared_core(), "auto")
     fast, ref = f"openvino {auto}", "onnxruntime f32"
     makers = {ref: lambda: OrtBackend(graph, "cpu", t),
               fast: lambda: OpenVinoBackend(graph, auto, t, cache_dir=work / "ovcache")}

@@ -7,7 +7,7 @@ Middlebury pair.
     python benchmarks/trust_filters.py --sdk /tmp/lm-old ...   # run the network of another checkout
 
 The network runs once per pair and once on the mirrored pair (the right view's disparity); each
-filter setting is then applied to those same outputs with `litematch_sdk.validity`, so rows differ
+filter setting is then applied to those same outputs with `litematch_sdk.runtime.validity`, so rows differ
 only by the filter. Errors are pooled over the ground-truth-valid pixels kept (EPE px, D1 and
 Bad-1 %); "kept" is the share of those pixels. "occluded caught" is the share of the generator's
 occluded pixels that the filters drop (synthetic only, which knows its occlusions).
@@ -74,7 +74,8 @@ def main() -> int:
     for name, left, right, gt, gt_valid, occluded in pairs(args):
         print(f"{name}: {left.shape[1]}x{left.shape[0]}", file=sys.stderr, flush=True)
         res = matcher.predict(left, right)
-        d_right = matcher.predict(np.ascontiguousarray(right[:, ::-1]), np.ascontiguousarray(left[:, ::-1])).disparity[:, ::-1]
+        mirrored = matcher.predict(np.ascontiguousarray(right[:, ::-1]), np.ascontiguousarray(left[:, ::-1]))
+        d_right = mirrored.disparity[:, ::-1]
         for label, kw in SETTINGS.items():
             keep, _ = validity.ValidityOptions(**kw).apply(res.disparity, res.confidence, d_right)
             m = keep & gt_valid

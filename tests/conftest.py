@@ -31,16 +31,11 @@ def isolated_home(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.
 
 @pytest.fixture(scope="session")
 def tiny_ckpt(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A ~0.16M-parameter random-init base LiteMatch (`test_backends.TINY`) saved as a float32 checkpoint."""
-    from test_backends import TINY
-
-    from litematch_sdk.config import LiteMatchConfig
-    from litematch_sdk.model import build_model
+    """A ~0.16M-parameter random-init base LiteMatch (`helpers.TINY`) saved as a float32 checkpoint."""
+    from helpers import tiny_model
     from litematch_sdk.weights import save_checkpoint
 
-    torch.manual_seed(0)
-    model = build_model("base", config=LiteMatchConfig(variant="base", **TINY))
-    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, half=False)
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", tiny_model("base"), half=False)
 
 
 #: How `tiny_graph` is exported: exactly as `add_graph(name, size=(64, 128))` exports a checkpoint, so the
@@ -64,10 +59,10 @@ def export_once(tmp_path_factory: pytest.TempPathFactory) -> Callable[..., Any]:
     monkeypatches this in (see test_light_install.py) runs the same code path on the same graph."""
     import inspect
 
-    from litematch_sdk import export
+    from litematch_sdk.runtime import export
 
     real = export.export_onnx
-    assert real.__module__ == "litematch_sdk.export", "export_once must wrap the real exporter"
+    assert real.__module__ == "litematch_sdk.runtime.export", "export_once must wrap the real exporter"
     signature = inspect.signature(real)
     store = tmp_path_factory.mktemp("exported")
     done: dict[tuple, Any] = {}

@@ -25,11 +25,19 @@ from click.testing import CliRunner
 from litematch_sdk import StereoMatcher
 from litematch_sdk.camera import StereoRig
 from litematch_sdk.cli import main
-from litematch_sdk.distributed import (BatchSpec, DistributedError, MatcherSpec, RayMissingError, import_ray,
-                                       infer_pairs, plan_pairs)
+from litematch_sdk.distributed import (
+    BatchSpec,
+    DistributedError,
+    MatcherSpec,
+    RayMissingError,
+    import_ray,
+    infer_pairs,
+    plan_pairs,
+)
 from litematch_sdk.io import read_disparity
+from litematch_sdk.io.pairing import Pair
 from litematch_sdk.model import build_model
-from litematch_sdk.pairing import Pair
+from litematch_sdk.runtime.options import PredictOptions
 from litematch_sdk.weights import save_checkpoint, sha256_file
 
 needs_ray = pytest.mark.skipif(find_spec("ray") is None,
@@ -214,7 +222,8 @@ def test_a_killed_worker_is_restarted_and_every_output_written_once(ray_session:
     pids = [int(r["worker"].rsplit(":", 1)[1]) for r in records]
     assert pids[0] == killed[0] and len(set(pids)) == 2          # the later pairs ran on the restarted actor
     assert_outputs_match(out, data)
-    visible = [p.name for p in out.iterdir() if not p.name.startswith(".")]   # a write cut by the kill leaves a hidden temp
+    # a write cut by the kill leaves a hidden temp
+    visible = [p.name for p in out.iterdir() if not p.name.startswith(".")]
     assert sorted(visible) == sorted(["results.jsonl"] + [
         f"{n}{s}" for n in NAMES for s in (".png", "_disp.npy", "_conf.png")])
 
@@ -229,15 +238,17 @@ def test_a_batch_spec_with_a_rig_pickles_small_and_depth_needs_the_rig(tmp_path:
     (tmp_path / "calib.txt").write_text(CALIB_TXT)
     rig = StereoRig.from_file(tmp_path / "calib.txt")
     rig.rectification((96, 64))
-    spec_ = BatchSpec(tmp_path / "out", depth=".npy", ply=True, rig=rig, lr_check=1.0)
+    spec_ = BatchSpec(tmp_path / "out", depth=".npy", ply=True, options=PredictOptions(rig=rig, lr_check=1.0))
     blob = pickle.dumps(spec_)
     assert len(blob) < 4096
     back = pickle.loads(blob)
-    assert back.rig is not rig and back.rig.rectification((96, 64)).doffs == 2.0 and back.rig.unit == "mm"
+    back_rig = back.options.rig
+    assert back_rig is not rig and back_rig.rectification((96, 64)).doffs == 2.0 and back_rig.unit == "mm"
     targets = back.targets("a")
-    assert back.predict_kw["lr_check"] == 1.0 and (targets.depth, targets.ply) == (tmp_path / "out" / "a_depth.npy",
+    assert back.options.lr_check == 1.0 and (targets.depth, targets.ply) == (tmp_path / "out" / "a_depth.npy",
                                                                                   tmp_path / "out" / "a.ply")
-    with pytest.raises(ValueError, match=r"depth and ply outputs need the calibration: pass BatchSpec\(rig="):
+    with pytest.raises(ValueError, match=r"depth and ply outputs need the calibration: "
+                                         r"pass BatchSpec\(options=PredictOptions\(rig="):
         infer_pairs([(tmp_path / "l.png", tmp_path / "r.png")], BatchSpec(tmp_path / "out", depth=".npy"))
 
 
@@ -266,11 +277,12 @@ def test_ray_writes_the_bytes_of_single_process_infer_with_a_rig_colorbar_and_pr
                    for d, n in zip(bf16, NAMES))
 
 
-def test_a_rerun_with_other_options_redoes_the_pairs(data: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_rerun_with_other_options_redoes_the_pairs(data: dict, tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     """A rerun with --cmap bone said "4 already complete" and kept the turbo pictures; now only a
     rerun with the same options resumes, and another redoes (overwrites) every pair. Ray's part is
     faked: what is planned is what this checks."""
-    from litematch_sdk.viz import Style
+    from litematch_sdk.runtime.viz import Style
 
     ran: list[list[str]] = []
 
@@ -285,7 +297,8 @@ def test_a_rerun_with_other_options_redoes_the_pairs(data: dict, tmp_path: Path,
 
     monkeypatch.setattr("litematch_sdk.distributed.job._run", fake_run)
     out = tmp_path / "out"
-    turbo, bone = BatchSpec(out, raw=".npy"), BatchSpec(out, raw=".npy", style=Style(cmap="bone"))
+    turbo = BatchSpec(out, raw=".npy")
+    bone = BatchSpec(out, raw=".npy", options=PredictOptions(style=Style(cmap="bone")))
     assert infer_pairs(data["pairs"], turbo, spec(data)).ok == 4
     assert infer_pairs(data["pairs"], turbo, spec(data)).skipped == 4                  # same options: resumes
     again = infer_pairs(data["pairs"], bone, spec(data))

@@ -23,12 +23,27 @@ import torch
 from click.testing import CliRunner
 
 from litematch_sdk.cli import main
-from litematch_sdk.config import DISPARITY_CONVENTION, PAD_MULTIPLE, LiteMatchConfig
-from litematch_sdk.export import (FP32_MAX_ABS_TOL, ExportError, Parity, assert_plain_ops, check_size, export_onnx,
-                                  fixture_pair, to_fp16, verify_graph)
+from litematch_sdk.core.config import DISPARITY_CONVENTION, PAD_MULTIPLE, LiteMatchConfig
+from litematch_sdk.core.onnx_meta import (
+    INPUT_NAMES,
+    METADATA_KEYS,
+    OUTPUT_NAMES,
+    build_metadata,
+    missing_keys,
+    read_metadata,
+)
 from litematch_sdk.model import build_model
-from litematch_sdk.onnx_meta import (INPUT_NAMES, METADATA_KEYS, OUTPUT_NAMES, build_metadata, missing_keys,
-                                     read_metadata)
+from litematch_sdk.runtime.export import (
+    FP32_MAX_ABS_TOL,
+    ExportError,
+    Parity,
+    assert_plain_ops,
+    check_size,
+    export_onnx,
+    fixture_pair,
+    to_fp16,
+    verify_graph,
+)
 from litematch_sdk.weights import sha256_file
 
 EXPORT_SIZE, OTHER_SIZE = (64, 128), (96, 160)
@@ -274,9 +289,10 @@ def test_cli_exports_random_weights_loudly(base, tmp_path, monkeypatch):
         Path(path).write_bytes(report.path.read_bytes())
         return dataclasses.replace(report, path=Path(path))
 
-    monkeypatch.setattr("litematch_sdk.export.export_onnx", fake_export)
+    monkeypatch.setattr("litematch_sdk.runtime.export.export_onnx", fake_export)
     monkeypatch.chdir(tmp_path)
-    result = CliRunner().invoke(main, ["export", "--variant", "ir", "--iters", "3", "--random-weights", "--fp16"])
+    result = CliRunner().invoke(main, ["export", "--variant", "ir", "--iters", "3", "--random-weights",
+                                       "--precision", "fp16"])
     assert result.exit_code == 0, result.output
     (cfg, path, kw), = calls
     assert (cfg.variant, cfg.ir_iters, path) == ("ir", 3, Path("export/litematch-ir-it3-fp16.onnx"))

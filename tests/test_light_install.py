@@ -24,12 +24,20 @@ from click.testing import CliRunner
 
 from litematch_sdk import StereoMatcher
 from litematch_sdk.cli import main
-from litematch_sdk.export import FP16_MEAN_ABS_TOL, FP32_MAX_ABS_TOL
+from litematch_sdk.core.onnx_meta import read_metadata
 from litematch_sdk.io import load_image
-from litematch_sdk.matcher import auto_backend
-from litematch_sdk.onnx_meta import read_metadata
-from litematch_sdk.weights import (ChecksumError, WeightsError, add_entry, add_graph, entry_errors, find_entry,
-                                   sha256_file)
+from litematch_sdk.runtime.export import FP16_MEAN_ABS_TOL, FP32_MAX_ABS_TOL
+from litematch_sdk.runtime.matcher import auto_backend
+from litematch_sdk.weights import (
+    ChecksumError,
+    WeightsError,
+    add_entry,
+    add_graph,
+    entry_errors,
+    find_entry,
+    load_model,
+    sha256_file,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "examples" / "data"
@@ -49,8 +57,9 @@ def release(tmp_path_factory: pytest.TempPathFactory, tiny_ckpt: Path, export_on
     (ns.manifest / "files").mkdir(parents=True)
     with pytest.MonkeyPatch.context() as mp:
         _point_at(mp, ns)
-        mp.setattr("litematch_sdk.export.export_onnx", export_once)
+        mp.setattr("litematch_sdk.runtime.export.export_onnx", export_once)
         ns.ckpt = Path(shutil.copyfile(tiny_ckpt, ns.manifest / "files" / "tiny.pt"))
+        ns.model = load_model(ns.ckpt)[0]
         add_entry(ns.ckpt, name="tiny", variant="base", aliases=("tinybase",), manifest_dir=ns.manifest)
         shutil.copyfile(ns.ckpt, ns.manifest / "files" / "plain.pt")
         add_entry(ns.manifest / "files" / "plain.pt", name="plain", variant="base", manifest_dir=ns.manifest)
@@ -146,7 +155,7 @@ def test_the_recorded_command_repeats_the_export_of_add_graph(copy: SimpleNamesp
                                                              monkeypatch: pytest.MonkeyPatch) -> None:
     """`litematch export` with the recorded command calls the exporter exactly as add_graph did (the
     dynamo export is deterministic, so the graph is the same up to its export date)."""
-    import litematch_sdk.export as export
+    import litematch_sdk.runtime.export as export
 
     defaults = {k: p.default for k, p in inspect.signature(export.export_onnx).parameters.items()}
     calls = []
@@ -187,7 +196,8 @@ def test_matcher_runs_the_listed_graph_verified(copy: SimpleNamespace) -> None:
     with pytest.raises(ChecksumError, match=r"checksum mismatch for .*tiny.onnx.* reinstall litematch-sdk"):
         StereoMatcher("tinybase")
     result = CliRunner().invoke(main, ["weights", "verify"])
-    assert result.exit_code == 1 and "tiny: ok" in result.output and "tiny graph: FAILED: checksum mismatch" in result.output
+    assert result.exit_code == 1 and "tiny: ok" in result.output
+    assert "tiny graph: FAILED: checksum mismatch" in result.output
     assert "1 of 3 file(s) failed verification" in result.output
     copy.graph.unlink()
     with pytest.raises(WeightsError, match=r"the exported graph of 'tiny' is not on this machine"):
@@ -214,7 +224,7 @@ def test_a_listed_graph_of_other_weights_is_refused(copy: SimpleNamespace) -> No
 LIGHT_PREDICT = """
 import json
 from litematch_sdk import StereoMatcher
-from litematch_sdk.extras import MissingExtraError
+from litematch_sdk.core.extras import MissingExtraError
 import numpy as np
 auto = StereoMatcher("tinybase")
 ort = StereoMatcher("tinybase", backend="onnxruntime")
@@ -227,7 +237,8 @@ for kwargs in ({{"model": "tiny", "backend": "torch"}}, {{"model": "tiny", "rand
         StereoMatcher(**kwargs)
     except MissingExtraError as e:
         errors.append(str(e))
-for module in ("litematch_sdk.export", "litematch_sdk.weights.checkpoint", "litematch_sdk.backends.torch_backend"):
+for module in ("litematch_sdk.runtime.export", "litematch_sdk.weights.checkpoint",
+               "litematch_sdk.backends.torch_backend"):
     try:
         __import__(module)
     except MissingExtraError as e:

@@ -7,10 +7,12 @@ from types import SimpleNamespace
 
 import pytest
 from click.testing import CliRunner, Result
-from test_weights import base_ckpt, env, released, tiny_model  # noqa: F401 (fixtures)
 
+from helpers import released, tiny_model, weights_fixtures
 from litematch_sdk.cli import main
 from litematch_sdk.weights import add_entry, cache_path, find_entry, save_checkpoint, sha256_file
+
+env, base_ckpt = weights_fixtures()      # the sandboxed manifest and home (autouse), the tiny base checkpoint
 
 
 def run(*args: str) -> Result:
@@ -99,7 +101,7 @@ def test_fetch_prints_the_verified_path_or_explains(base_ckpt: Path, env: Simple
 
 
 def test_add_records_trainer_provenance_and_eval_metrics(base_ckpt: Path) -> None:
-    from litematch_sdk.train import TrainConfig, train
+    from litematch_sdk.training.train import TrainConfig, train
 
     tmp = base_ckpt.parent
     ckpt = train(TrainConfig(stage=1, steps=1, batch=1, crop=(64, 96), val_pairs=1, init=str(base_ckpt),
@@ -114,7 +116,8 @@ def test_add_records_trainer_provenance_and_eval_metrics(base_ckpt: Path) -> Non
     entry = json.loads((tmp / "release" / "trained.json").read_text())
     prov = entry["provenance"]
     assert prov["steps"] == 1 and prov["hardware"].startswith("cpu: ") and prov["data"].startswith("procedural")
-    assert prov["command"].startswith("litematch train --stage 1 --variant base --data synthetic --init ") and "--seed 3" in prov["command"]
+    assert prov["command"].startswith("litematch train --stage 1 --variant base --data synthetic --init ")
+    assert "--seed 3" in prov["command"]
     assert prov["init"]["steps"] == 10                               # the --init checkpoint's own record
     evaluated = json.loads(report.read_text())
     metrics = entry["metrics"]["synthetic-1x64x96"]

@@ -1,7 +1,7 @@
 """Inference backends behind `StereoMatcher`: PyTorch, onnxruntime and OpenVINO.
 
 A backend runs the network on one padded pair and reports the model facts the
-pre-processing needs. ``TorchBackend`` reads them from `litematch_sdk.config`,
+pre-processing needs. ``TorchBackend`` reads them from `litematch_sdk.core.config`,
 ``OrtBackend`` and ``OpenVinoBackend`` from the ONNX graph's metadata. Importing this package
 imports no runtime; the backend classes are loaded on first use.
 """
@@ -11,16 +11,16 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..preprocess import Size
+from ..core.precision import PRECISIONS, canonical
+from ..runtime.preprocess import Size
 
 if TYPE_CHECKING:
     from .openvino_backend import OpenVinoBackend
     from .ort_backend import OrtBackend
     from .torch_backend import TorchBackend
 
-#: Compute precisions a caller may ask for. "auto" is each backend's fastest accurate choice:
-#: bf16 on OpenVINO where the CPU has native bf16, f32 everywhere else.
-PRECISIONS = ("auto", "bf16", "f16", "f32")
+#: `PRECISIONS` (`litematch_sdk.core.precision`): what a caller may ask for. "auto" is each backend's fastest
+#: accurate choice: bf16 on OpenVINO where the CPU has native bf16, f32 everywhere else.
 #: The `precision` an exported graph's metadata gives, in the names above.
 GRAPH_PRECISIONS = {"fp32": "f32", "fp16": "f16"}
 
@@ -56,25 +56,29 @@ class Backend(Protocol):
         ...
 
 
-def check_precision(precision: str, supported: tuple[str, ...], what: str) -> None:
-    """Raise a BackendError unless `precision` is known and among those `what` (a backend) runs."""
-    if precision not in PRECISIONS:
-        raise BackendError(f"unknown precision {precision!r}; use one of {', '.join(PRECISIONS)}")
+def check_precision(precision: str, supported: tuple[str, ...], what: str) -> str:
+    """`precision` in the SDK's spelling (fp32 -> f32, ...); a BackendError unless it is known and among
+    those `what` (a backend) runs."""
+    try:
+        precision = canonical(precision)
+    except ValueError as e:
+        raise BackendError(str(e)) from None
     if precision not in supported:
         raise BackendError(f"{what} runs precision {' or '.join(supported)}, not {precision!r}; use "
                            "backend='openvino' (bf16 or f16 on the CPU) or backend='torch' (bf16/f16 autocast)")
-
-
-_LAZY = {"TorchBackend": ".torch_backend", "OrtBackend": ".ort_backend", "OpenVinoBackend": ".openvino_backend"}
+    return precision
 
 
 def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        from importlib import import_module
+    """The backend classes of the registry's table, imported on first use."""
+    from importlib import import_module
 
-        return getattr(import_module(_LAZY[name], __name__), name)
+    registry = import_module(f"{__name__}.registry")
+    for spec in registry.BACKENDS:
+        if spec.cls == name:
+            return getattr(registry.module(spec), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["PRECISIONS", "Backend", "BackendError", "GraphLoadError", "OpenVinoBackend", "OrtBackend", "Size", "TorchBackend",
-           "check_precision"]
+__all__ = ["PRECISIONS", "Backend", "BackendError", "GraphLoadError", "OpenVinoBackend", "OrtBackend", "Size",
+           "TorchBackend", "check_precision"]

@@ -7,19 +7,19 @@ bf16 compiles f32 with a `PrecisionFallbackWarning` on every CPU class: the hint
 explicitly, because OpenVINO would otherwise accept bf16 on some CPUs (Skylake-SP) and emulate it,
 several times slower than f32, without a word. The precision reported (``describe()``, and so every
 result's metadata) is the one read back from the compiled model. Compiled blobs are cached under
-``<home>/openvino/<graph sha256>/`` (`litematch_sdk.cache`), verified before each use, so a second
+``<home>/openvino/<graph sha256>/`` (`litematch_sdk.runtime.cache`), verified before each use, so a second
 process starts fast. Each thread gets its own infer request, so one backend serves many threads.
 Imports neither torch nor (until a backend is built) openvino.
 """
 from __future__ import annotations
 
 import threading
-import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..core.caller import warn
 from . import PRECISIONS, BackendError, GraphLoadError, check_precision
 from .graph import first_line, graph_facts, run_error
 
@@ -47,6 +47,20 @@ def import_openvino() -> Any:
     return openvino
 
 
+_CORE: list[Any] = []
+_CORE_LOCK = threading.Lock()
+
+
+def shared_core() -> Any:
+    """The process's one ``openvino.Core``: OpenVINO shares plugins only within a Core ("the recommended
+    way is to have a single Core instance per application"), so every backend and bench use this one."""
+    ov = import_openvino()           # each time: a clear error when openvino is (made) unimportable
+    with _CORE_LOCK:
+        if not _CORE:
+            _CORE.append(ov.Core())
+        return _CORE[0]
+
+
 def has_openvino() -> bool:
     import importlib.util
 
@@ -60,7 +74,7 @@ def native_bf16(core: Any) -> bool:
 
 def resolve_precision(core: Any, precision: str) -> str:
     """`precision` with "auto" made concrete: bf16 where native, else f32."""
-    check_precision(precision, PRECISIONS, "the openvino backend")
+    precision = check_precision(precision, PRECISIONS, "the openvino backend")
     if precision == "auto":
         return "bf16" if native_bf16(core) else "f32"
     return precision
@@ -87,14 +101,13 @@ class OpenVinoBackend:
 
     def __init__(self, path: str | Path, precision: str = "auto", threads: int | None = None,
                  cache_dir: Path | bool | None = True):
-        ov = import_openvino()
+        core = shared_core()
         self.path = Path(path)
         if not self.path.is_file():
             raise BackendError(f"ONNX graph not found: {self.path}; check the path or export one with "
                                "`litematch export`")
         if threads is not None and threads < 1:
             raise BackendError(f"threads must be >= 1, got {threads}")
-        core = ov.Core()
         asked = resolve_precision(core, precision)
         model = _read(core, self.path)
         facts = graph_facts(_metadata(model), self.path, [i.get_any_name() for i in model.inputs],
@@ -107,7 +120,7 @@ class OpenVinoBackend:
         if threads is not None:
             config["INFERENCE_NUM_THREADS"] = int(threads)
         if cache_dir is True:
-            from ..cache import openvino_cache_dir, sha256_of
+            from ..runtime.cache import openvino_cache_dir, sha256_of
 
             cache_dir = openvino_cache_dir(sha256_of(self.path))
         self.cache_dir = cache_dir or None
@@ -117,8 +130,8 @@ class OpenVinoBackend:
         if self.precision != asked:
             why = ("this CPU has no native bf16 (AMX-BF16 / AVX512-BF16), where emulated bf16 is slower than f32"
                    if asked == "bf16" else "this CPU lacks it")
-            warnings.warn(f"OpenVINO compiled {self.path.name} in {self.precision}, not the {asked} asked for ({why})",
-                          PrecisionFallbackWarning, stacklevel=4)
+            warn(f"OpenVINO compiled {self.path.name} in {self.precision}, not the {asked} asked for ({why})",
+                 PrecisionFallbackWarning)
         self._local = threading.local()
         # read once: get_property waits for a running inference to end, and describe() is called per result
         self._threads = int(self.compiled.get_property("INFERENCE_NUM_THREADS"))
@@ -158,13 +171,13 @@ def _read(core: Any, path: Path) -> Any:
     try:
         return core.read_model(str(path))
     except Exception as e:           # OpenVINO's frontend errors are RuntimeErrors with long traces
-        raise GraphLoadError(f"OpenVINO cannot load {path} ({first_line(e)}); the file is corrupt or not an ONNX graph: "
-                           "export it again with `litematch export`") from None
+        raise GraphLoadError(f"OpenVINO cannot load {path} ({first_line(e)}); the file is corrupt or not an ONNX "
+                             "graph: export it again with `litematch export`") from None
 
 
 def _metadata(model: Any) -> dict[str, Any]:
     """The graph's LiteMatch metadata: OpenVINO keeps ONNX metadata_props under rt_info["framework"]."""
-    from ..onnx_meta import read_metadata
+    from ..core.onnx_meta import read_metadata
 
     info = model.get_rt_info()
     props = info["framework"] if "framework" in info else {}
@@ -175,7 +188,7 @@ def _compile(core: Any, model: Any, config: dict[str, Any], cache: Path | None, 
     """Compile `model`, through the verified blob cache `cache` when given."""
     if cache is None:
         return _compile_once(core, model, config, path)
-    from ..cache import blobs_problem, discard, record_blobs, warn_discarded
+    from ..runtime.cache import blobs_problem, discard, record_blobs, warn_discarded
 
     why = blobs_problem(cache)
     if why is not None:
@@ -200,5 +213,14 @@ def _compile_once(core: Any, model: Any, config: dict[str, Any], path: Path) -> 
     try:
         return core.compile_model(model, DEVICE, config)
     except Exception as e:
-        raise BackendError(f"OpenVINO could not compile {path} for the CPU ({first_line(e)}); use backend='onnxruntime' "
-                           "or 'torch'") from None
+        raise BackendError(f"OpenVINO could not compile {path} for the CPU ({first_line(e)}); "
+                           "use backend='onnxruntime' or 'torch'") from None
+
+
+def preflight(device: str) -> None:
+    import_openvino()
+
+
+def open_graph(path: Path, request: Any) -> OpenVinoBackend:
+    """The registry's opener: `request` is a `registry.GraphRequest`."""
+    return OpenVinoBackend(path, request.precision, request.threads)

@@ -5,13 +5,13 @@ only runs ``.onnx`` graphs needs neither installed at import time.
 """
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..core.caller import warn
 from . import GRAPH_PRECISIONS, BackendError, GraphLoadError, check_precision
 from .graph import first_line, graph_facts, run_error
 
@@ -54,6 +54,43 @@ def import_onnxruntime() -> Any:
     return onnxruntime
 
 
+def gpu_providers() -> list[str]:
+    """onnxruntime's TensorRT and CUDA providers present in this build (TensorRT first)."""
+    import importlib.util
+
+    if importlib.util.find_spec("onnxruntime") is None:
+        return []
+    import onnxruntime
+
+    available = onnxruntime.get_available_providers()
+    return [p for p in ("TensorrtExecutionProvider", "CUDAExecutionProvider") if p in available]
+
+
+def runs_on(kind: str) -> bool:
+    """CUDA needs a GPU provider in this onnxruntime build (for the backend registry's "auto")."""
+    return kind != "cuda" or bool(gpu_providers())
+
+
+def preflight(device: str) -> None:
+    import_onnxruntime()
+
+
+def default_providers(providers: str | Sequence[str] | None, device: str) -> str | Sequence[str]:
+    """The providers asked for, else those of `device`: the GPU ones present for CUDA."""
+    if providers is not None:
+        return providers
+    kind = str(device).split(":")[0]
+    if kind not in ("cpu", "cuda"):
+        raise BackendError(f"device {device!r} is not supported; use 'cpu' or 'cuda'")
+    return (gpu_providers() or "cuda") if kind == "cuda" else kind
+
+
+def open_graph(path: Path, request: Any) -> OrtBackend:
+    """The registry's opener: `request` is a `registry.GraphRequest`."""
+    return OrtBackend(path, default_providers(request.providers, request.device), request.threads,
+                      request.strict_providers, request.precision)
+
+
 def provider_names(providers: str | Sequence[str] | None) -> list[str]:
     """Full onnxruntime provider names for aliases such as 'cuda'; None means CPU only."""
     if providers is None:
@@ -77,8 +114,7 @@ def _fallback(missing: list[str], available: Sequence[str], strict: bool) -> Non
            f"(available: {', '.join(available)}); ")
     if strict:
         raise BackendError(msg + f"refusing to fall back to {CPU} because strict_providers=True; {hints}")
-    # stacklevel 5: _fallback <- OrtBackend <- _open_* <- StereoMatcher <- the caller of StereoMatcher
-    warnings.warn(msg + f"falling back to {CPU}. To use them, {hints}", ProviderFallbackWarning, stacklevel=5)
+    warn(msg + f"falling back to {CPU}. To use them, {hints}", ProviderFallbackWarning)    # at the caller's line
 
 
 class OrtBackend:
@@ -92,7 +128,7 @@ class OrtBackend:
     def __init__(self, path: str | Path, providers: str | Sequence[str] | None = None,
                  threads: int | None = None, strict: bool = False, precision: str = "auto"):
         ort = import_onnxruntime()
-        from ..onnx_meta import read_metadata
+        from ..core.onnx_meta import read_metadata
 
         self.path = Path(path)
         if not self.path.is_file():
@@ -137,8 +173,8 @@ def _session(ort: Any, path: Path, options: Any, providers: list[str]) -> Any:
     try:
         return ort.InferenceSession(str(path), options, providers=providers)
     except Exception as e:          # onnxruntime's errors (InvalidProtobuf, Fail, ...) derive from Exception
-        raise GraphLoadError(f"onnxruntime cannot load {path} ({first_line(e)}); the file is corrupt or not an ONNX graph: "
-                           "export it again with `litematch export`") from None
+        raise GraphLoadError(f"onnxruntime cannot load {path} ({first_line(e)}); the file is corrupt or not an ONNX "
+                             "graph: export it again with `litematch export`") from None
 
 
 def _options(ort: Any, threads: int | None) -> Any:

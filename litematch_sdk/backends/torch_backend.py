@@ -6,8 +6,8 @@ from typing import Any
 
 import numpy as np
 
-from .. import config
-from ..extras import require
+from ..core import config
+from ..core.extras import require
 from . import BackendError, check_precision
 
 torch = require("torch", "the torch backend (backend='torch')")
@@ -36,6 +36,10 @@ def torch_device(device: str | torch.device) -> torch.device:
     return dev
 
 
+def preflight(device: str) -> None:
+    torch_device(device)
+
+
 class TorchBackend:
     """Runs `model` on `device`. Stateless per call, so one instance serves many threads.
 
@@ -52,7 +56,7 @@ class TorchBackend:
 
     def __init__(self, model: LiteMatch, device: str | torch.device = "cpu", threads: int | None = None,
                  precision: str = "auto"):
-        check_precision(precision, ("auto", "f32", *AUTOCAST), "the torch backend")
+        precision = check_precision(precision, ("auto", "f32", *AUTOCAST), "the torch backend")
         self.precision = "f32" if precision == "auto" else precision
         if threads is not None:
             if threads < 1:

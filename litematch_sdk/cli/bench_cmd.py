@@ -2,67 +2,16 @@
 from __future__ import annotations
 
 import importlib.util
-import json
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import click
 
-from ..backends import PRECISIONS
-from ..bench import BACKENDS, WEIGHTS_NOTE, BenchConfig, BenchError, format_size, parse_size, plot_latency, run_bench
+from ..backends import registry
+from ..evaluation.bench import WEIGHTS_NOTE, BenchConfig, BenchError, format_size, plot_latency, run_bench
+from .common import SizeParam, check_output_file, device_option, format_table, precision_option, write_json
 
 DEFAULT_SIZE = (384, 1248)
-
-
-class SizeParam(click.ParamType):
-    """``HxW`` (or, with ``many``, a comma-separated list of them) -> (H, W) tuple(s)."""
-
-    name = "HxW"
-
-    def __init__(self, many: bool = False) -> None:
-        self.many = many
-        if many:
-            self.name = "HxW,HxW,..."
-
-    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
-        if isinstance(value, tuple):
-            return value
-        try:
-            return tuple(parse_size(v) for v in value.split(",")) if self.many else parse_size(value)
-        except ValueError as e:
-            self.fail(str(e), param, ctx)
-
-
-def format_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    """A left-aligned first column and right-aligned numbers; floats with 2 decimals, None as '-'."""
-    def cell(v: Any) -> str:
-        return "-" if v is None else f"{v:.2f}" if isinstance(v, float) else str(v)
-    text = [[str(h) for h in header]] + [[cell(v) for v in row] for row in rows]
-    widths = [max(len(r[i]) for r in text) for i in range(len(header))]
-    lines = ["  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
-             for r in text]
-    lines.insert(1, "-" * len(lines[0]))
-    return "\n".join(lines)
-
-
-def check_output_file(path: str | None, option: str) -> None:
-    """Refuse an output file that cannot be written, before the work that fills it."""
-    from ..output_plan import check_writable
-
-    if path is not None:
-        try:
-            check_writable(Path(path), option)
-        except ValueError as e:
-            raise click.ClickException(str(e)) from None
-
-
-def write_json(path: str, data: Any) -> None:
-    """Atomically write `data` as indented JSON (non-JSON values such as paths as strings)."""
-    from ..io import atomic_write
-
-    text = json.dumps(data, indent=2, default=str) + "\n"
-    atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def _require_matplotlib() -> None:
@@ -74,8 +23,9 @@ def _require_matplotlib() -> None:
 def _report(rows: list[dict[str, Any]]) -> str:
     header = ("backend", "precision", "size", "median ms", "p90 ms", "FPS", "peak MB", "GMAC", "GMAC/s", "floor ms",
               "x floor")
-    table = format_table(header, [(r["backend"], r["precision"], r["size"], r["median_ms"], r["p90_ms"], r["fps"], r["peak_mem_mb"],
-                                   r["gmacs"], r["gmac_per_s"], r["floor_ms"], r["ratio_to_floor"]) for r in rows])
+    table = format_table(header, [(r["backend"], r["precision"], r["size"], r["median_ms"], r["p90_ms"], r["fps"],
+                                   r["peak_mem_mb"], r["gmacs"], r["gmac_per_s"], r["floor_ms"], r["ratio_to_floor"])
+                                  for r in rows])
     r0 = rows[0]
     lines = [table, "",
              f"{r0['machine']['cpu']}, {r0['threads']} threads, {r0['device']}; load average "
@@ -83,7 +33,8 @@ def _report(rows: list[dict[str, Any]]) -> str:
              f"floor = MACs / measured matmul throughput {r0['matmul_gmac_per_s']:.1f} GMAC/s; "
              f"peak MB = {r0['peak_mem_method']}; model weights: {WEIGHTS_NOTE}"]
     for r in rows:
-        ratios = [f"{r[f'speed_vs_{ref}']:.2f}x {ref} f32" for ref in ("torch", "onnxruntime") if f"speed_vs_{ref}" in r]
+        ratios = [f"{r[f'speed_vs_{ref}']:.2f}x {ref} f32" for ref in registry.bench_references()
+                  if f"speed_vs_{ref}" in r]
         if ratios:
             lines.append(f"{r['backend']} {r['precision']} at {r['size']}: {', '.join(ratios)} (speed, same run)")
     exponents = {f"{r['backend']} {r['precision']}": r["latency_exponent"] for r in rows if "latency_exponent" in r}
@@ -94,22 +45,23 @@ def _report(rows: list[dict[str, Any]]) -> str:
 @click.command("bench")
 @click.option("--variant", type=click.Choice(["base", "ir"]), default="base", show_default=True)
 @click.option("--iters", type=int, default=None, help="IR iterations (ir variant only).")
-@click.option("--backend", type=click.Choice([*BACKENDS, "all"]), default="all", show_default=True)
+@click.option("--backend", type=click.Choice([*registry.names(), "all"]), default="all", show_default=True,
+              help="; ".join(f"{s.name}: {s.summary}" for s in registry.BACKENDS) + "; all: each of them.")
 @click.option("--size", type=SizeParam(), default=None, help=f"Image size [default: {format_size(DEFAULT_SIZE)}].")
 @click.option("--sizes", type=SizeParam(many=True), default=None,
               help="Several sizes, e.g. 256x512,384x1248: also fits latency ~ pixels^k.")
-@click.option("--precision", type=click.Choice(PRECISIONS), default="auto", show_default=True,
-              help="Compute precision; auto times OpenVINO in bf16 (where native) and f32, the others in f32.")
+@precision_option("Compute precision (fp32 / fp16 accepted); auto times OpenVINO in bf16 (where native) and "
+                  "f32, the others in f32.")
 @click.option("--warmup", type=int, default=3, show_default=True, help="Untimed runs before timing.")
 @click.option("--runs", type=int, default=20, show_default=True, help="Timed runs.")
 @click.option("--threads", type=int, default=None, help="CPU threads [default: torch's default].")
-@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
+@device_option()
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None, help="Write the rows as JSON.")
 @click.option("--baseline", type=click.Choice(["sgbm"]), default=None, help="Also time OpenCV StereoSGBM.")
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Latency vs pixels plot (PNG).")
 def command(variant: str, iters: int | None, backend: str, size: tuple[int, int] | None,
-            sizes: tuple[tuple[int, int], ...] | None, precision: str, warmup: int, runs: int, threads: int | None, device: str,
-            json_out: str | None, baseline: str | None, plot: str | None) -> None:
+            sizes: tuple[tuple[int, int], ...] | None, precision: str, warmup: int, runs: int, threads: int | None,
+            device: str, json_out: str | None, baseline: str | None, plot: str | None) -> None:
     """Time the network (random weights) per backend: median/p90 latency, FPS, peak memory, GMAC/s
     and the ratio to this machine's matmul compute floor."""
     if size is not None and sizes is not None:
@@ -118,7 +70,7 @@ def command(variant: str, iters: int | None, backend: str, size: tuple[int, int]
         _require_matplotlib()
     check_output_file(json_out, "--json")
     check_output_file(plot, "--plot")
-    cfg = BenchConfig(variant=variant, iters=iters, backends=BACKENDS if backend == "all" else (backend,),
+    cfg = BenchConfig(variant=variant, iters=iters, backends=registry.names() if backend == "all" else (backend,),
                       sizes=sizes or (size or DEFAULT_SIZE,), warmup=warmup, runs=runs, threads=threads,
                       device=device, baseline_sgbm=baseline == "sgbm", precision=precision)
     try:

@@ -8,11 +8,9 @@ from typing import Any
 
 import click
 
-from ..backends import PRECISIONS
-from ..evaluate import EvalReport, evaluate
-from ..matcher import BACKENDS
-from ..metrics import DEFAULT_AGGREGATE
-from .bench_cmd import SizeParam, check_output_file, format_table, write_json
+from ..evaluation.evaluate import EvalReport, evaluate
+from ..evaluation.metrics import DEFAULT_AGGREGATE
+from .common import SizeParam, backend_option, check_output_file, format_table, precision_option, write_json
 
 DATASETS = ("synthetic", "sceneflow", "kitti2012", "kitti2015", "middlebury", "eth3d", "drivingstereo")
 SYNTHETIC_DEFAULTS = {"size": (256, 512), "pairs": 16}
@@ -56,10 +54,10 @@ def _samples(dataset: str, root: str | None, size: tuple[int, int] | None, pairs
 
 
 def _matcher(model: str, backend: str, precision: str, iters: int | None, random_weights: bool) -> Any:
-    from ..matcher import StereoMatcher
+    from ..runtime.matcher import MatcherSpec
 
     try:
-        return StereoMatcher(model, backend=backend, precision=precision, iters=iters, random_init=random_weights)
+        return MatcherSpec(model, backend=backend, precision=precision, iters=iters, random_init=random_weights).build()
     except ValueError as e:
         raise click.ClickException(str(e)) from None
 
@@ -91,9 +89,9 @@ def _tables(reports: dict[str, EvalReport]) -> str:
 @click.option("--dataset", type=click.Choice(DATASETS), required=True)
 @click.option("--root", type=click.Path(exists=True, file_okay=False), default=None, help="Dataset directory.")
 @click.option("--model", default="base", show_default=True, help="Manifest name, .pt checkpoint or .onnx graph.")
-@click.option("--backend", type=click.Choice(BACKENDS), default="auto", show_default=True)
-@click.option("--precision", type=click.Choice(PRECISIONS), default="auto", show_default=True,
-              help="Compute precision; auto = bf16 on openvino where the CPU has it natively, else f32.")
+@backend_option()
+@precision_option("Compute precision (fp32 / fp16 accepted for f32 / f16); auto = bf16 on openvino where "
+                  "the CPU has it natively, else f32.")
 @click.option("--iters", type=int, default=None, help="IR iterations (ir models only).")
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="Evaluate only the first N pairs.")
 @click.option("--size", type=SizeParam(), default=None, help="Synthetic pair size [default: 256x512].")
@@ -113,7 +111,7 @@ def command(ctx: click.Context, dataset: str, root: str | None, model: str, back
     methods = {"model": (f"LiteMatch {matcher.info['model']}" + (" (random weights)" if random_weights else ""),
                          matcher)}
     if baseline == "sgbm":
-        from ..baselines import sgbm_disparity
+        from ..evaluation.baselines import sgbm_disparity
 
         methods["sgbm"] = ("SGBM", sgbm_disparity)
     reports = {key: _run(fn, samples, limit, label) for key, (label, fn) in methods.items()}

@@ -20,7 +20,8 @@ from typing import Any
 import click
 
 from ..camera import FORMATS, CalibrationError, StereoRig
-from ..pointcloud import DEPTH_EXTENSIONS, METRES_PER_UNIT
+from ..geometry.pointcloud import DEPTH_EXTENSIONS, METRES_PER_UNIT
+from ..runtime.options import PredictOptions
 
 _OPTIONS = [
     click.option("--calib", multiple=True, type=click.Path(dir_okay=False, path_type=Path),
@@ -69,7 +70,7 @@ class MetricOutputs:
     """The camera options of one `litematch infer` run, checked, with the rig read once.
 
     `depth` is a path (one pair) or an extension (batch, ``.npy``); `ply` a path, or ``.ply`` in a
-    batch. Both are written with the pair's other files (`litematch_sdk.outputs.write_outputs`).
+    batch. Both are written with the pair's other files (`litematch_sdk.runtime.outputs.write_outputs`).
     """
 
     rig: StereoRig | None = None
@@ -99,7 +100,8 @@ class MetricOutputs:
         if calib_cameras is not None:
             cameras = tuple(c.strip() for c in calib_cameras.split(","))
             if len(cameras) != 2 or not all(cameras):
-                raise click.UsageError(f"--calib-cameras takes two names, e.g. 02,03 or cam0,cam1; got {calib_cameras!r}")
+                raise click.UsageError("--calib-cameras takes two names, e.g. 02,03 or cam0,cam1; "
+                                       f"got {calib_cameras!r}")
         if depth is not None:
             ext = _extension(depth, DEPTH_EXTENSIONS, "--depth", batch)
             depth = ext if batch else depth
@@ -111,7 +113,7 @@ class MetricOutputs:
             raise click.ClickException(str(e)) from None
         return cls(rig, depth, ply, (min_depth, max_depth), filters)
 
-    @property
-    def predict_kw(self) -> dict[str, Any]:
-        """What `StereoMatcher.predict` takes from these options."""
-        return {**self.filters, **({} if self.rig is None else {"rig": self.rig})}
+    def options(self, **more: Any) -> PredictOptions:
+        """The predict options these camera options stand for, with `more` (size, style)."""
+        lo, hi = self.depth_range
+        return PredictOptions(rig=self.rig, min_depth=lo, max_depth=hi, **self.filters, **more)

@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import click
 
-from ..matcher import BACKENDS
-from .infer_cmd import USER_ERRORS, _messages_to_stderr
+from .common import USER_ERRORS, backend_option, device_option, messages_to_stderr, precision_option
 
 
 @click.command("serve")
@@ -24,8 +23,10 @@ from .infer_cmd import USER_ERRORS, _messages_to_stderr
               help="Calibration file of a stereo camera for POST /v1/depth; repeat for several (named by file stem).")
 @click.option("--rig-unit", type=click.Choice(["m", "cm", "mm"]), default=None,
               help="Length unit of the rig files' baseline when they do not say. [default: the file's, else m]")
-@click.option("--backend", type=click.Choice(BACKENDS), default="auto", show_default=True)
-@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
+@backend_option()
+@precision_option("Compute precision of every model (fp32 / fp16 accepted); auto = bf16 on openvino where the "
+                  "CPU has it natively, else f32.")
+@device_option()
 @click.option("--threads", type=click.IntRange(min=1), default=None, help="Intra-op threads of the backend.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Predictions run at once (threads sharing the loaded models).")
@@ -51,7 +52,7 @@ from .infer_cmd import USER_ERRORS, _messages_to_stderr
 @click.option("--log-level", type=click.Choice(["critical", "error", "warning", "info", "debug"]),
               default="info", show_default=True)
 def command(host: str, port: int, models: tuple[str, ...], iters: int | None, rigs: tuple[str, ...],
-            rig_unit: str | None, backend: str, device: str,
+            rig_unit: str | None, backend: str, precision: str, device: str,
             threads: int | None, workers: int, queue: int, api_key: str | None, max_pixels: int,
             max_image_pixels: int, max_request_pixels: int, max_body_mb: float, timeout: float,
             header_timeout: float, max_connections: int, random_weights: bool,
@@ -74,11 +75,11 @@ def command(host: str, port: int, models: tuple[str, ...], iters: int | None, ri
     warning = exposure_warning(settings)
     if warning:
         click.echo(f"warning: {warning}", err=True)
-    with _messages_to_stderr():
+    with messages_to_stderr():
         try:
             cameras = load_rigs(list(rigs), rig_unit)
             matchers = load_models(list(models) or ["base"], backend=backend, device=device, iters=iters,
-                                   threads=threads, random_init=random_weights)
+                                   threads=threads, random_init=random_weights, precision=precision)
         except USER_ERRORS as e:
             raise click.ClickException(str(e)) from None
         for name, m in matchers.items():

@@ -3,10 +3,11 @@
 Resumable and loss-free: a pair whose files all exist and whose last result was recorded with
 the same options (`options_key`: model, backend, precision, outputs, picture, predict options)
 is done (every file is written atomically) and is skipped; one written with other options is
-redone, its files overwritten, as the single-process batch does; the rest run through ``map_batches`` over a fixed pool of
-`PairPredictor` actors. Ray restarts a dead actor (``max_restarts``) and reruns the batches it
-held (``max_task_retries``); a retried pair rewrites the same files, atomically, so each output
-exists once and whole. Pairs that fail on bad input are recorded and the job goes on.
+redone, its files overwritten, as the single-process batch does; the rest run through
+``map_batches`` over a fixed pool of `PairPredictor` actors. Ray restarts a dead actor
+(``max_restarts``) and reruns the batches it held (``max_task_retries``); a retried pair rewrites
+the same files, atomically, so each output exists once and whole. Pairs that fail on bad input are
+recorded and the job goes on.
 """
 from __future__ import annotations
 
@@ -24,10 +25,11 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from ..core.caller import warn
+from ..geometry.pointcloud import DEPTH_EXTENSIONS
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
-from ..outputs import batch_suffix
-from ..pairing import Pair, check_names, dir_pairs, read_manifest
-from ..pointcloud import DEPTH_EXTENSIONS
+from ..io.pairing import Pair, check_names, dir_pairs, read_manifest
+from ..runtime.outputs import batch_suffix
 from .ray_import import import_ray
 from .results import ResultsLog, last_options, last_status, normalise
 from .worker import RESULT_COLUMNS, BatchSpec, MatcherSpec, PairPredictor
@@ -90,8 +92,9 @@ def _as_pairs(source: PairSource) -> tuple[list[Pair], list[str]]:
 
 def _checked(batch: BatchSpec, out_dir: Path) -> BatchSpec:
     """`batch` writing into `out_dir`, its extensions normalised (``pfm`` -> ``.pfm``) and checked."""
-    if (batch.depth is not None or batch.ply) and batch.rig is None:
-        raise ValueError("depth and ply outputs need the calibration: pass BatchSpec(rig=StereoRig.from_file(...))")
+    if (batch.depth is not None or batch.ply) and batch.options.rig is None:
+        raise ValueError("depth and ply outputs need the calibration: pass "
+                         "BatchSpec(options=PredictOptions(rig=StereoRig.from_file(...)))")
     return replace(batch, out_dir=out_dir, raw=batch_suffix(batch.raw, DISPARITY_EXTENSIONS, "raw"),
                    confidence=batch_suffix(batch.confidence, tuple(SAVE_FORMATS), "confidence"),
                    depth=batch_suffix(batch.depth, DEPTH_EXTENSIONS, "depth"))
@@ -100,12 +103,15 @@ def _checked(batch: BatchSpec, out_dir: Path) -> BatchSpec:
 def options_key(batch: BatchSpec, matcher: MatcherSpec) -> str:
     """A digest of everything that decides a pair's files but the folder: the matcher's arguments,
     the outputs asked for, the picture's style, predict's options and the rig's geometry."""
+    o = batch.options
     opts: dict[str, Any] = {"matcher": {f.name: getattr(matcher, f.name) for f in fields(matcher)},
                             "batch": {f.name: getattr(batch, f.name) for f in fields(batch)
-                                      if f.name not in ("out_dir", "rig", "style")},
-                            "style": {f.name: getattr(batch.style, f.name) for f in fields(batch.style)}}
-    if batch.rig is not None:
-        r = batch.rig
+                                      if f.name not in ("out_dir", "options")},
+                            "predict": {f.name: getattr(o, f.name) for f in fields(o)
+                                        if f.name not in ("rig", "style")},
+                            "style": {f.name: getattr(o.style, f.name) for f in fields(o.style)}}
+    if o.rig is not None:
+        r = o.rig
         opts["rig"] = {"unit": r.unit, "size": r.size, "rectified": r.rectified,
                        **{k: getattr(r, k).tolist() for k in ("K1", "D1", "K2", "D2", "R", "T")},
                        "saved": None if r.saved is None else {k: v.tolist() for k, v in sorted(r.saved.items())}}
@@ -152,7 +158,7 @@ def _connect(ray: Any, address: str | None) -> bool:
     if address in (None, "local"):
         ip = ray.util.get_node_ip_address()
         if not _is_loopback(ip):
-            warnings.warn(RAY_EXPOSED_WARNING.format(ip=ip, env=RAY_LOOPBACK_ENV), RayExposedWarning, stacklevel=3)
+            warn(RAY_EXPOSED_WARNING.format(ip=ip, env=RAY_LOOPBACK_ENV), RayExposedWarning)    # at the caller
     return True
 
 

@@ -23,8 +23,10 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 
 from .. import __version__
-from ..matcher import StereoMatcher, StereoResult
-from ..viz import COLORMAPS
+from ..runtime.matcher import StereoMatcher
+from ..runtime.options import PredictOptions
+from ..runtime.result import StereoResult
+from ..runtime.viz import COLORMAPS
 from . import errors
 from .errors import ApiError
 from .guard import DEADLINE_KEY, GuardMiddleware
@@ -161,8 +163,8 @@ def _predict(name: str, matcher: StereoMatcher, metrics: Metrics, left: bytes, r
         alive()
         r_img = decode_image("right", right)
         alive()
-        result = matcher.predict(l_img, r_img, scale=form.scale, max_side=form.max_side, bgr=True,
-                                 **({} if rig is None else {"rig": rig}))
+        result = matcher.predict(l_img, r_img, PredictOptions(scale=form.scale, max_side=form.max_side, bgr=True,
+                                                              rig=rig))
         del l_img, r_img
         alive()
         q = quantity(result)
@@ -202,7 +204,7 @@ async def _result(request: Request, job: "asyncio.Future[Rendered]", timeout_s: 
                    "with a smaller max_side or when the server is less busy")
 
 
-def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | None = None,
+def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | None = None,  # noqa: C901
                rigs: "dict[str, StereoRig] | None" = None) -> FastAPI:
     """The service over `matchers` (name -> loaded matcher; the first is the default model) and,
     for /v1/depth, `rigs` (name -> `litematch_sdk.camera.StereoRig`; the first is the default)."""
@@ -301,7 +303,8 @@ def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | Non
                                               "(NaN = invalid); json: summary + base64 PNGs"},
                          **ERROR_RESPONSES})
     async def depth(request: Request, form: Annotated[PairForm, Depends(pair_form)],
-                    rig: Annotated[str | None, Form(description="rig name (GET /v1/models); default: the first")] = None,
+                    rig: Annotated[str | None,
+                                   Form(description="rig name (GET /v1/models); default: the first")] = None,
                     min_depth: Annotated[float | None, Form(gt=0, description="nearer is invalid")] = None,
                     max_depth: Annotated[float | None, Form(gt=0, description="farther is invalid")] = None,
                     ) -> Response:

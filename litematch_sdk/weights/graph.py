@@ -24,8 +24,17 @@ from typing import Any
 from ..io import atomic_path, atomic_write
 from .fetch import download, is_path, verify_file
 from .files import PathLike, WeightsError, sha256_file
-from .manifest import SCHEMA_FILE, _names, _read_entry, cache_path, entry_errors, find_entry, local_path, \
-    user_manifest_dir
+from .manifest import (
+    SCHEMA_FILE,
+    _names,
+    _read_entry,
+    cache_path,
+    entry_errors,
+    find_entry,
+    local_path,
+    user_manifest_dir,
+)
+
 
 def graph_file(entry: Mapping[str, Any]) -> dict[str, Any] | None:
     """`entry`'s graph as a file record that `local_path`, `verify_file` and `download` take;
@@ -76,7 +85,7 @@ def export_command(name: str, *, fp16: bool = False, size: tuple[int, int] | Non
     """The ``litematch export`` command that regenerates the graph `add_graph` writes for `name`."""
     args = ["litematch", "export", "--weights", name, "-o", f"{name}.onnx"]
     if fp16:
-        args.append("--fp16")
+        args += ["--precision", "f16"]
     if size is not None:
         args += ["--height", str(size[0]), "--width", str(size[1])]
     return shlex.join(args)
@@ -115,11 +124,11 @@ def add_graph(name: str, *, manifest_dir: PathLike | None = None, fp16: bool = F
     The graph is ``<manifest_dir>/files/<entry name>.onnx`` (shipped with the package when that is
     ``weights_manifest/``), or for the user manifest ``<home>/weights/<entry name>.onnx``. The export
     is dynamic in H and W and verified against torch (at `size`, default
-    `litematch_sdk.export.DEFAULT_EXAMPLE_SIZE`), exactly as ``litematch export --weights NAME``
+    `litematch_sdk.runtime.export.DEFAULT_EXAMPLE_SIZE`), exactly as ``litematch export --weights NAME``
     with the same options, whose command line is recorded. `fp16` stores an fp16 graph
     (float32 I/O). An existing graph is replaced only with `replace`.
     """
-    from ..export import ExportError, export_onnx
+    from ..runtime.export import ExportError, export_onnx
     from .load import load_model
 
     directory = Path(manifest_dir) if manifest_dir is not None else user_manifest_dir()
