@@ -144,7 +144,6 @@ class StereoMatcher:
                 speckle_size: int | None = None, value_range: tuple[float, float] | None = None) -> StereoResult:
         """Disparity of a rectified pair (paths, numpy arrays or PIL images; see `io.load_image`).
         ARRAYS ARE TAKEN AS RGB: pass ``bgr=True`` for OpenCV (cv2.imread) arrays, else the disparity is wrong.
-        ARRAYS ARE TAKEN AS RGB: pass ``bgr=True`` for OpenCV (cv2.imread) arrays, else the disparity is wrong.
 
         `scale` (e.g. 0.5) or `max_side` (longest side limit) resizes the pair before the
         network; the outputs come back at the input size, disparity in input pixels. `rig` (a
