@@ -208,7 +208,7 @@ def test_random_init_is_explicit_and_recorded(base_ckpt: Path) -> None:
     assert (info.random_init, info.path, info.sha256, info.variant) == (True, None, None, "base")
     entry = released(base_ckpt, "tiny")                   # its file is not on this machine
     model, info = load_model("tiny", random_init=True)
-    assert model.cfg == LiteMatchConfig(variant="base", **TINY) and info.entry == entry and info.random_init
+    assert model.cfg == tiny_model("base").cfg and info.entry == entry and info.random_init
     with pytest.raises(WeightsError, match="not on this machine"):
         load_model("tiny")                                # never random weights silently
 
