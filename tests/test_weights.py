@@ -12,7 +12,7 @@ import pytest
 import torch
 import torch.nn as nn
 
-from helpers import TINY, released, tiny_model, weights_fixtures
+from helpers import released, tiny_model, weights_fixtures
 from litematch_sdk.core.config import LiteMatchConfig
 from litematch_sdk.weights import (
     FOREIGN_KEY_MAPS,
