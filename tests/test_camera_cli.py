@@ -75,7 +75,45 @@ def test_infer_batch_names_depth_and_ply_after_each_pair(work: Path) -> None:
                                                               "b_depth.npy"]
 
 
+def _ply_points(path: str) -> np.ndarray:
+    from litematch_sdk.geometry.pointcloud import VERTEX_DTYPE
+
+    head, body = Path(path).read_bytes().split(b"end_header\n", 1)
+    assert b"format binary_little_endian 1.0" in head
+    v = np.frombuffer(body, dtype=VERTEX_DTYPE)
+    assert f"element vertex {len(v)}".encode() in head
+    return np.stack([v["x"], v["y"], v["z"]], axis=1)
+
+
+@pytest.mark.parametrize("principal", [("--cx", "40", "--cy", "30"), ()])
+def test_fx_and_baseline_give_depth_and_a_ply_without_calib(work: Path, principal: tuple[str, ...]) -> None:
+    """Issue 28 item 1: an already rectified pair, fx + baseline (+ cx, cy, doffs): depth = fx B / (d + doffs),
+    a metric PLY read back, and the panel's depth tile."""
+    res = run("infer", "l.png", "r.png", "--random-weights", "-o", "panel.png", "--panel", "--raw", "disp.pfm",
+              "--fx", "80", "--baseline", "0.25", "--doffs", "2", *principal, "--depth", "depth.npy",
+              "--ply", "cloud.ply")
+    assert res.exit_code == 0, res.output
+    disp, valid = read_disparity("disp.pfm")
+    depth = np.load("depth.npy")
+    want = 80 * 0.25 / (disp + 2)
+    np.testing.assert_array_equal(np.isfinite(depth), valid)
+    np.testing.assert_allclose(depth[valid], want[valid], rtol=1e-5)
+    cx, cy = (40.0, 30.0) if principal else ((W - 1) / 2, (H - 1) / 2)
+    ys, xs = np.nonzero(valid)
+    z = want[valid]
+    np.testing.assert_allclose(_ply_points("cloud.ply"), np.stack([(xs - cx) * z / 80, (ys - cy) * z / 80, z], 1),
+                               rtol=1e-4, atol=1e-5)
+    panel = cv2.imread("panel.png")
+    assert panel.shape[0] > 2 * H                                 # two rows: the depth tile is there
+
+
 @pytest.mark.parametrize("args, code, message", [
+    (["--fx", "80", "--depth", "d.png"], 2, "give --fx and --baseline together"),
+    (["--baseline", "0.2", "--ply", "c.ply"], 2, "give --fx and --baseline together"),
+    (["--cx", "40", "--cy", "30"], 2, "--cx, --cy need --calib, or --fx and --baseline"),
+    (["--fx", "80", "--baseline", "0.2", "--cx", "40", "--ply", "c.ply"], 2, "give --cx and --cy together"),
+    (["--calib", "calib.txt", "--doffs", "2"], 2, "drop --doffs"),
+    (["--fx", "80", "--baseline", "0.2", "--depth", "d.tiff"], 1, "--depth must end in one of"),
     (["--depth", "d.png"], 2, "--depth need --calib"),
     (["--calib", "missing.yaml"], 1, "calibration file not found: missing.yaml"),
     (["--calib", "calib.txt", "--depth", "d.tiff"], 1, "--depth must end in one of .npy, .pfm, .png"),

@@ -129,7 +129,7 @@ def test_cli_panel_with_metres(home: Path) -> None:
 @pytest.mark.parametrize("args, message", [
     (["--vmin", "5", "--vmax", "5"], "--vmin 5 must be below --vmax 5"),
     (["--fx", "700"], "give --fx and --baseline together"),
-    (["--fx", "700", "--baseline", "0.5"], "add --colorbar or --panel"),
+    (["--fx", "700", "--baseline", "0.5"], "add --colorbar, --panel, --depth or --ply"),
 ])
 def test_cli_picture_option_errors(home: Path, args: list[str], message: str) -> None:
     res = infer("-o", "d.png", *args)

@@ -209,7 +209,10 @@ class StereoRig:
     then rectification is skipped and the geometry comes from K1, K2 and T alone. `rectification`
     (R1, R2, P1, P2, optional) is a rectification saved with the calibration, used instead of
     recomputing it. `size` is (width, height) or None when the file does not say. `source`
-    names the file it came from (for messages). Build one with `StereoRig.from_file`.
+    names the file it came from (for messages). Build one with `StereoRig.from_file`, or for an
+    already rectified pair known only by its focal length and baseline with `StereoRig.rectified_pair`.
+    `centred` puts the principal point at the image centre of whatever size is rectified (K's
+    cx and cy then hold only the right camera's offset, doffs).
     """
 
     K1: np.ndarray
@@ -223,6 +226,7 @@ class StereoRig:
     rectified: bool = False
     saved: dict[str, np.ndarray] | None = None         # R1, R2, P1, P2 stored with the calibration
     source: str = "<in memory>"
+    centred: bool = False
     _cache: dict[Any, Rectification] = field(default_factory=dict, init=False, repr=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
 
@@ -286,6 +290,23 @@ class StereoRig:
         """
         return READERS[0](path, path2, cameras=cameras, unit=unit)
 
+    @classmethod
+    def rectified_pair(cls, fx: float, baseline: float, *, cx: float | None = None, cy: float | None = None,
+                       doffs: float = 0.0, unit: str = "m", source: str = "--fx/--baseline") -> "StereoRig":
+        """An already rectified pair (KITTI-style data): focal length `fx` (px, also fy), `baseline`
+        (in `unit`), the left principal point (`cx`, `cy`, px; both None: the image centre,
+        ((w - 1) / 2, (h - 1) / 2)) and `doffs` = cx_right - cx_left (px). Depth is then
+        ``fx * baseline / (d + doffs)``."""
+        if (cx is None) != (cy is None):
+            raise CalibrationError(f"{source}: give the principal point's cx and cy together (or neither: the "
+                                   "image centre)")
+        if not (np.isfinite(doffs)):
+            raise CalibrationError(f"{source}: doffs must be a finite number of pixels, got {doffs}")
+        x0, y0 = (0.0, 0.0) if cx is None else (float(cx), float(cy))      # type: ignore[arg-type]
+        k = lambda x: [[fx, 0.0, x], [0.0, fx, y0], [0.0, 0.0, 1.0]]          # noqa: E731
+        return cls(k(x0), [], k(x0 + doffs), [], np.eye(3), [-baseline, 0.0, 0.0], unit=unit, rectified=True,
+                   source=source, centred=cx is None)
+
     # ------------------------------------------------------------------ geometry
 
     @property
@@ -317,8 +338,9 @@ class StereoRig:
 
     def _compute(self, size: tuple[int, int], alpha: float) -> Rectification:
         if self.rectified:
-            p1 = np.hstack([self.K1, np.zeros((3, 1))])
-            p2 = np.hstack([self.K2, [[self.T[0] * self.K2[0, 0]], [0.0], [0.0]]])
+            centre = np.array([[0, 0, (size[0] - 1) / 2], [0, 0, (size[1] - 1) / 2], [0, 0, 0]]) * self.centred
+            p1 = np.hstack([self.K1 + centre, np.zeros((3, 1))])
+            p2 = np.hstack([self.K2 + centre, [[self.T[0] * self.K2[0, 0]], [0.0], [0.0]]])
             return Rectification(np.eye(3), np.eye(3), p1, p2, size, unit=self.unit)
         if self.saved is not None:
             s = self.saved

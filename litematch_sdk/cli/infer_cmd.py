@@ -44,17 +44,20 @@ def _mode(left: Path | None, right: Path | None, dirs: tuple[Any, Any], globs: t
 
 
 def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, panel: bool, fx: float | None,
-           baseline: float | None, calib: tuple[Path, ...]) -> Style:
+           baseline: float | None, metric_kw: dict[str, Any]) -> Style:
     """The picture options, checked: a known colour map, two different bounds, fx with baseline
-    (and not with a calibration, which gives both)."""
+    (and not with a calibration, which gives both), and fx used by a picture or a metric output."""
+    calib = metric_kw["calib"]
+    metric = any(metric_kw[k] is not None for k in ("depth", "ply", "min_depth", "max_depth", "cx", "cy", "doffs"))
     if cmap.lower() not in COLORMAPS:
         raise click.ClickException(f"unknown colour map {cmap!r}; choose one of {', '.join(sorted(COLORMAPS))}")
     if vmin is not None and vmax is not None and vmin >= vmax:
         raise click.UsageError(f"--vmin {vmin:g} must be below --vmax {vmax:g}")
     if (fx is None) != (baseline is None):
         raise click.UsageError("give --fx and --baseline together (focal length in px, baseline in m)")
-    if fx is not None and not (colorbar or panel):
-        raise click.UsageError("--fx/--baseline label the colour bar and the panel's depth: add --colorbar or --panel")
+    if fx is not None and not (colorbar or panel or metric):
+        raise click.UsageError("--fx/--baseline label the colour bar and the panel's depth, and give --depth and "
+                               "--ply of a rectified pair: add --colorbar, --panel, --depth or --ply")
     if fx is not None and calib:
         raise click.UsageError("--calib gives the focal length, baseline and principal-point offset of the metres: "
                                "drop --fx/--baseline")
@@ -91,7 +94,8 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
 @click.option("--vmin", type=float, default=None, help="Disparity (px) of the first colour. [default: 1st percentile]")
 @click.option("--vmax", type=float, default=None, help="Disparity (px) of the last colour. [default: 99th percentile]")
 @click.option("--fx", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Focal length in pixels: label the colour bar in metres (with --baseline).")
+              help="Focal length in pixels of a rectified pair (with --baseline): label the colour bar and the "
+                   "panel in metres, and give --depth / --ply without --calib.")
 @click.option("--baseline", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Camera baseline in metres (with --fx).")
 @click.option("--video", is_flag=True,
@@ -128,7 +132,7 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
             **metric_kw: Any) -> None:
     """Predict disparity for LEFT RIGHT, or for a batch of pairs (--left-dir/--right-dir, globs or
     --manifest), on this machine or, with --ray, on a Ray cluster (resumable: done pairs are skipped)."""
-    style = _style(cmap, vmin, vmax, colorbar, panel, fx, baseline, metric_kw["calib"])
+    style = _style(cmap, vmin, vmax, colorbar, panel, fx, baseline, metric_kw)
     spec = MatcherSpec(model or variant or "base", backend=backend, device=device, variant=variant, iters=iters,
                        precision=precision, random_init=random_weights)
     if (video or camera) and any(v not in (None, ()) for v in metric_kw.values()):
@@ -147,7 +151,9 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
         raise click.UsageError("--ray runs batches: give --left-dir/--right-dir, globs or --manifest")
     if scale is not None and max_side is not None:
         raise click.UsageError("give either --scale or --max-side, not both")
-    metric = MetricOutputs.from_options(batch=mode != "pair", **metric_kw)
+    metric = MetricOutputs.from_options(batch=mode != "pair", fx=fx, baseline=baseline, **metric_kw)
+    if metric.rig is not None:          # the rig labels metres (with its doffs), --fx/--baseline or --calib
+        style = Style(cmap, vmin, vmax, colorbar, panel)
     options = metric.options(scale=scale, max_side=max_side, style=style)
     if mode == "pair":
         from .infer_pair import run_pair
