@@ -211,6 +211,41 @@ def test_torch_backend_threads_and_description() -> None:
                                                    "iters": None}
 
 
+@pytest.mark.parametrize("backend", ["onnxruntime", "openvino"])
+def test_graph_runtimes_honour_omp_num_threads_and_threads(echo: Path, backend: str,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 28 item 6: onnxruntime and OpenVINO take one thread per core by themselves; under
+    OMP_NUM_THREADS=1 (threads=None) they run 1, and an explicit `threads` wins over the variable."""
+    pytest.importorskip(backend)
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    m = StereoMatcher(echo, backend=backend, precision="f32")
+    assert m.info["threads"] == 1
+    if backend == "onnxruntime":
+        assert m.backend.session.get_session_options().intra_op_num_threads == 1
+    assert StereoMatcher(echo, backend=backend, precision="f32", threads=2).info["threads"] == 2
+
+
+def test_infer_threads_reaches_the_matcher(tmp_path: Path, echo: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from click.testing import CliRunner
+
+    from helpers import write_pair
+    from litematch_sdk.cli import main
+    from litematch_sdk.runtime.matcher import MatcherSpec
+
+    built = []
+    real = MatcherSpec.build
+    monkeypatch.setattr(MatcherSpec, "build", lambda self, threads=None: built.append(self) or real(self, threads))
+    write_pair(tmp_path / "l.png", tmp_path / "r.png", 64, 96)
+    args = ["infer", str(tmp_path / "l.png"), str(tmp_path / "r.png"), "-o", str(tmp_path / "d.png"), "--model",
+            str(echo), "--backend", "onnxruntime", "--threads", "1"]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 0, res.output
+    assert [s.threads for s in built] == [1]
+    res = CliRunner().invoke(main, ["infer", "--left-dir", "L", "--right-dir", "R", "-o", "o", "--ray", "local",
+                                    "--threads", "2"])
+    assert res.exit_code == 2 and "--cpus-per-worker" in res.output
+
+
 # --------------------------------------------------------------------------- real export: parity
 
 @pytest.mark.parametrize("size", [(64, 96), (61, 93), (97, 130)])

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..core.caller import warn
+from ..core.hardware import env_threads
 from . import PRECISIONS, BackendError, GraphLoadError, check_precision
 from .graph import first_line, graph_facts, run_error
 
@@ -108,6 +109,7 @@ class OpenVinoBackend:
                                "`litematch export`")
         if threads is not None and threads < 1:
             raise BackendError(f"threads must be >= 1, got {threads}")
+        threads = env_threads() if threads is None else threads            # OpenVINO ignores OMP_NUM_THREADS
         asked = resolve_precision(core, precision)
         model = _read(core, self.path)
         facts = graph_facts(_metadata(model), self.path, [i.get_any_name() for i in model.inputs],

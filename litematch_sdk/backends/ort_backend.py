@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from ..core.caller import warn
+from ..core.hardware import env_threads
 from . import GRAPH_PRECISIONS, BackendError, GraphLoadError, check_precision
 from .graph import first_line, graph_facts, run_error
 
@@ -140,7 +141,8 @@ class OrtBackend:
         if missing:
             _fallback(missing, available, strict)
         chosen = [p for p in wanted if p in available] + ([CPU] if CPU not in wanted else [])
-        self.session = _session(ort, self.path, _options(ort, threads), chosen)
+        self.threads = env_threads() if threads is None else threads      # None: onnxruntime's one per core
+        self.session = _session(ort, self.path, _options(ort, self.threads), chosen)
         dropped = [p for p in chosen if p not in self.session.get_providers()]
         if dropped:                  # present in the build but failed to load (e.g. CUDA libraries absent)
             _fallback(dropped, self.session.get_providers(), strict)
@@ -165,7 +167,7 @@ class OrtBackend:
         providers = self.session.get_providers()
         return {"backend": "onnxruntime", "device": "cuda" if providers[0] in _GPU_PROVIDERS else "cpu",
                 "providers": providers, "precision": self.precision, "graph": str(self.path),
-                "dynamic": self.fixed_size is None,
+                "dynamic": self.fixed_size is None, "threads": self.threads,
                 **{k: self.meta.get(k) for k in ("variant", "iters", "weights_sha256", "random_init")}}
 
 

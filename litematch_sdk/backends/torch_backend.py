@@ -43,7 +43,8 @@ def preflight(device: str) -> None:
 class TorchBackend:
     """Runs `model` on `device`. Stateless per call, so one instance serves many threads.
 
-    `threads` sets torch's intra-op thread count, which is process-wide in PyTorch. Model and
+    `threads` sets torch's intra-op thread count, which is process-wide in PyTorch (None: torch's own,
+    which honours OMP_NUM_THREADS, as `core.hardware.env_threads` makes the graph runtimes do). Model and
     inputs use the channels-last memory format: oneDNN's depth-wise convolutions (every
     transformer block has two) run ~10x faster in it on CPU. `precision` "bf16" or "f16" runs
     the model under ``torch.autocast``; "f32" and "auto" run it in float32, unchanged.

@@ -85,6 +85,9 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
               help="Resize the pair by this factor for the network (e.g. 0.5); outputs keep the input size.")
 @click.option("--max-side", type=click.IntRange(min=1), default=None,
               help="Shrink the pair so its longest side is at most this many pixels.")
+@click.option("--threads", type=click.IntRange(min=1), default=None,
+              help="Intra-op CPU threads of the backend (every backend). [default: OMP_NUM_THREADS if set, else "
+                   "the runtime's own: one per core]")
 @click.option("--random-weights", is_flag=True, help="Use an UNTRAINED random model (testing only).")
 @click.option("--panel", is_flag=True,
               help="Write a report panel: left image, disparity and confidence with colour bars (+ depth with "
@@ -124,7 +127,7 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
 def command(left: Path | None, right: Path | None, output: Path, model: str | None, variant: str | None,
             iters: int | None, backend: str, precision: str, device: str, cmap: str, raw: str | None,
             confidence: str | None,
-            scale: float | None, max_side: int | None, random_weights: bool, panel: bool,
+            scale: float | None, max_side: int | None, threads: int | None, random_weights: bool, panel: bool,
             left_dir: Path | None, right_dir: Path | None, left_glob: str | None, right_glob: str | None,
             manifest: Path | None, ray_address: str | None, workers: int, cpus_per_worker: int,
             colorbar: bool, vmin: float | None, vmax: float | None, fx: float | None, baseline: float | None,
@@ -134,7 +137,7 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
     --manifest), on this machine or, with --ray, on a Ray cluster (resumable: done pairs are skipped)."""
     style = _style(cmap, vmin, vmax, colorbar, panel, fx, baseline, metric_kw)
     spec = MatcherSpec(model or variant or "base", backend=backend, device=device, variant=variant, iters=iters,
-                       precision=precision, random_init=random_weights)
+                       precision=precision, threads=threads, random_init=random_weights)
     if (video or camera) and any(v not in (None, ()) for v in metric_kw.values()):
         raise click.UsageError("--calib, --depth, --ply and the filters apply to image pairs, not --video/--camera")
     if video or camera:
@@ -149,6 +152,8 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
     mode = _mode(left, right, (left_dir, right_dir), (left_glob, right_glob), manifest)
     if ray_address is not None and mode == "pair":
         raise click.UsageError("--ray runs batches: give --left-dir/--right-dir, globs or --manifest")
+    if ray_address is not None and threads is not None:
+        raise click.UsageError("with --ray each actor runs --cpus-per-worker threads: drop --threads")
     if scale is not None and max_side is not None:
         raise click.UsageError("give either --scale or --max-side, not both")
     metric = MetricOutputs.from_options(batch=mode != "pair", fx=fx, baseline=baseline, **metric_kw)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import functools
+import os
 import platform
 import re
 from pathlib import Path
@@ -35,3 +36,11 @@ def cpu_flags() -> frozenset[str]:
 def cpu_has_native_bf16() -> bool:
     """True where the CPU reports AMX-BF16 or AVX512-BF16 (bf16 autocast is then a speed-up)."""
     return any(flag in cpu_flags() for flag in NATIVE_BF16_FLAGS)
+
+
+def env_threads() -> int | None:
+    """The thread count ``OMP_NUM_THREADS`` asks for (its first number, as OpenMP reads "4,2"), or None
+    when it is unset or not a positive integer. torch honours the variable itself; onnxruntime and
+    OpenVINO do not (they take one thread per core), so their backends use this when no `threads` is given."""
+    value = os.environ.get("OMP_NUM_THREADS", "").split(",")[0].strip()
+    return int(value) if value.isdigit() and int(value) > 0 else None
