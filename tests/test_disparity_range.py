@@ -36,7 +36,7 @@ def test_share_and_threshold_against_hand_counts() -> None:
     assert check.threshold_px == 176.0 and check.limit_px == 192.0
     assert check.top_bin_share == pytest.approx(3 / 90)
     assert "3.3% of the valid pixels have disparity >= 176 px" in check.warning()
-    assert "--scale 0.5" in check.warning()
+    assert "--scale 0.5" in check.warning() and "--max-disparity N" in check.warning()
     half = check_range(d * 2, valid, **LIMIT, scale=0.5)    # the same scene predicted at half size
     assert half.threshold_px == 352.0 and half.top_bin_share == pytest.approx(3 / 90)
     assert check_range(d, np.zeros_like(valid), **LIMIT).top_bin_share == 0.0
@@ -109,3 +109,49 @@ def test_the_limit_comes_from_the_graph_or_the_model_config() -> None:
         model = type("Net", (), {"cfg": LiteMatchConfig(max_disp=128)})()
 
     assert disparity_limit(Torchish(1.0)) == (128, 32)
+
+
+# --------------------------------------------------------------------------- issue 28 item 4: max_disparity
+
+SHIPPED_GRAPH = Path(__file__).resolve().parents[1] / "weights_manifest" / "files" / "litematch-base-synth-v3.onnx"
+SHIFT = 250
+
+
+def _shifted_pair(h: int = 128, w: int = 512) -> tuple[np.ndarray, np.ndarray]:
+    """A smooth random texture (8 px cells) and its copy shifted SHIFT px (x_right = x_left - SHIFT): past
+    the 192 px range."""
+    import cv2
+
+    rng = np.random.default_rng(4)
+    big = cv2.resize(rng.integers(0, 256, (h // 8, (w + SHIFT) // 8 + 1, 3), dtype=np.uint8), (w + SHIFT + 8, h),
+                     interpolation=cv2.INTER_LINEAR)
+    return big[:, :w].copy(), big[:, SHIFT:SHIFT + w].copy()
+
+
+def test_fitting_scale() -> None:
+    from litematch_sdk.runtime.disparity_range import fitting_scale
+
+    assert fitting_scale(100, **LIMIT) == 1.0 and fitting_scale(352, **LIMIT) == 0.5
+    with pytest.raises(ValueError, match="positive number of pixels"):
+        fitting_scale(0, **LIMIT)
+
+
+@pytest.mark.skipif(not SHIPPED_GRAPH.is_file(), reason="the shipped base graph is not in this checkout")
+def test_max_disparity_recovers_a_shift_past_the_range_that_full_scale_saturates() -> None:
+    pytest.importorskip("onnxruntime")
+    left, right = _shifted_pair()
+    m = StereoMatcher(SHIPPED_GRAPH, backend="onnxruntime", threads=1)
+    seen = slice(SHIFT + 16, None)                                   # left columns the right view also shows
+    full = m.predict(left, right)
+    assert full.metadata["max_disparity"] is None and full.metadata["scale"] == 1.0
+    # Measured: the shipped base model does not pile up in the top bins here, it aliases to a wrong
+    # match (median 58 px, 5-95 % 22..129 px), so only max_disparity helps, not the top-bin warning.
+    assert np.median(full.disparity[:, seen]) < 150
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DisparityRangeWarning)
+        fit = m.predict(left, right, max_disparity=280)
+    assert fit.metadata["max_disparity"] == {"asked_px": 280.0, "scale": pytest.approx(176 / 280, abs=0.01)}
+    assert fit.disparity.shape == left.shape[:2]
+    assert abs(np.median(fit.disparity[:, seen]) - SHIFT) < 5             # measured 248.6 px
+    with pytest.raises(ValueError, match="either scale or max_disparity"):
+        m.predict(left, right, scale=0.5, max_disparity=280)

@@ -85,6 +85,9 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
               help="Resize the pair by this factor for the network (e.g. 0.5); outputs keep the input size.")
 @click.option("--max-side", type=click.IntRange(min=1), default=None,
               help="Shrink the pair so its longest side is at most this many pixels.")
+@click.option("--max-disparity", type=click.FloatRange(min=0, min_open=True), default=None, metavar="PX",
+              help="The largest disparity expected (input px): the pair is shrunk until it fits the network's "
+                   "range (192 px at full size); with --max-side the smaller of the two.")
 @click.option("--threads", type=click.IntRange(min=1), default=None,
               help="Intra-op CPU threads of the backend (every backend). [default: OMP_NUM_THREADS if set, else "
                    "the runtime's own: one per core]")
@@ -127,7 +130,8 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
 def command(left: Path | None, right: Path | None, output: Path, model: str | None, variant: str | None,
             iters: int | None, backend: str, precision: str, device: str, cmap: str, raw: str | None,
             confidence: str | None,
-            scale: float | None, max_side: int | None, threads: int | None, random_weights: bool, panel: bool,
+            scale: float | None, max_side: int | None, max_disparity: float | None, threads: int | None,
+            random_weights: bool, panel: bool,
             left_dir: Path | None, right_dir: Path | None, left_glob: str | None, right_glob: str | None,
             manifest: Path | None, ray_address: str | None, workers: int, cpus_per_worker: int,
             colorbar: bool, vmin: float | None, vmax: float | None, fx: float | None, baseline: float | None,
@@ -145,7 +149,8 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
 
         with messages_to_stderr():
             return run_video(left, right, output, camera=camera, sbs=sbs, every=every, raw_dir=raw_dir,
-                             options=PredictOptions(scale=scale, max_side=max_side, style=style),
+                             options=PredictOptions(scale=scale, max_side=max_side, max_disparity=max_disparity,
+                                                    style=style),
                              matcher=spec, user_errors=USER_ERRORS)
     if sbs or every != 1 or raw_dir is not None:
         raise click.UsageError("--sbs, --every and --raw-dir apply to --video and --camera")
@@ -156,10 +161,12 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
         raise click.UsageError("with --ray each actor runs --cpus-per-worker threads: drop --threads")
     if scale is not None and max_side is not None:
         raise click.UsageError("give either --scale or --max-side, not both")
+    if scale is not None and max_disparity is not None:
+        raise click.UsageError("--max-disparity picks the scale: give either --scale or --max-disparity")
     metric = MetricOutputs.from_options(batch=mode != "pair", fx=fx, baseline=baseline, **metric_kw)
     if metric.rig is not None:          # the rig labels metres (with its doffs), --fx/--baseline or --calib
         style = Style(cmap, vmin, vmax, colorbar, panel)
-    options = metric.options(scale=scale, max_side=max_side, style=style)
+    options = metric.options(scale=scale, max_side=max_side, max_disparity=max_disparity, style=style)
     if mode == "pair":
         from .infer_pair import run_pair
 

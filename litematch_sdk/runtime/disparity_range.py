@@ -5,8 +5,9 @@ of 4 px at 1/4 resolution, paper §3.2; `litematch_sdk.core.config.LiteMatchConf
 farther left in the right view than that cannot be matched: its disparity piles up in the top
 bins. When a noticeable share of valid pixels sits there — close objects, or an image too large
 for the range — `StereoMatcher` warns once with the measured share and the fix (run the pair
-smaller: ``scale`` / ``max_side``, which divides every disparity the network sees by the same
-factor), and every result records the share in ``metadata["disparity_range"]``.
+smaller: ``max_disparity`` / ``--max-disparity N``, the largest disparity expected, picks the
+scale that fits it (`fitting_scale`); ``scale`` / ``max_side`` divide every disparity the network
+sees by their factor), and every result records the share in ``metadata["disparity_range"]``.
 """
 from __future__ import annotations
 
@@ -45,8 +46,9 @@ class RangeCheck:
             return None
         return (f"{self.top_bin_share:.1%} of the valid pixels have disparity >= {self.threshold_px:.0f} px, "
                 f"the top {TOP_BINS} bins of the network's range (it matches up to {self.limit_px:.0f} px at "
-                "this size): closer objects, or a larger image, exceed it and come out too far. Run the pair "
-                f"smaller: --scale {self.scale / 2:g} (predict(..., scale={self.scale / 2:g})) or --max-side")
+                "this size): closer objects, or a larger image, exceed it and come out too far. Say the largest "
+                "disparity you expect, in input px: --max-disparity N (predict(..., max_disparity=N)) picks the "
+                f"scale that fits it; or run the pair smaller: --scale {self.scale / 2:g} or --max-side")
 
 
 def disparity_limit(backend: Any) -> tuple[int, int]:
@@ -59,6 +61,15 @@ def disparity_limit(backend: Any) -> tuple[int, int]:
     if not isinstance(cfg, LiteMatchConfig):
         cfg = LiteMatchConfig()
     return cfg.max_disp, cfg.disp_bins
+
+
+def fitting_scale(max_disparity: float, max_disp: int, disp_bins: int) -> float:
+    """The resize factor (<= 1) at which a disparity of `max_disparity` input px lands below the top
+    `TOP_BINS` bins of the network's range (176 of 192 px by default), where `check_range` flags it."""
+    if not (np.isfinite(max_disparity) and max_disparity > 0):
+        raise ValueError(f"max_disparity must be a positive number of pixels, got {max_disparity}")
+    usable = max_disp - TOP_BINS * max_disp / disp_bins
+    return min(1.0, usable / float(max_disparity))
 
 
 def check_range(disparity: np.ndarray, valid: np.ndarray, *, max_disp: int, disp_bins: int,

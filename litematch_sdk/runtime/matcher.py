@@ -32,7 +32,7 @@ from ..backends.registry import auto_backend  # noqa: F401  (public here since t
 from ..core.caller import warn
 from ..io.stereo_input import load_pair, peek_size
 from .cache import onnx_cache_dir, onnx_cache_key  # noqa: F401  (public here since the first release)
-from .disparity_range import DisparityRangeWarning, check_range, disparity_limit
+from .disparity_range import DisparityRangeWarning, check_range, disparity_limit, fitting_scale
 from .memory import MemoryLimitError, check_memory
 from .opening import OpenRequest, PathLike, open_backend
 from .options import PredictOptions
@@ -132,21 +132,34 @@ class StereoMatcher:
             self._warned = True
         warn(UNTRAINED_WARNING, UserWarning)
 
-    def plan(self, size: tuple[int, int], *, scale: float | None = None, max_side: int | None = None) -> Plan:
-        """The sizes a prediction on an image of `size` (height, width) goes through."""
+    def plan(self, size: tuple[int, int], *, scale: float | None = None, max_side: int | None = None,
+             max_disparity: float | None = None) -> Plan:
+        """The sizes a prediction on an image of `size` (height, width) goes through; `max_disparity`
+        (input px) shrinks the pair until that disparity fits the network's range (with `max_side`, the
+        smaller of the two factors; not with `scale`)."""
         b = self.backend
+        if max_disparity is not None:
+            if scale is not None:
+                raise ValueError("pass either scale or max_disparity (which picks the scale), not both")
+            scale = fitting_scale(max_disparity, *disparity_limit(b))
+            if max_side is not None:
+                scale = min(scale, max_side / max(size))
+            max_side = None
         return make_plan(size, multiple=b.pad_multiple, min_side=b.min_side, fixed=b.fixed_size,
                          scale=scale, max_side=max_side)
 
     def predict(self, left: ImageSource, right: ImageSource, options: PredictOptions | None = None, *,
                 scale: float | None = None, max_side: int | None = None, bgr: bool = False,
                 rig: "StereoRig | None" = None, lr_check: float | None = None, min_confidence: float | None = None,
-                speckle_size: int | None = None, value_range: tuple[float, float] | None = None) -> StereoResult:
+                speckle_size: int | None = None, value_range: tuple[float, float] | None = None,
+                max_disparity: float | None = None) -> StereoResult:
         """Disparity of a rectified pair (paths, numpy arrays or PIL images; see `io.load_image`).
         ARRAYS ARE TAKEN AS RGB: pass ``bgr=True`` for OpenCV (cv2.imread) arrays, else the disparity is wrong.
 
         `scale` (e.g. 0.5) or `max_side` (longest side limit) resizes the pair before the
-        network; the outputs come back at the input size, disparity in input pixels. `rig` (a
+        network; the outputs come back at the input size, disparity in input pixels. `max_disparity`
+        (input px) picks the scale at which that disparity fits the network's range (192 px at full
+        size: `disparity_range.fitting_scale`), recorded in ``metadata["max_disparity"]``. `rig` (a
         `litematch_sdk.camera.StereoRig`) rectifies a raw pair first. `lr_check` (px),
         `min_confidence` (0..1) and `speckle_size` (px) mark untrusted pixels invalid
         (`litematch_sdk.runtime.validity`; `lr_check` runs the network again on the mirrored pair). `bgr`
@@ -157,9 +170,10 @@ class StereoMatcher:
         the metadata (`output_checks.screen_outputs`). `options` (a `PredictOptions`) gives all of
         these at once, as the CLI, video, Ray and serve do; it does not mix with the keywords.
         """
-        given = (scale, max_side, rig, lr_check, min_confidence, speckle_size, value_range)
+        given = (scale, max_side, rig, lr_check, min_confidence, speckle_size, value_range, max_disparity)
         if options is None:
-            options = PredictOptions(scale, max_side, bgr, rig, lr_check, min_confidence, speckle_size, value_range)
+            options = PredictOptions(scale, max_side, bgr, rig, lr_check, min_confidence, speckle_size, value_range,
+                                     max_disparity=max_disparity)
         elif bgr or any(v is not None for v in given):
             raise TypeError("give predict's options either as a PredictOptions or as keywords, not both")
         return self._predict(left, right, options)
@@ -169,11 +183,12 @@ class StereoMatcher:
         options = ValidityOptions(o.lr_check, o.min_confidence, o.speckle_size)
         self._warn_untrained()
         t0 = time.perf_counter()
-        l_img, r_img, plan, geometry = self._decode(left, right, o.scale, o.max_side, o.bgr, o.value_range, rig)
+        l_img, r_img, plan, geometry = self._decode(left, right, o.scale, o.max_side, o.bgr, o.value_range, rig,
+                                                    o.max_disparity)
         lt, rt = to_network(l_img, plan), to_network(r_img, plan)
         t1 = time.perf_counter()
         disp, conf = self.backend.run(lt, rt)
-        result = self._finish(disp, conf, plan, t0, t1, time.perf_counter())
+        result = self._finish(disp, conf, plan, t0, t1, time.perf_counter(), max_disparity=o.max_disparity)
         if rig is None and not options.active:
             return result
         return self._trusted(result, l_img, r_img, plan, options, rig, geometry)
@@ -201,7 +216,7 @@ class StereoMatcher:
                        rectification=geometry, metadata=meta)
 
     def _finish(self, disp: np.ndarray, conf: np.ndarray, plan: Plan, t0: float, t1: float, t2: float,
-                batch: int = 1) -> StereoResult:
+                batch: int = 1, max_disparity: float | None = None) -> StereoResult:
         """One pair's (1,1,h,w) network outputs as a result at the input size; `t0`..`t2` are when
         its input preparation started and ended and when the model finished (a run of `batch` pairs)."""
         d, c, valid, flags = screen_outputs(from_network(disp, plan, disparity=True),
@@ -211,6 +226,8 @@ class StereoMatcher:
         latency["total"] = sum(latency.values())
         meta = {**self.info, "input_size": plan.input_size, "network_size": plan.net_size,
                 "padded_size": plan.padded_size, "scale": plan.scale, "batch": batch, **flags,
+                "max_disparity": None if max_disparity is None else {"asked_px": float(max_disparity),
+                                                                     "scale": plan.scale},
                 "latency_ms": {k: v * 1e3 for k, v in latency.items()}}
         return self._range_checked(StereoResult(disparity=d, confidence=c, valid=valid, metadata=meta), plan)
 
@@ -220,12 +237,12 @@ class StereoMatcher:
 
     def _decode(self, left: ImageSource, right: ImageSource, scale: float | None, max_side: int | None,
                 bgr: bool, value_range: tuple[float, float] | None, rig: "StereoRig | None" = None,
-                ) -> tuple[np.ndarray, np.ndarray, Plan, "Rectification | None"]:
+                max_disparity: float | None = None) -> tuple[np.ndarray, np.ndarray, Plan, "Rectification | None"]:
         """The pair decoded once as float32 RGB 0..255 (rectified by `rig`, no rounding), its plan and the
         rectified geometry; the memory estimate is checked from the image headers before decoding."""
         sizes = peek_size(left), peek_size(right)
         if None not in sizes and sizes[0] == sizes[1]:          # check before decoding anything
-            self._check_memory(self.plan(sizes[0], scale=scale, max_side=max_side))
+            self._check_memory(self.plan(sizes[0], scale=scale, max_side=max_side, max_disparity=max_disparity))
         try:
             l_img, r_img = load_pair(left, right, bgr=bgr, value_range=value_range)
         except MemoryError:
@@ -239,7 +256,7 @@ class StereoMatcher:
         if rig is not None:
             geometry = rig.rectification((l_img.shape[1], l_img.shape[0]))
             l_img, r_img = geometry.remap(l_img, r_img)
-        plan = self.plan(l_img.shape[:2], scale=scale, max_side=max_side)
+        plan = self.plan(l_img.shape[:2], scale=scale, max_side=max_side, max_disparity=max_disparity)
         if sizes[0] is None:
             self._check_memory(plan)
         return l_img, r_img, plan, geometry
@@ -274,9 +291,9 @@ class StereoMatcher:
                 self._warn_untrained()
                 t0 = time.perf_counter()
                 l_img, r_img, plan, _ = self._decode(left, right, options.scale, options.max_side, options.bgr,
-                                                     options.value_range)
+                                                     options.value_range, None, options.max_disparity)
                 lt, rt = to_network(l_img, plan), to_network(r_img, plan)
-                item = _Prepared(lt, rt, plan, t0, time.perf_counter())
+                item = _Prepared(lt, rt, plan, t0, time.perf_counter(), options.max_disparity)
                 if pending and pending[0].left.shape != lt.shape:
                     yield from self._run_batch(pending)
                     pending = []
@@ -295,7 +312,8 @@ class StereoMatcher:
                                       np.concatenate([i.right for i in items]))
         model = time.perf_counter() - t1
         for k, i in enumerate(items):
-            yield self._finish(disp[k:k + 1], conf[k:k + 1], i.plan, i.t0, i.t1, i.t1 + model, batch=len(items))
+            yield self._finish(disp[k:k + 1], conf[k:k + 1], i.plan, i.t0, i.t1, i.t1 + model, batch=len(items),
+                               max_disparity=i.max_disparity)
 
 
 @dataclass(frozen=True, eq=False)
@@ -307,6 +325,7 @@ class _Prepared:
     plan: Plan
     t0: float
     t1: float
+    max_disparity: float | None = None
 
 
 def _mirrored(img: np.ndarray) -> np.ndarray:
