@@ -155,3 +155,34 @@ def test_max_disparity_recovers_a_shift_past_the_range_that_full_scale_saturates
     assert abs(np.median(fit.disparity[:, seen]) - SHIFT) < 5             # measured 248.6 px
     with pytest.raises(ValueError, match="either scale or max_disparity"):
         m.predict(left, right, scale=0.5, max_disparity=280)
+
+
+# --------------------------------------------------------------------------- issue 28 item 3: swapped views
+
+@pytest.mark.skipif(not SHIPPED_GRAPH.is_file(), reason="the shipped base graph is not in this checkout")
+def test_swapped_views_warn_with_the_fix_and_swap_corrects(tmp_path: Path) -> None:
+    pytest.importorskip("onnxruntime")
+    from click.testing import CliRunner
+
+    from litematch_sdk.cli import main
+    from litematch_sdk.runtime.views import SwappedViewsWarning
+
+    data = SAMPLE_GT.parent
+    m = StereoMatcher(SHIPPED_GRAPH, backend="onnxruntime", threads=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SwappedViewsWarning)
+        good = m.predict(data / "left.png", data / "right.png", max_side=256)
+    assert "swap_check" not in good.metadata and good.metadata["swapped_views"] is False
+    with pytest.warns(SwappedViewsWarning, match="look swapped.*--swap"):
+        bad = m.predict(data / "right.png", data / "left.png", max_side=256)
+    check = bad.metadata["swap_check"]                         # measured 0.42 as given, 0.82 swapped
+    assert check["swapped"] and check["swapped_confidence"] > check["confidence"] + 0.3
+    fixed = m.predict(data / "right.png", data / "left.png", max_side=256, swap=True)
+    np.testing.assert_array_equal(fixed.disparity, good.disparity)
+    assert fixed.metadata["swapped_views"] is True
+    args = ["infer", str(data / "right.png"), str(data / "left.png"), "--model", str(SHIPPED_GRAPH), "--backend",
+            "onnxruntime", "--max-side", "256", "--threads", "1"]
+    res = CliRunner().invoke(main, [*args, "-o", str(tmp_path / "bad.png")])
+    assert res.exit_code == 0 and "look swapped" in res.output and "--swap" in res.output
+    res = CliRunner().invoke(main, [*args, "--swap", "-o", str(tmp_path / "ok.png")])
+    assert res.exit_code == 0 and "look swapped" not in res.output, res.output

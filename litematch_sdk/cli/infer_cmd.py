@@ -88,6 +88,9 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
 @click.option("--max-disparity", type=click.FloatRange(min=0, min_open=True), default=None, metavar="PX",
               help="The largest disparity expected (input px): the pair is shrunk until it fits the network's "
                    "range (192 px at full size); with --max-side the smaller of the two.")
+@click.option("--swap", is_flag=True,
+              help="The pair was given right view first: exchange the views (a low-confidence result checks both "
+                   "orders and warns when they look swapped).")
 @click.option("--threads", type=click.IntRange(min=1), default=None,
               help="Intra-op CPU threads of the backend (every backend). [default: OMP_NUM_THREADS if set, else "
                    "the runtime's own: one per core]")
@@ -130,7 +133,7 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
 def command(left: Path | None, right: Path | None, output: Path, model: str | None, variant: str | None,
             iters: int | None, backend: str, precision: str, device: str, cmap: str, raw: str | None,
             confidence: str | None,
-            scale: float | None, max_side: int | None, max_disparity: float | None, threads: int | None,
+            scale: float | None, max_side: int | None, max_disparity: float | None, swap: bool, threads: int | None,
             random_weights: bool, panel: bool,
             left_dir: Path | None, right_dir: Path | None, left_glob: str | None, right_glob: str | None,
             manifest: Path | None, ray_address: str | None, workers: int, cpus_per_worker: int,
@@ -150,7 +153,7 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
         with messages_to_stderr():
             return run_video(left, right, output, camera=camera, sbs=sbs, every=every, raw_dir=raw_dir,
                              options=PredictOptions(scale=scale, max_side=max_side, max_disparity=max_disparity,
-                                                    style=style),
+                                                    swap=swap, style=style),
                              matcher=spec, user_errors=USER_ERRORS)
     if sbs or every != 1 or raw_dir is not None:
         raise click.UsageError("--sbs, --every and --raw-dir apply to --video and --camera")
@@ -166,7 +169,7 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
     metric = MetricOutputs.from_options(batch=mode != "pair", fx=fx, baseline=baseline, **metric_kw)
     if metric.rig is not None:          # the rig labels metres (with its doffs), --fx/--baseline or --calib
         style = Style(cmap, vmin, vmax, colorbar, panel)
-    options = metric.options(scale=scale, max_side=max_side, max_disparity=max_disparity, style=style)
+    options = metric.options(scale=scale, max_side=max_side, max_disparity=max_disparity, swap=swap, style=style)
     if mode == "pair":
         from .infer_pair import run_pair
 

@@ -40,6 +40,7 @@ from .output_checks import screen_outputs
 from .preprocess import Plan, from_network, make_plan, to_network
 from .result import CONFIDENCE_RANGE, RAW_SUFFIXES, SAVE_KINDS, ImageSource, StereoResult  # noqa: F401
 from .validity import ValidityOptions
+from .views import CHECK_BELOW, CHECK_SIDE, SwappedViewsWarning, swap_check, swap_warning
 
 if TYPE_CHECKING:
     from ..camera import Rectification, StereoRig
@@ -98,6 +99,8 @@ class StereoMatcher:
         self._warned = not self.info["random_init"]
         self._lock = threading.Lock()
         self._range_warned = False
+        info = self.info              # only a trained model's confidence tells the orders apart
+        self._checks_swap = bool(info["weights_sha256"]) and not info["random_init"]
 
     @property
     def info(self) -> dict[str, Any]:
@@ -152,14 +155,16 @@ class StereoMatcher:
                 scale: float | None = None, max_side: int | None = None, bgr: bool = False,
                 rig: "StereoRig | None" = None, lr_check: float | None = None, min_confidence: float | None = None,
                 speckle_size: int | None = None, value_range: tuple[float, float] | None = None,
-                max_disparity: float | None = None) -> StereoResult:
+                max_disparity: float | None = None, swap: bool = False) -> StereoResult:
         """Disparity of a rectified pair (paths, numpy arrays or PIL images; see `io.load_image`).
         ARRAYS ARE TAKEN AS RGB: pass ``bgr=True`` for OpenCV (cv2.imread) arrays, else the disparity is wrong.
 
         `scale` (e.g. 0.5) or `max_side` (longest side limit) resizes the pair before the
         network; the outputs come back at the input size, disparity in input pixels. `max_disparity`
         (input px) picks the scale at which that disparity fits the network's range (192 px at full
-        size: `disparity_range.fitting_scale`), recorded in ``metadata["max_disparity"]``. `rig` (a
+        size: `disparity_range.fitting_scale`), recorded in ``metadata["max_disparity"]``. `swap`
+        exchanges the views (a pair given right first; a low-confidence result checks both orders
+        at a small size and warns when they look swapped: `litematch_sdk.runtime.views`). `rig` (a
         `litematch_sdk.camera.StereoRig`) rectifies a raw pair first. `lr_check` (px),
         `min_confidence` (0..1) and `speckle_size` (px) mark untrusted pixels invalid
         (`litematch_sdk.runtime.validity`; `lr_check` runs the network again on the mirrored pair). `bgr`
@@ -173,8 +178,8 @@ class StereoMatcher:
         given = (scale, max_side, rig, lr_check, min_confidence, speckle_size, value_range, max_disparity)
         if options is None:
             options = PredictOptions(scale, max_side, bgr, rig, lr_check, min_confidence, speckle_size, value_range,
-                                     max_disparity=max_disparity)
-        elif bgr or any(v is not None for v in given):
+                                     max_disparity=max_disparity, swap=swap)
+        elif bgr or swap or any(v is not None for v in given):
             raise TypeError("give predict's options either as a PredictOptions or as keywords, not both")
         return self._predict(left, right, options)
 
@@ -182,6 +187,8 @@ class StereoMatcher:
         rig = o.rig
         options = ValidityOptions(o.lr_check, o.min_confidence, o.speckle_size)
         self._warn_untrained()
+        if o.swap:
+            left, right = right, left
         t0 = time.perf_counter()
         l_img, r_img, plan, geometry = self._decode(left, right, o.scale, o.max_side, o.bgr, o.value_range, rig,
                                                     o.max_disparity)
@@ -189,9 +196,28 @@ class StereoMatcher:
         t1 = time.perf_counter()
         disp, conf = self.backend.run(lt, rt)
         result = self._finish(disp, conf, plan, t0, t1, time.perf_counter(), max_disparity=o.max_disparity)
+        result.metadata["swapped_views"] = o.swap
+        if self._checks_swap and float(result.confidence.mean()) < CHECK_BELOW:
+            result.metadata["swap_check"] = self._swap_check(l_img, r_img)
         if rig is None and not options.active:
             return result
         return self._trusted(result, l_img, r_img, plan, options, rig, geometry)
+
+    def _swap_check(self, l_img: np.ndarray, r_img: np.ndarray) -> dict[str, float | bool]:
+        """Both orders of the decoded pair at a longest side of `CHECK_SIDE`; warns when swapped looks right."""
+        try:
+            plan = self.plan(l_img.shape[:2], max_side=CHECK_SIDE)
+        except ValueError:               # too small at that size for the model: no check
+            return {"swapped": False}
+
+        def confidence_of(a: np.ndarray, b: np.ndarray) -> float:
+            conf = self.backend.run(to_network(a, plan), to_network(b, plan))[1]
+            return float(np.nanmean(conf[0, 0, :plan.net_size[0], :plan.net_size[1]]))
+
+        check = swap_check(confidence_of, l_img, r_img)
+        if check["swapped"]:
+            warn(swap_warning(check), SwappedViewsWarning)
+        return check
 
     def _trusted(self, result: StereoResult, l_img: np.ndarray, r_img: np.ndarray, plan: Plan,
                  options: ValidityOptions, rig: "StereoRig | None", geometry: "Rectification | None") -> StereoResult:
