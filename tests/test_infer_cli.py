@@ -81,7 +81,21 @@ def test_batch_globs_are_sorted_and_zipped(home: Path) -> None:
         write_pair(home / "left" / f"im{i}_L.png", home / "right" / f"im{i}_R.png", seed=i)
     res = infer("--left-glob", "left/*.png", "--right-glob", "right/*.png", "-o", "OUT", "--random-weights")
     assert res.exit_code == 0, res.output
-    assert sorted(p.name for p in (home / "OUT").iterdir()) == ["im1_L.png", "im2_L.png"]
+    assert sorted(p.name for p in (home / "OUT").iterdir()) == ["im1.png", "im2.png"]         # the pair keys
+
+
+def test_batch_outputs_are_named_after_the_pair_key(home: Path) -> None:
+    """Issue 28 item 8: p0_left + p0_right write p0.png and p0_disp.npy (not p0_left_disp.npy); Middlebury's
+    scene/im0 + scene/im1 write scene.png (every left was im0 before, a clash)."""
+    write_pair(home / "L" / "p0_left.png", home / "R" / "p0_right.png")
+    res = infer("--left-dir", "L", "--right-dir", "R", "-o", "OUT", "--raw", ".npy", "--random-weights")
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in (home / "OUT").iterdir()) == ["p0.png", "p0_disp.npy"]
+    for scene in ("a", "b"):
+        write_pair(home / "mb" / scene / "im0.png", home / "mb" / scene / "im1.png")
+    res = infer("--left-glob", "mb/*/im0.png", "--right-glob", "mb/*/im1.png", "-o", "MB", "--random-weights")
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in (home / "MB").iterdir()) == ["a.png", "b.png"]
 
 
 def test_batch_glob_file_without_a_partner_is_reported(home: Path) -> None:

@@ -1,7 +1,9 @@
 """Lists of stereo pairs for batch inference: two folders, two globs, or a CSV / JSONL manifest.
 
-Every pair has an output `name` (by default its left image's stem) under which a batch writes
-its files; `check_names` refuses names that would collide or escape the output folder.
+Every pair has an output `name` under which a batch writes its files: a manifest's ``name``, else
+for folders and globs the pair's key (`litematch_sdk.io.stems`: ``p0_left.png`` + ``p0_right.png`` ->
+``p0``; ``scene/im0.png`` -> ``scene``; folders below the root joined by ``_``), else the left stem;
+`check_names` refuses names that would collide or escape the output folder.
 """
 from __future__ import annotations
 
@@ -13,7 +15,7 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-from .stems import StemError, glob_root, match_stems
+from .stems import LEFT_MARKERS, StemError, glob_root, match_stems, stem_key
 
 #: Extensions taken as images when pairing the files of two folders.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
@@ -42,7 +44,14 @@ def _pairs(lefts: list[Path], left_root: Path, rights: list[Path], right_root: P
         matched, unmatched = match_stems(lefts, left_root, rights, right_root)
     except StemError as e:
         raise PairingError(str(e)) from None
-    return [Pair.of(left, right) for left, right in matched], unmatched
+    return [Pair.of(left, right, _key_name(stem_key(left, left_root, LEFT_MARKERS))) for left, right in matched], \
+        unmatched
+
+
+def _key_name(key: str) -> str | None:
+    """A pairing key as a file name (its folders joined by ``_``); None (the left stem) for the root's own key."""
+    name = "_".join(part for part in key.split("/") if part not in ("", "."))
+    return name or None
 
 
 def dir_pairs(left_dir: Path, right_dir: Path) -> tuple[list[Pair], list[str]]:
