@@ -13,9 +13,10 @@ Cluster:   any batch with ``--ray local|auto|ADDRESS --workers N`` runs on Ray (
 
 In batch mode each pair writes ``OUTDIR/<name>.png`` (coloured disparity; the name is the pair's key,
 ``p0`` for ``p0_left.png`` + ``p0_right.png`` (`litematch_sdk.io.pairing`), or a manifest's name), and
-``--raw`` / ``--confidence`` take only an extension (e.g. ``--raw .pfm``) and write ``<name>_disp.<ext>`` /
-``<name>_conf.<ext>``. A failing pair is reported and skipped, and so is an image without a partner (pairing by stem: `litematch_sdk.io.stems`); the
-exit code is then 1. Every output is checked before the model runs (`litematch_sdk.io.output_plan`).
+``--raw`` / ``--confidence`` take only an extension (e.g. ``--raw .pfm``) and write
+``<name>_disp.<ext>`` / ``<name>_conf.<ext>``. A failing pair is reported and skipped, and so is an
+image without a partner (pairing by stem: `litematch_sdk.io.stems`); the exit code is then 1. Every
+output is checked before the model runs (`litematch_sdk.io.output_plan`).
 """
 from __future__ import annotations
 
