@@ -11,11 +11,12 @@ Batch:     ``litematch infer --left-dir L --right-dir R -o OUTDIR`` (pairs share
 Cluster:   any batch with ``--ray local|auto|ADDRESS --workers N`` runs on Ray (`litematch_sdk.distributed`),
            every option included, writing the same files.
 
-In batch mode each pair writes ``OUTDIR/<name>.png`` (coloured disparity; the name is the left stem
-unless a manifest gives one), and ``--raw`` / ``--confidence`` take only an extension (e.g. ``--raw
-.pfm``) and write ``<name>_disp.<ext>`` / ``<name>_conf.<ext>``. A failing pair is reported and
-skipped, and so is an image without a partner (pairing by stem: `litematch_sdk.io.stems`); the
-exit code is then 1. Every output is checked before the model runs (`litematch_sdk.io.output_plan`).
+In batch mode each pair writes ``OUTDIR/<name>.png`` (coloured disparity; the name is the pair's key,
+``p0`` for ``p0_left.png`` + ``p0_right.png`` (`litematch_sdk.io.pairing`), or a manifest's name), and
+``--raw`` / ``--confidence`` take only an extension (e.g. ``--raw .pfm``) and write
+``<name>_disp.<ext>`` / ``<name>_conf.<ext>``. A failing pair is reported and skipped, and so is an
+image without a partner (pairing by stem: `litematch_sdk.io.stems`); the exit code is then 1. Every
+output is checked before the model runs (`litematch_sdk.io.output_plan`).
 """
 from __future__ import annotations
 
@@ -44,17 +45,20 @@ def _mode(left: Path | None, right: Path | None, dirs: tuple[Any, Any], globs: t
 
 
 def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, panel: bool, fx: float | None,
-           baseline: float | None, calib: tuple[Path, ...]) -> Style:
+           baseline: float | None, metric_kw: dict[str, Any]) -> Style:
     """The picture options, checked: a known colour map, two different bounds, fx with baseline
-    (and not with a calibration, which gives both)."""
+    (and not with a calibration, which gives both), and fx used by a picture or a metric output."""
+    calib = metric_kw["calib"]
+    metric = any(metric_kw[k] is not None for k in ("depth", "ply", "min_depth", "max_depth", "cx", "cy", "doffs"))
     if cmap.lower() not in COLORMAPS:
         raise click.ClickException(f"unknown colour map {cmap!r}; choose one of {', '.join(sorted(COLORMAPS))}")
     if vmin is not None and vmax is not None and vmin >= vmax:
         raise click.UsageError(f"--vmin {vmin:g} must be below --vmax {vmax:g}")
     if (fx is None) != (baseline is None):
         raise click.UsageError("give --fx and --baseline together (focal length in px, baseline in m)")
-    if fx is not None and not (colorbar or panel):
-        raise click.UsageError("--fx/--baseline label the colour bar and the panel's depth: add --colorbar or --panel")
+    if fx is not None and not (colorbar or panel or metric):
+        raise click.UsageError("--fx/--baseline label the colour bar and the panel's depth, and give --depth and "
+                               "--ply of a rectified pair: add --colorbar, --panel, --depth or --ply")
     if fx is not None and calib:
         raise click.UsageError("--calib gives the focal length, baseline and principal-point offset of the metres: "
                                "drop --fx/--baseline")
@@ -82,6 +86,15 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
               help="Resize the pair by this factor for the network (e.g. 0.5); outputs keep the input size.")
 @click.option("--max-side", type=click.IntRange(min=1), default=None,
               help="Shrink the pair so its longest side is at most this many pixels.")
+@click.option("--max-disparity", type=click.FloatRange(min=0, min_open=True), default=None, metavar="PX",
+              help="The largest disparity expected (input px): the pair is shrunk until it fits the network's "
+                   "range (192 px at full size); with --max-side the smaller of the two.")
+@click.option("--swap", is_flag=True,
+              help="The pair was given right view first: exchange the views (a low-confidence result checks both "
+                   "orders and warns when they look swapped).")
+@click.option("--threads", type=click.IntRange(min=1), default=None,
+              help="Intra-op CPU threads of the backend (every backend). [default: OMP_NUM_THREADS if set, else "
+                   "the runtime's own: one per core]")
 @click.option("--random-weights", is_flag=True, help="Use an UNTRAINED random model (testing only).")
 @click.option("--panel", is_flag=True,
               help="Write a report panel: left image, disparity and confidence with colour bars (+ depth with "
@@ -91,7 +104,8 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
 @click.option("--vmin", type=float, default=None, help="Disparity (px) of the first colour. [default: 1st percentile]")
 @click.option("--vmax", type=float, default=None, help="Disparity (px) of the last colour. [default: 99th percentile]")
 @click.option("--fx", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Focal length in pixels: label the colour bar in metres (with --baseline).")
+              help="Focal length in pixels of a rectified pair (with --baseline): label the colour bar and the "
+                   "panel in metres, and give --depth / --ply without --calib.")
 @click.option("--baseline", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Camera baseline in metres (with --fx).")
 @click.option("--video", is_flag=True,
@@ -120,7 +134,8 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
 def command(left: Path | None, right: Path | None, output: Path, model: str | None, variant: str | None,
             iters: int | None, backend: str, precision: str, device: str, cmap: str, raw: str | None,
             confidence: str | None,
-            scale: float | None, max_side: int | None, random_weights: bool, panel: bool,
+            scale: float | None, max_side: int | None, max_disparity: float | None, swap: bool, threads: int | None,
+            random_weights: bool, panel: bool,
             left_dir: Path | None, right_dir: Path | None, left_glob: str | None, right_glob: str | None,
             manifest: Path | None, ray_address: str | None, workers: int, cpus_per_worker: int,
             colorbar: bool, vmin: float | None, vmax: float | None, fx: float | None, baseline: float | None,
@@ -128,9 +143,9 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
             **metric_kw: Any) -> None:
     """Predict disparity for LEFT RIGHT, or for a batch of pairs (--left-dir/--right-dir, globs or
     --manifest), on this machine or, with --ray, on a Ray cluster (resumable: done pairs are skipped)."""
-    style = _style(cmap, vmin, vmax, colorbar, panel, fx, baseline, metric_kw["calib"])
+    style = _style(cmap, vmin, vmax, colorbar, panel, fx, baseline, metric_kw)
     spec = MatcherSpec(model or variant or "base", backend=backend, device=device, variant=variant, iters=iters,
-                       precision=precision, random_init=random_weights)
+                       precision=precision, threads=threads, random_init=random_weights)
     if (video or camera) and any(v not in (None, ()) for v in metric_kw.values()):
         raise click.UsageError("--calib, --depth, --ply and the filters apply to image pairs, not --video/--camera")
     if video or camera:
@@ -138,17 +153,24 @@ def command(left: Path | None, right: Path | None, output: Path, model: str | No
 
         with messages_to_stderr():
             return run_video(left, right, output, camera=camera, sbs=sbs, every=every, raw_dir=raw_dir,
-                             options=PredictOptions(scale=scale, max_side=max_side, style=style),
+                             options=PredictOptions(scale=scale, max_side=max_side, max_disparity=max_disparity,
+                                                    swap=swap, style=style),
                              matcher=spec, user_errors=USER_ERRORS)
     if sbs or every != 1 or raw_dir is not None:
         raise click.UsageError("--sbs, --every and --raw-dir apply to --video and --camera")
     mode = _mode(left, right, (left_dir, right_dir), (left_glob, right_glob), manifest)
     if ray_address is not None and mode == "pair":
         raise click.UsageError("--ray runs batches: give --left-dir/--right-dir, globs or --manifest")
+    if ray_address is not None and threads is not None:
+        raise click.UsageError("with --ray each actor runs --cpus-per-worker threads: drop --threads")
     if scale is not None and max_side is not None:
         raise click.UsageError("give either --scale or --max-side, not both")
-    metric = MetricOutputs.from_options(batch=mode != "pair", **metric_kw)
-    options = metric.options(scale=scale, max_side=max_side, style=style)
+    if scale is not None and max_disparity is not None:
+        raise click.UsageError("--max-disparity picks the scale: give either --scale or --max-disparity")
+    metric = MetricOutputs.from_options(batch=mode != "pair", fx=fx, baseline=baseline, **metric_kw)
+    if metric.rig is not None:          # the rig labels metres (with its doffs), --fx/--baseline or --calib
+        style = Style(cmap, vmin, vmax, colorbar, panel)
+    options = metric.options(scale=scale, max_side=max_side, max_disparity=max_disparity, swap=swap, style=style)
     if mode == "pair":
         from .infer_pair import run_pair
 
