@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import torch
 from click.testing import CliRunner, Result
 from PIL import Image
 
@@ -208,10 +209,12 @@ def test_cli_panel_depth_tile_drops_what_min_and_max_depth_drop(home: Path) -> N
     # issue 28 item 2: the depth tile once ignored --min-depth/--max-depth (bar past the limit, pixels the depth
     # file and the PLY dropped still coloured). Read the tile back: black exactly where the depth file is NaN.
     Path("calib.txt").write_text(RIG_TXT)
+    torch.manual_seed(0)                        # both runs build the same random model (in-process CLI)
     res = infer("-o", "d.png", "--raw", "d.npy", "--calib", "calib.txt")
     assert res.exit_code == 0, res.output
     full = 20_000 / (np.load("d.npy") + 2)                                    # mm: 80 px * 250 mm / (d + 2)
     lo, hi = np.nanpercentile(full, [20, 70])                                # drops some of both ends
+    torch.manual_seed(0)
     res = infer("-o", "p.png", "--calib", "calib.txt", "--panel", "--depth", "z.npy", "--ply", "c.ply",
                 "--min-depth", f"{lo:.3f}", "--max-depth", f"{hi:.3f}")
     assert res.exit_code == 0, res.output
