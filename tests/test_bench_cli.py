@@ -12,13 +12,38 @@ from litematch_sdk.cli import main
 from litematch_sdk.evaluation.bench import ROW_KEYS, latency_exponent, parse_size
 
 
-def test_bench_cli_torch_rows(tmp_path: Path) -> None:
+def loads(monkeypatch: pytest.MonkeyPatch, *values: tuple[float, float, float]) -> None:
+    """The load averages `litematch bench` reads, one after the other (the last one stays)."""
+    said = list(values)
+    monkeypatch.setattr("litematch_sdk.evaluation.bench.load_average", lambda: said.pop(0) if len(said) > 1
+                        else said[0])
+
+
+def test_bench_cli_torch_rows(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """On a loaded machine --allow-load measures, says so loudly, and the JSON records the load at start
+    and end, the CPU model, its speed flags and the threads."""
+    from litematch_sdk.core import hardware
+
+    loads(monkeypatch, (1.5, 1.0, 0.8), (1.7, 1.1, 0.9))
+    monkeypatch.setattr(hardware, "_cpuinfo", lambda: "model name\t: Test CPU 9000\nflags\t\t: fpu sse avx2 fma "
+                        "avx512f avx512_vnni amx_tile amx_bf16 avx_vnni\n")
+    hardware.cpu_flags.cache_clear()
     out = tmp_path / "bench.json"
-    res = CliRunner().invoke(main, ["bench", "--size", "64x128", "--warmup", "0", "--runs", "2", "--backend",
-                                    "torch", "--threads", "1", "--json", str(out)])
+    try:
+        res = CliRunner().invoke(main, ["bench", "--size", "64x128", "--warmup", "0", "--runs", "2", "--backend",
+                                        "torch", "--threads", "1", "--json", str(out), "--allow-load"])
+    finally:
+        hardware.cpu_flags.cache_clear()
     assert res.exit_code == 0, res.output
     assert "random init" in res.output and "x floor" in res.output
+    assert "WARNING: the 1-minute load average is 1.50, above 0.5" in res.stderr and "--allow-load" in res.stderr
+    assert "Test CPU 9000 (amx_bf16 amx_tile avx2 avx512_vnni avx512f avx_vnni)" in res.stdout
+    assert "load average 1.50 -> 1.70 from start to end" in res.stdout
     (row,) = json.loads(out.read_text())
+    machine = row["machine"]
+    assert (machine["loadavg_start"], machine["loadavg_end"]) == ([1.5, 1.0, 0.8], [1.7, 1.1, 0.9])
+    assert machine["cpu"] == "Test CPU 9000" and machine["threads"] == 1
+    assert machine["cpu_flags"] == ["amx_bf16", "amx_tile", "avx2", "avx512_vnni", "avx512f", "avx_vnni"]
     assert set(ROW_KEYS) <= set(row)
     assert (row["backend"], row["variant"], row["iters"], row["size"]) == ("torch", "base", None, "64x128")
     assert row["threads"] == 1 and row["device"] == "cpu" and len(row["times_ms"]) == 2
@@ -40,6 +65,24 @@ def test_parse_size() -> None:
     assert parse_size("384x1248") == (384, 1248)
     with pytest.raises(ValueError, match="write HEIGHTxWIDTH"):
         parse_size("0x5")
+
+
+def test_bench_refuses_to_start_on_a_busy_machine(monkeypatch: pytest.MonkeyPatch) -> None:
+    loads(monkeypatch, (0.51, 0.2, 0.1))
+    res = CliRunner().invoke(main, ["bench", "--backend", "torch", "--size", "64x128"])
+    assert res.exit_code == 1 and "Traceback" not in res.output
+    assert "the 1-minute load average is 0.51, above 0.5" in res.output and "pass --allow-load" in res.output
+    assert "matmul floor" not in res.output and "measuring" not in res.output      # nothing was measured
+
+
+def test_a_quiet_machine_passes_and_an_unknown_load_is_warned_about(monkeypatch: pytest.MonkeyPatch) -> None:
+    from litematch_sdk.evaluation.bench import check_quiet
+
+    said: list[str] = []
+    for load in ((0.5, 3.0, 3.0), (0.0, 0.0, 0.0), None):       # the 5 and 15-minute averages do not count
+        loads(monkeypatch, load)
+        assert check_quiet(False, said.append) == load
+    assert said == ["WARNING: this OS reports no load average; make sure nothing else runs during the benchmark"]
 
 
 @pytest.mark.parametrize("args, message", [

@@ -8,7 +8,7 @@ from typing import Any
 import click
 
 from ..backends import registry
-from ..evaluation.bench import WEIGHTS_NOTE, BenchConfig, BenchError, format_size, plot_latency, run_bench
+from ..evaluation.bench import QUIET_LOAD, WEIGHTS_NOTE, BenchConfig, BenchError, format_size, plot_latency, run_bench
 from .common import SizeParam, check_output_file, device_option, format_table, precision_option, write_json
 
 DEFAULT_SIZE = (384, 1248)
@@ -27,9 +27,13 @@ def _report(rows: list[dict[str, Any]]) -> str:
                                    r["peak_mem_mb"], r["gmacs"], r["gmac_per_s"], r["floor_ms"], r["ratio_to_floor"])
                                   for r in rows])
     r0 = rows[0]
+    machine = r0["machine"]
+    load = " -> ".join("unknown" if v is None else f"{v[0]:.2f}" for v in (machine["loadavg_start"],
+                                                                         machine["loadavg_end"]))
     lines = [table, "",
-             f"{r0['machine']['cpu']}, {r0['threads']} threads, {r0['device']}; load average "
-             f"{r0['machine']['loadavg_1min']:.2f} at start (other processes slow every number down)",
+             f"{machine['cpu']} ({' '.join(machine['cpu_flags']) or 'no AVX2 / AVX-512 / AMX flags'}), "
+             f"{r0['threads']} threads, {r0['device']}; 1-minute load average {load} from start to end "
+             "(other processes slow every number down)",
              f"floor = MACs / measured matmul throughput {r0['matmul_gmac_per_s']:.1f} GMAC/s; "
              f"peak MB = {r0['peak_mem_method']}; model weights: {WEIGHTS_NOTE}"]
     for r in rows:
@@ -59,11 +63,14 @@ def _report(rows: list[dict[str, Any]]) -> str:
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None, help="Write the rows as JSON.")
 @click.option("--baseline", type=click.Choice(["sgbm"]), default=None, help="Also time OpenCV StereoSGBM.")
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Latency vs pixels plot (PNG).")
+@click.option("--allow-load", is_flag=True, help=f"Measure even when the 1-minute load average is above {QUIET_LOAD} "
+              "(the numbers are then slower than the machine's and are marked by the load in the JSON).")
 def command(variant: str, iters: int | None, backend: str, size: tuple[int, int] | None,
             sizes: tuple[tuple[int, int], ...] | None, precision: str, warmup: int, runs: int, threads: int | None,
-            device: str, json_out: str | None, baseline: str | None, plot: str | None) -> None:
+            device: str, json_out: str | None, baseline: str | None, plot: str | None, allow_load: bool) -> None:
     """Time the network (random weights) per backend: median/p90 latency, FPS, peak memory, GMAC/s
-    and the ratio to this machine's matmul compute floor."""
+    and the ratio to this machine's matmul compute floor. Refuses to start on a busy machine
+    (1-minute load average above 0.5) unless --allow-load."""
     if size is not None and sizes is not None:
         raise click.ClickException("pass either --size or --sizes, not both")
     if plot is not None:
@@ -72,7 +79,8 @@ def command(variant: str, iters: int | None, backend: str, size: tuple[int, int]
     check_output_file(plot, "--plot")
     cfg = BenchConfig(variant=variant, iters=iters, backends=registry.names() if backend == "all" else (backend,),
                       sizes=sizes or (size or DEFAULT_SIZE,), warmup=warmup, runs=runs, threads=threads,
-                      device=device, baseline_sgbm=baseline == "sgbm", precision=precision)
+                      device=device, baseline_sgbm=baseline == "sgbm", precision=precision,
+                      allow_load=allow_load)
     try:
         rows = run_bench(cfg, log=lambda msg: click.echo(msg, err=True))
     except BenchError as e:

@@ -2,12 +2,16 @@
 from __future__ import annotations
 
 import functools
+import os
 import platform
 import re
 from pathlib import Path
 
 #: CPU flags (Linux /proc/cpuinfo names) that mean bf16 matmuls run natively, not emulated.
 NATIVE_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
+#: The flags that decide which kernels a CPU runs fast: vector width (AVX2, AVX-512*), int8 dot
+#: products (AVX-VNNI, AVX512_VNNI) and matrix tiles (AMX*).
+SPEED_FLAGS = re.compile(r"avx2|avx512\w*|amx\w*|avx_vnni\w*")
 
 
 def _cpuinfo() -> str:
@@ -35,3 +39,16 @@ def cpu_flags() -> frozenset[str]:
 def cpu_has_native_bf16() -> bool:
     """True where the CPU reports AMX-BF16 or AVX512-BF16 (bf16 autocast is then a speed-up)."""
     return any(flag in cpu_flags() for flag in NATIVE_BF16_FLAGS)
+
+
+def speed_flags() -> list[str]:
+    """The flags of `SPEED_FLAGS` this CPU reports, sorted (empty where /proc/cpuinfo is missing)."""
+    return sorted(f for f in cpu_flags() if SPEED_FLAGS.fullmatch(f))
+
+
+def load_average() -> tuple[float, float, float] | None:
+    """The 1, 5 and 15-minute load averages; None where the OS does not report them."""
+    try:
+        return os.getloadavg()
+    except (AttributeError, OSError):
+        return None

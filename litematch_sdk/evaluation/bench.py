@@ -19,12 +19,15 @@ Method, so each number can be read without the code:
   device (matmul, convolution and attention ops; MACs = FLOPs / 2).
 - The compute floor is this machine's measured float32 matmul throughput with the same thread
   count (`matmul_gmac_per_s`); ``floor_ms = MACs / throughput``, ``ratio_to_floor = median / floor``.
+- Other processes slow every number down (5-10x under training), so a run refuses to start when the
+  1-minute load average is above `QUIET_LOAD` (``allow_load`` measures anyway, with a warning).
+  Each row's ``machine`` records the load averages at start and end, the CPU model, its speed
+  flags (AVX2, AVX-512*, AMX*, AVX-VNNI) and the thread count.
 """
 from __future__ import annotations
 
 import json
 import os
-import platform
 import re
 import resource
 import subprocess
@@ -41,7 +44,8 @@ import numpy as np
 from ..backends import registry
 from ..backends.registry import bench_runner
 from ..core.config import PAD_MULTIPLE
-from ..core.hardware import cpu_name
+from ..core.hardware import load_average
+from .bench_machine import QUIET_LOAD, load_problem, machine_info  # noqa: F401
 from .bench_report import SGBM, add_latency_exponents, add_speed_ratios, latency_exponent, plot_latency  # noqa: F401
 
 #: The backends timed, from the backend table (`litematch_sdk.backends.registry`).
@@ -81,28 +85,20 @@ def check_network_size(size: Size) -> None:
 
 # --------------------------------------------------------------------------- machine facts
 
-def machine_info(device: str) -> dict[str, Any]:
-    """Hardware and software the numbers were measured on, with the 1-minute load average."""
-    import cv2
-    import onnxruntime
-    import torch
-
-    info = {"cpu": cpu_name(), "cpu_count": os.cpu_count(), "platform": platform.platform(),
-            "python": platform.python_version(), "torch": torch.__version__, "onnxruntime": onnxruntime.__version__,
-            "openvino": _openvino_version(), "opencv": cv2.__version__, "loadavg_1min": os.getloadavg()[0]}
-    if device == "cuda":
-        info["gpu"] = torch.cuda.get_device_name()
-    return info
-
-
-def _openvino_version() -> str | None:
-    from ..backends.openvino_backend import has_openvino
-
-    if not has_openvino():
-        return None
-    import openvino
-
-    return openvino.__version__
+def check_quiet(allow_load: bool, log: Callable[[str], None] = lambda _: None) -> tuple[float, ...] | None:
+    """The load averages now; a BenchError above `QUIET_LOAD` unless `allow_load` (then a loud warning)."""
+    load = load_average()
+    said = load_problem(load)
+    if said is None:
+        return load
+    if load is None:
+        log(f"WARNING: {said}")
+    elif not allow_load:
+        raise BenchError(f"{said}. Wait for a quiet machine (pause training, other benchmarks), or pass "
+                         "--allow-load to measure anyway (the JSON records the load)")
+    else:
+        log(f"WARNING: {said}; measuring anyway (--allow-load)")
+    return load
 
 
 def check_device(device: str, backends: Sequence[str]) -> None:
@@ -277,6 +273,7 @@ class BenchConfig:
     device: str = "cpu"
     baseline_sgbm: bool = False
     precision: str = "auto"
+    allow_load: bool = False
 
 
 def _check_config(cfg: BenchConfig) -> None:
@@ -391,8 +388,9 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = lambda _: None) -> 
     import torch
 
     _check_config(cfg)
+    load = check_quiet(cfg.allow_load, log)
     threads = cfg.threads or torch.get_num_threads()
-    machine = machine_info(cfg.device)
+    machine = machine_info(cfg.device, threads, load)
     gmac_per_s = matmul_gmac_per_s(threads, cfg.device)
     log(f"matmul floor: {gmac_per_s:.1f} GMAC/s ({MATMUL_N}x{MATMUL_N} float32, {threads} threads, {cfg.device})")
     rows_wanted = targets(cfg, log) + ([(SGBM, None)] if cfg.baseline_sgbm else [])
@@ -407,6 +405,8 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = lambda _: None) -> 
                 log(f"measuring {backend} ({precision}) at {format_size(size)} ...")
                 result = measure_in_subprocess(m, Path(tmp))
                 rows.append(_row(m, result, None if backend == SGBM else macs, gmac_per_s, machine))
+    end = load_average()
+    machine["loadavg_end"] = None if end is None else list(end)        # every row shares this dict
     add_speed_ratios(rows)
     add_latency_exponents(rows)
     return rows
