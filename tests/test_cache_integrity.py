@@ -63,7 +63,9 @@ def cached(tiny_ckpt: Path) -> tuple[Path, dict[str, Any]]:
 def assert_rebuilt(path: Path, identity: dict[str, Any]) -> None:
     meta = read_metadata(path)
     assert {k: meta[k] for k in identity} == identity
-    assert json.loads(record_path(path).read_text()) == {"sha256": sha256_of(path), **identity}
+    record = json.loads(record_path(path).read_text())
+    assert isinstance(record.pop("parity"), list)            # the export's parity, shown by a later `export`
+    assert record == {"sha256": sha256_of(path), **identity}
 
 
 def test_first_export_writes_the_record_and_the_second_run_trusts_it(tiny_ckpt: Path, cached, exports) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -302,3 +303,51 @@ def test_cli_exports_random_weights_loudly(base, tmp_path, monkeypatch):
     assert result.output.count("RANDOMLY INITIALISED") == 2
     assert f"{report.node_count} nodes, opset 18" in result.output and "64x128: disparity max |diff|" in result.output
     assert f"litematch infer left.png right.png --model {path} -o disp.png" in result.output
+
+
+# ------------------------------------------------------------------- issue 27: the cached graph, the expected time
+
+def test_a_second_export_of_a_checkpoint_reuses_the_verified_cached_graph(base, tiny_ckpt, isolated_home, tmp_path,
+                                                                          monkeypatch):
+    """The first `export` of trained weights goes into the cache (the expected time said on stderr first);
+    a second one, and the matcher's graph backend, reuse it without the exporter, byte for byte."""
+    from litematch_sdk import StereoMatcher
+
+    _, report = base
+
+    def first_export(model, path, **kw):
+        assert (kw["dynamic"], kw["weights_sha256"], kw["random_init"]) == (True, sha256_file(tiny_ckpt), False)
+        Path(path).write_bytes(report.path.read_bytes())
+        return dataclasses.replace(report, path=Path(path))
+
+    def no_export(model, path, **kw):
+        raise AssertionError("the cached graph must be reused, not exported again")
+
+    monkeypatch.setattr("litematch_sdk.runtime.export.export_onnx", first_export)
+    res = CliRunner().invoke(main, ["export", "--weights", str(tiny_ckpt), "-o", str(tmp_path / "a.onnx")])
+    assert res.exit_code == 0, res.output
+    assert re.search(r"exporting the base graph: about \d+ (seconds|minutes) \(estimated from the model's size",
+                     res.stderr)
+    cached = list((isolated_home / "onnx").glob("*.onnx"))
+    assert len(cached) == 1 and cached[0].read_bytes() == report.path.read_bytes()
+
+    monkeypatch.setattr("litematch_sdk.runtime.export.export_onnx", no_export)
+    res = CliRunner().invoke(main, ["export", "--weights", str(tiny_ckpt), "-o", str(tmp_path / "b.onnx")])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "b.onnx").read_bytes() == (tmp_path / "a.onnx").read_bytes()
+    assert f"a copy of the verified cached export {cached[0]}" in res.stdout and "about" not in res.stderr
+    assert f"{report.node_count} nodes" in res.stdout
+    assert str(report.parity[0]) in res.stdout                        # the parity recorded at export
+    matcher = StereoMatcher(tiny_ckpt, backend="onnxruntime")
+    assert matcher.info["graph"] == str(cached[0])
+
+
+def test_the_expected_export_time_is_said_for_the_shipped_models():
+    from litematch_sdk.runtime.export_cache import expected_export_s, export_notice
+
+    ir = build_model("ir")
+    notice = export_notice(ir, 4)
+    assert notice.startswith("exporting the ir graph at 4 iterations: about 6 minutes (estimated from the model's size")
+    assert export_notice(build_model("base")).startswith("exporting the base graph: about ")
+    params = sum(p.numel() for p in ir.parameters())
+    assert expected_export_s(params, 8) > expected_export_s(params, 4) > expected_export_s(params // 3, None)

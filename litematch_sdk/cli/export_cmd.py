@@ -6,6 +6,7 @@
 """
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -74,11 +75,15 @@ def _summary(report: Any) -> list[str]:
     lines = [f"wrote {report.path}",
              f"  size         {report.size_bytes / 1e6:.1f} MB",
              f"  export time  {report.seconds:.1f} s"
-             + ("" if report.verify_seconds is None else f" (+ {report.verify_seconds:.1f} s verification)"),
+             + ("" if report.verify_seconds is None else f" (+ {report.verify_seconds:.1f} s verification)")
+             if report.reused is None else f"  export time  none: a copy of the verified cached export {report.reused}",
              f"  graph        {report.node_count} nodes, opset {meta['opset']}, {meta['precision']}, {shape}, {batch}"
              + ("" if meta["iters"] is None else f", {meta['iters']} IR iterations"),
              f"  top ops      {', '.join(f'{op} {n}' for op, n in list(report.op_histogram.items())[:8])}"]
-    lines += [f"  parity       {p}" for p in report.parity] or ["  parity       not verified (--no-verify)"]
+    when = " (checked when it was exported into the cache)" if report.reused else ""
+    lines += [f"  parity       {p}{when}" for p in report.parity] or [
+        "  parity       checked when it was exported into the cache" if report.reused
+        else "  parity       not verified (--no-verify)"]
     lines += ["run it:", f"  litematch infer left.png right.png --model {report.path} -o disp.png"]
     return lines
 
@@ -154,13 +159,28 @@ def command(variant: str | None, iters: int | None, weights: str | None, random_
     model, info = _load(variant, iters, weights, random_weights)
     path = output or default_output(info.variant, info.iters, fp16, None if dynamic else (height, width))
     source = "random weights" if info.random_init else f"weights {info.name}"
-    click.echo(f"exporting {info.variant} ({source}) to {path}; tracing takes a minute or two ...")
+    click.echo(f"exporting {info.variant} ({source}) to {path} ...")
+    from ..runtime import export_cache
     from ..runtime.export import ExportError, export_onnx
 
+    # the graph the matcher caches (trained weights, f32, dynamic, the default trace size, batch 1):
+    # reused when it verifies, else exported into the cache once (verified) and copied out
+    fits = export_cache.cache_fits(random_init=info.random_init, dynamic=dynamic, height=height, width=width,
+                                   batch=batch, dynamic_batch=dynamic_batch, fp16=fp16, opset=opset)
     try:
-        report = export_onnx(model, path, opset=opset, dynamic=dynamic, height=height, width=width,
-                             batch=batch or 1, dynamic_batch=dynamic_batch, fp16=fp16, verify=verify,
-                             weights_sha256=info.sha256, iters=info.iters, random_init=info.random_init)
+        cached = export_cache.verified_cached(info.sha256, info.variant, info.iters) if fits else None
+        if cached is not None:
+            report = export_cache.copy_report(cached, path)
+        elif fits and verify:
+            cached, fresh = export_cache.export_into_cache(model, weights_sha256=info.sha256, variant=info.variant,
+                                                           iters=info.iters)
+            export_cache.copy_graph(cached, path)
+            report = dataclasses.replace(fresh, path=path)
+        else:
+            export_cache.say_notice(model, info.iters, verify)
+            report = export_onnx(model, path, opset=opset, dynamic=dynamic, height=height, width=width,
+                                 batch=batch or 1, dynamic_batch=dynamic_batch, fp16=fp16, verify=verify,
+                                 weights_sha256=info.sha256, iters=info.iters, random_init=info.random_init)
     except (ValueError, OSError, ExportError) as e:
         raise click.ClickException(str(e)) from None
     for line in _summary(report):

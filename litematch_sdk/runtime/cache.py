@@ -1,6 +1,6 @@
 """The SDK's home directory and the caches in it, each trusted only after it is verified.
 
-- ``<home>/onnx/<key>.onnx``: the graph `litematch_sdk.runtime.export.cached_graph` exported from trained
+- ``<home>/onnx/<key>.onnx``: the graph `litematch_sdk.runtime.export_cache.cached_graph` exported from trained
   weights, with ``<key>.json`` beside it recording the file's sha256 and whose weights it holds
   (weights sha256, variant, iters, SDK version). A cached graph is used only when that record
   matches the file and both the record and the graph's own metadata name the checkpoint.

@@ -79,7 +79,8 @@ class Parity:
 
 @dataclass(frozen=True)
 class ExportReport:
-    """What `export_onnx` wrote: `seconds` is the export itself, `verify_seconds` the checks (None if off)."""
+    """What `export_onnx` wrote: `seconds` is the export itself, `verify_seconds` the checks (None if off).
+    `reused` is the verified cached graph copied instead of exporting (`export_cache.copy_report`)."""
 
     path: Path
     size_bytes: int
@@ -89,6 +90,7 @@ class ExportReport:
     op_histogram: dict[str, int]
     parity: tuple[Parity, ...]
     metadata: dict[str, Any]
+    reused: Path | None = None
 
 
 class _InferGraph(torch.nn.Module):
@@ -387,41 +389,3 @@ def export_onnx(model: torch.nn.Module, path: str | os.PathLike, *, opset: int =
     return ExportReport(path=out, size_bytes=out.stat().st_size, seconds=seconds, verify_seconds=verify_seconds,
                         node_count=len(proto.graph.node), op_histogram=op_histogram(proto), parity=parity,
                         metadata=metadata)
-
-
-# --------------------------------------------------------------------------- the cache of trained weights' graphs
-
-def cached_graph(model: torch.nn.Module, *, weights_sha256: str, variant: str, iters: int | None,
-                 log: Log | None = None) -> Path:
-    """The exported graph of trained weights from ``<home>/onnx`` (see `litematch_sdk.runtime.cache`).
-
-    A cached graph is used only when it proves it is this checkpoint's export (its record's
-    sha256 matches the file; record and graph metadata name these weights, variant, iters and
-    SDK version). Otherwise it is discarded with a `CacheWarning` and exported again, dynamic and
-    verified, and the record is written beside it.
-    """
-    from .cache import (
-        discard,
-        graph_identity,
-        graph_problem,
-        onnx_cache_dir,
-        onnx_cache_key,
-        record_path,
-        warn_discarded,
-        write_record,
-    )
-
-    path = onnx_cache_dir() / f"{onnx_cache_key(weights_sha256, variant, iters)}.onnx"
-    identity = graph_identity(weights_sha256, variant, iters)
-    if path.exists() or record_path(path).exists():
-        why = graph_problem(path, identity)
-        if why is None:
-            return path
-        warn_discarded("ONNX graph", path, why, "exporting the checkpoint again")
-        discard(path, record_path(path))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    (log or _LOG.info)(f"exporting {variant} weights {weights_sha256[:12]} to ONNX at {path} "
-                       "(once; this can take a few minutes)")
-    export_onnx(model, path, dynamic=True, weights_sha256=weights_sha256, iters=iters, random_init=False, log=log)
-    write_record(path, identity)
-    return path

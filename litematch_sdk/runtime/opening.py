@@ -94,8 +94,10 @@ def _weights_facts(info: Any) -> Facts:
 
 def _export_random(net: Any, workdir: Path, info: Any) -> Path:
     from .export import export_onnx
+    from .export_cache import say_notice
 
     path = workdir / "random_init.onnx"
+    say_notice(net, info.iters)
     _LOG.info("exporting the random-init %s model to ONNX (this can take a few minutes)", info.variant)
     export_onnx(net, path, dynamic=True, weights_sha256=None, iters=info.iters, random_init=True)
     return path
@@ -105,7 +107,7 @@ def _graph_of(net: Any, info: Any, workdir: Path) -> Path:
     """The exported graph of `net`: verified from the cache for trained weights, in `workdir` for random ones."""
     if info.random_init:
         return _export_random(net, workdir, info)
-    from .export import cached_graph
+    from .export_cache import cached_graph
 
     return cached_graph(net, weights_sha256=info.sha256, variant=info.variant, iters=info.iters)
 
