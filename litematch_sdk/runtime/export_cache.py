@@ -28,7 +28,7 @@ if TYPE_CHECKING:
     import torch
 
 #: Least-squares fit to `EXPORT_SECONDS`: `litematch export --random-weights` (tracing plus
-#: verification at two sizes) with one torch thread on a 2-core AMD EPYC (Zen 3) at load 5-8;
+#: verification at two sizes) with one torch thread on a 2-core Intel Xeon (AMX, AVX-512) at load 5-8;
 #: within 15 % of each timing, and about 90 s for the 0.16M-parameter test model (measured 1-2 min).
 FIXED_S = 90.0
 PER_MPARAM_PASS_S = 5.6
