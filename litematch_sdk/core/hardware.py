@@ -9,6 +9,9 @@ from pathlib import Path
 
 #: CPU flags (Linux /proc/cpuinfo names) that mean bf16 matmuls run natively, not emulated.
 NATIVE_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
+#: The flags that decide which kernels a CPU runs fast: vector width (AVX2, AVX-512*), int8 dot
+#: products (AVX-VNNI, AVX512_VNNI) and matrix tiles (AMX*).
+SPEED_FLAGS = re.compile(r"avx2|avx512\w*|amx\w*|avx_vnni\w*")
 
 
 def _cpuinfo() -> str:
@@ -44,3 +47,16 @@ def env_threads() -> int | None:
     OpenVINO do not (they take one thread per core), so their backends use this when no `threads` is given."""
     value = os.environ.get("OMP_NUM_THREADS", "").split(",")[0].strip()
     return int(value) if value.isdigit() and int(value) > 0 else None
+
+
+def speed_flags() -> list[str]:
+    """The flags of `SPEED_FLAGS` this CPU reports, sorted (empty where /proc/cpuinfo is missing)."""
+    return sorted(f for f in cpu_flags() if SPEED_FLAGS.fullmatch(f))
+
+
+def load_average() -> tuple[float, float, float] | None:
+    """The 1, 5 and 15-minute load averages; None where the OS does not report them."""
+    try:
+        return os.getloadavg()
+    except (AttributeError, OSError):
+        return None
