@@ -134,6 +134,15 @@ def _check_pixels(matcher: StereoMatcher, size: tuple[int, int], form: PairForm,
                        f"limit of {limit} (--max-pixels); pass max_side (e.g. max_side=1280) or a smaller scale")
 
 
+def _check_rig(name: str, rig: "StereoRig", size: tuple[int, int]) -> None:
+    """Refuse images (`size`: H, W) of another size than rig `name` was calibrated at, naming the rig as
+    requests do (the rig's own error names its calibration file, a path on this server)."""
+    if rig.size is not None and (size[1], size[0]) != tuple(rig.size):
+        raise ApiError(422, "invalid_input", f"the images are {size[1]}x{size[0]} (WxH) but rig {name!r} is "
+                       f"calibrated for {rig.size[0]}x{rig.size[1]}; send frames at the calibrated resolution "
+                       "(GET /v1/models lists each rig's size)")
+
+
 def _check_decoded(sizes: list[tuple[int, int]], limit: int) -> None:
     """Refuse a request whose images hold more than `limit` pixels together (from their headers):
     decoding, resizing and answering cost time and memory in proportion to them, whatever max_side is."""
@@ -237,7 +246,7 @@ def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | Non
     app.mount("/static", StaticFiles(directory=str(STATIC)), name="static")
 
     async def answer(request: Request, form: PairForm, quantity: Callable[[StereoResult], Quantity],
-                     rig: "StereoRig | None" = None) -> Response:
+                     rig: "StereoRig | None" = None, rig_name: str = "") -> Response:
         """Check everything that is cheap, then run the pair on the pool under the request's deadline."""
         name, matcher = _pick("model", matchers, form.model, "start it with --model")
         _check_options(name, served_iters[name], form)
@@ -245,10 +254,7 @@ def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | Non
         size = image_size("left", left, settings.max_image_pixels)
         _check_decoded([size, image_size("right", right, settings.max_image_pixels)], settings.max_request_pixels)
         if rig is not None:
-            try:
-                rig.check_size((size[1], size[0]))
-            except ValueError as e:
-                raise ApiError(422, "invalid_input", str(e)) from None
+            _check_rig(rig_name, rig, size)
         _check_pixels(matcher, size, form, settings.max_pixels)
         abandoned = threading.Event()
         try:
@@ -283,7 +289,7 @@ def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | Non
     @app.get("/v1/models", summary="The models (and camera rigs) this server holds")
     async def models() -> dict[str, object]:
         return {"default": catalogue[0]["name"], "models": catalogue,
-                "rigs": [{"name": n, **r.describe()} for n, r in rigs.items()],
+                "rigs": [{"name": n, **r.describe(), "source": errors.scrub(r.source)} for n, r in rigs.items()],
                 "limits": {"max_body_bytes": settings.max_body_bytes, "max_image_pixels": settings.max_image_pixels,
                            "max_request_pixels": settings.max_request_pixels, "max_pixels": settings.max_pixels,
                            "timeout_s": settings.timeout_s}}
@@ -308,11 +314,11 @@ def create_app(matchers: dict[str, StereoMatcher], settings: ServeSettings | Non
                     min_depth: Annotated[float | None, Form(gt=0, description="nearer is invalid")] = None,
                     max_depth: Annotated[float | None, Form(gt=0, description="farther is invalid")] = None,
                     ) -> Response:
-        _, chosen = _pick("rig", rigs, rig, "start it with --rig CALIBRATION_FILE")
+        rig_name, chosen = _pick("rig", rigs, rig, "start it with --rig CALIBRATION_FILE")
         if min_depth is not None and max_depth is not None and not min_depth < max_depth:
             raise ApiError(422, "invalid_option", f"min_depth {min_depth:g} is not below max_depth {max_depth:g}; "
                            "no depth could be valid")
         return await answer(request, form, partial(depth_of, unit=chosen.unit, min_depth=min_depth,
-                                                   max_depth=max_depth), chosen)
+                                                   max_depth=max_depth), chosen, rig_name)
 
     return app
