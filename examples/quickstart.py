@@ -12,6 +12,8 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from litematch_sdk import StereoMatcher, StereoResult
 from litematch_sdk.evaluation.metrics import error_counts
 from litematch_sdk.io import read_disparity
@@ -34,7 +36,8 @@ def parse_args() -> argparse.Namespace:
 
 def report_accuracy(result: StereoResult, gt_path: Path) -> None:
     gt, valid = read_disparity(gt_path)
-    m = error_counts(result.disparity, gt, valid).metrics()
+    # score what the raw file holds: a pixel the result marks invalid is stored as inf and reads back as 0
+    m = error_counts(np.where(result.valid, result.disparity, 0), gt, valid).metrics()
     print(f"EPE {m['epe']:.4f} px, D1 {m['d1']:.2f} % over {int(valid.sum())} ground-truth pixels")
 
 

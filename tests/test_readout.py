@@ -62,9 +62,9 @@ def test_new_configs_read_subbin_and_stored_configs_without_the_key_read_softarg
         LiteMatchConfig(readout="argmax")
 
 
-def test_the_shipped_v3_checkpoint_keeps_its_soft_argmax_readout():
-    model, _ = load_model("litematch-base-synth-v3")
-    assert model.cfg.readout == "softargmax"
+def test_the_shipped_starters_read_out_sub_bin():
+    for name in ("litematch-base-synth-v4", "litematch-ir-synth-v4"):
+        assert load_model(name)[0].cfg.readout == "subbin", name
 
 
 def test_twohot_target_expectation_is_the_ground_truth():

@@ -11,7 +11,8 @@ three levels, 4 look-up levels of radius 4: 6.2M parameters and ≈100 GMACs for
 update at 384x1248, the IR share of Tables 3 and S1 (issue 26). Its dD and mask-residual convs
 start at zero, so a fresh head over trained base weights returns base's disparity exactly; its
 mask is a residual on the base model's mask logits M. "gated" is the v3 checkpoint's light head
-(hidden 16/32/64, own mask, `ConfidenceGate`), kept only while litematch-ir-synth-v3 ships.
+(hidden 16/32/64, own mask, `ConfidenceGate`), kept so the released litematch-ir-synth-v3 (superseded
+by v4, no longer shipped) and models fine-tuned from it still load.
 """
 from __future__ import annotations
 
