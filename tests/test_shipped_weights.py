@@ -15,7 +15,7 @@ def sample() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return load_image(DATA / "left.png"), load_image(DATA / "right.png"), read_pfm(DATA / "disp_gt.pfm")
 
 
-@pytest.mark.parametrize("alias, max_epe", [("base", 1.8), ("ir", 1.8)])     # measured (v3): 1.34 and 1.31 px
+@pytest.mark.parametrize("alias, max_epe", [("base", 1.8), ("ir", 1.8)])     # measured (v4): 1.14 and 1.23 px
 def test_starter_recovers_the_bundled_pair(isolated_home: Path, monkeypatch: pytest.MonkeyPatch, sample, alias: str,
                                            max_epe: float) -> None:
     monkeypatch.delenv("LITEMATCH_MANIFEST_DIR")                    # the package's own manifest
@@ -25,4 +25,4 @@ def test_starter_recovers_the_bundled_pair(isolated_home: Path, monkeypatch: pyt
     err = np.abs(result.disparity - gt)
     constant_guess = np.abs(np.median(gt) - gt).mean()               # 9.97 px on this pair
     assert err.mean() < max_epe < 0.5 * constant_guess
-    assert (err > 3).mean() < 0.11                                   # measured 7.6 % (base), 7.4 % (ir)
+    assert (err > 3).mean() < 0.11                                   # measured (v4) 6.7 % (base), 6.7 % (ir)
