@@ -48,15 +48,20 @@ def _matrix(name: str, value: Any, shape: tuple[int, ...], where: str) -> np.nda
     return a
 
 
+def _camera_matrix(name: str, value: Any, where: str, last_row: tuple[int, ...], layout: str, kind: str) -> np.ndarray:
+    """A finite 3xN camera matrix with positive focal lengths and the given last row, or a CalibrationError."""
+    m = _matrix(name, value, (3, len(last_row)), where)
+    if not (m[0, 0] > 0 and m[1, 1] > 0):
+        raise CalibrationError(f"{where}: {name} has focal lengths fx={m[0, 0]:g}, fy={m[1, 1]:g}; both must be "
+                               f"positive pixels ({layout})")
+    if not np.allclose(m[2], last_row):
+        raise CalibrationError(f"{where}: {name}'s last row is {m[2].tolist()}, not {list(last_row)}; it is not {kind}")
+    return m
+
+
 def _intrinsics(name: str, value: Any, where: str) -> np.ndarray:
-    k = _matrix(name, value, (3, 3), where)
-    if not (k[0, 0] > 0 and k[1, 1] > 0):
-        raise CalibrationError(f"{where}: {name} has focal lengths fx={k[0, 0]:g}, fy={k[1, 1]:g}; both must be "
-                               "positive pixels (check the matrix layout [fx 0 cx; 0 fy cy; 0 0 1])")
-    if not np.allclose(k[2], (0, 0, 1)):
-        raise CalibrationError(f"{where}: {name}'s last row is {k[2].tolist()}, not [0, 0, 1]; it is not an "
-                               "intrinsic matrix (transposed or a projection matrix?)")
-    return k
+    return _camera_matrix(name, value, where, (0, 0, 1), "check the matrix layout [fx 0 cx; 0 fy cy; 0 0 1]",
+                          "an intrinsic matrix (transposed or a projection matrix?)")
 
 
 def _rotation(name: str, value: Any, where: str) -> np.ndarray:
@@ -69,14 +74,8 @@ def _rotation(name: str, value: Any, where: str) -> np.ndarray:
 
 
 def _projection(name: str, value: Any, where: str) -> np.ndarray:
-    p = _matrix(name, value, (3, 4), where)
-    if not (p[0, 0] > 0 and p[1, 1] > 0):
-        raise CalibrationError(f"{where}: {name} has focal lengths fx={p[0, 0]:g}, fy={p[1, 1]:g}; both must be "
-                               "positive pixels (a projection matrix is [fx 0 cx Tx; 0 fy cy 0; 0 0 1 0])")
-    if not np.allclose(p[2], (0, 0, 1, 0)):
-        raise CalibrationError(f"{where}: {name}'s last row is {p[2].tolist()}, not [0, 0, 1, 0]; it is not a "
-                               "rectified projection matrix")
-    return p
+    return _camera_matrix(name, value, where, (0, 0, 1, 0), "a projection matrix is [fx 0 cx Tx; 0 fy cy 0; 0 0 1 0]",
+                          "a rectified projection matrix")
 
 
 def check_rectification(saved: dict[str, Any], where: str) -> dict[str, np.ndarray]:
