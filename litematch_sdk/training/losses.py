@@ -24,8 +24,6 @@ def own_count(n: torch.Tensor) -> torch.Tensor:
     return n.clamp_min(1)
 
 
-
-
 def cvc_target_volume(disp_gt: torch.Tensor, bins: int, kind: str = "onehot") -> tuple[torch.Tensor, torch.Tensor]:
     """Y (B, D, H, W) for ground truth in bin units (B, H, W), and the pixels it is defined at.
 
