@@ -18,6 +18,15 @@ def _crop(value: str) -> tuple[int, int]:
     return h, w
 
 
+def _scenes(ctx: click.Context, param: click.Parameter, value: str) -> str:
+    from ..data.scenes import SceneSpec
+
+    try:
+        return str(SceneSpec.parse(value))
+    except ValueError as e:
+        raise click.BadParameter(str(e)) from None
+
+
 def _check_resume(path: str | None) -> None:
     """Read a --resume file safely up front, so pickled code or a damaged file is a clear message."""
     if path is None:
@@ -47,6 +56,12 @@ def _check_resume(path: str | None) -> None:
 @click.option("--textures", type=click.Path(exists=True, file_okay=False), default=None,
               help="Folder of photographs: some synthetic surfaces get patches of them "
                    "(never use images you evaluate on).")
+@click.option("--scenes", default="planar", show_default=True, callback=_scenes,
+              help="Synthetic scene features, each opt-in (comma list): curved (curved surfaces), crowd (tens of "
+                   "occluding objects), thin (wires, spokes, slats, fences), jumps (foreground far in front), flat "
+                   "(textureless), repeat (periodic textures), misalign (+-0.5 px vertical), blur (unequal blur and "
+                   "exposure), scale (RAFT-Stereo-style resize and stretch); presets: planar (none), geometry "
+                   "(the first six), camera (the last three), all.")
 @click.option("--steps", type=click.IntRange(1), default=None,
               help="Steps to train. [default: 1000, or unbounded with --minutes]")
 @click.option("--batch", type=click.IntRange(1), default=2, show_default=True,
@@ -83,8 +98,8 @@ def _check_resume(path: str | None) -> None:
 @click.option("--workers", type=click.IntRange(0), default=0, show_default=True,
               help="Processes rendering synthetic pairs ahead of the trainer (for a GPU); 0: one thread of this "
                    "process.")
-def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, init, resume, iters, e_corr, device, seed,
-            val_every, threads, minutes, precision, ddp_timeout, readout, cvc_target, workers):
+def command(stage, variant, data, textures, scenes, steps, batch, crop, lr, out_dir, init, resume, iters, e_corr,
+            device, seed, val_every, threads, minutes, precision, ddp_timeout, readout, cvc_target, workers):
     """Train LiteMatch on procedural data or a dataset you point at.
 
     \b
@@ -105,7 +120,8 @@ def command(stage, variant, data, textures, steps, batch, crop, lr, out_dir, ini
     _check_resume(resume)
     if steps is None:
         steps = 10 ** 12 if minutes else 1000      # a wall-clock budget alone decides when to stop
-    cfg = TrainConfig(stage=stage, variant=variant, data=data, textures=textures, steps=steps, batch=batch,
+    cfg = TrainConfig(stage=stage, variant=variant, data=data, textures=textures, scenes=scenes, steps=steps,
+                      batch=batch,
                       crop=_crop(crop), lr=lr, out=out_dir, init=init, resume=resume, device=device, seed=seed,
                       iters=iters, e_corr=e_corr,
                       val_every=val_every, ckpt_every=val_every, threads=threads, minutes=minutes,

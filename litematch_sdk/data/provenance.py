@@ -16,7 +16,7 @@ from ..core.hardware import cpu_name
 #: The keys every provenance record has (the manifest schema requires them).
 KEYS = ("data", "steps", "hardware", "command")
 #: TrainConfig fields that `litematch train` exposes, in the order its command line lists them.
-CLI_FIELDS = ("stage", "variant", "iters", "data", "textures", "init", "resume", "steps", "minutes", "batch",
+CLI_FIELDS = ("stage", "variant", "iters", "data", "textures", "scenes", "init", "resume", "steps", "minutes", "batch",
               "crop", "lr", "device", "seed", "val_every", "threads", "precision", "readout", "cvc_target",
               "workers", "out")
 
@@ -26,7 +26,7 @@ def train_command(train_config: dict[str, Any]) -> str:
     parts = ["litematch", "train"]
     for key in CLI_FIELDS:
         value = train_config.get(key)
-        if value is None:
+        if value is None or (key == "scenes" and value == "planar"):
             continue
         if key == "crop":
             value = "x".join(map(str, value))
@@ -43,10 +43,12 @@ def hardware(device: str, threads: int) -> str:
     return f"cpu: {cpu_name()}, {os.cpu_count()} cores, {threads} torch thread{'s' if threads != 1 else ''}"
 
 
-def data_description(data: str, textures: str | None) -> str:
+def data_description(data: str, textures: str | None, scenes: str = "planar") -> str:
     if data != "synthetic":
         return data
     desc = "procedural pairs from litematch_sdk.data.synthetic (layered slanted planes, exact ground truth)"
+    if scenes != "planar":
+        desc += f", scene features {scenes}"
     if textures:
         from .textures import image_files
 
@@ -61,7 +63,8 @@ def of_meta(meta: dict[str, Any]) -> dict[str, Any] | None:
     if "provenance" in meta:
         return meta["provenance"]
     if cfg := meta.get("train_config"):
-        return {"data": data_description(cfg["data"], cfg.get("textures")), "steps": meta.get("steps"),
+        data = data_description(cfg["data"], cfg.get("textures"), cfg.get("scenes", "planar"))
+        return {"data": data, "steps": meta.get("steps"),
                 "hardware": None, "command": train_command(cfg)}
     plain = {k: meta.get(k) for k in KEYS}
     return plain if any(v is not None for v in plain.values()) else None
@@ -70,7 +73,8 @@ def of_meta(meta: dict[str, Any]) -> dict[str, Any] | None:
 def record(train_config: dict[str, Any], steps: int, hardware_desc: str,
            init_meta: dict[str, Any] | None) -> dict[str, Any]:
     """The provenance the trainer stores in a checkpoint it writes."""
-    prov: dict[str, Any] = {"data": data_description(train_config["data"], train_config.get("textures")),
+    prov: dict[str, Any] = {"data": data_description(train_config["data"], train_config.get("textures"),
+                                                     train_config.get("scenes", "planar")),
                             "steps": steps, "hardware": hardware_desc, "command": train_command(train_config)}
     if init_meta is not None and (init := of_meta(init_meta)) is not None:
         prov["init"] = init

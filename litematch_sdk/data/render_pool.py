@@ -25,17 +25,18 @@ def _start(textures: str | None) -> None:
     _TEXTURES = TexturePool.from_dir(textures) if textures else None
 
 
-def _render(seeds: list[int], crop: tuple[int, int]) -> list[StereoSample]:
-    return [render_pair(s, crop[0], crop[1], textures=_TEXTURES) for s in seeds]
+def _render(seeds: list[int], crop: tuple[int, int], scenes: str) -> list[StereoSample]:
+    return [render_pair(s, crop[0], crop[1], textures=_TEXTURES, scenes=scenes) for s in seeds]
 
 
 def rendered_batches(seeds: Iterator[list[int]], crop: tuple[int, int], textures: str | None, workers: int,
-                     ahead: int | None = None) -> Iterator[list[StereoSample]]:
-    """One batch per list of pair seeds, rendered by `workers` processes, `ahead` batches in flight."""
+                     ahead: int | None = None, scenes: str = "planar") -> Iterator[list[StereoSample]]:
+    """One batch per list of pair seeds, rendered by `workers` processes, `ahead` batches in flight
+    (`scenes`: the SceneSpec spelling every pair is rendered with)."""
     ahead = ahead or 2 * workers
     with mp.get_context("spawn").Pool(workers, initializer=_start, initargs=(textures,)) as pool:
-        window = deque(pool.apply_async(_render, (next(seeds), crop)) for _ in range(ahead))
+        window = deque(pool.apply_async(_render, (next(seeds), crop, scenes)) for _ in range(ahead))
         while True:
             batch = window.popleft().get()
-            window.append(pool.apply_async(_render, (next(seeds), crop)))
+            window.append(pool.apply_async(_render, (next(seeds), crop, scenes)))
             yield batch

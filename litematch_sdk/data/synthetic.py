@@ -7,7 +7,9 @@ patches of photographs when a `TexturePool` is given).
 Both views are rendered by exact inverse warping of each plane (a right pixel x_r sees the left
 coordinate x_l = (x_r + a + c y) / (1 - b)) with a per-pixel z-buffer on disparity, so the
 left disparity is exact. Photometric asymmetry (gain, bias, gamma), noise and blur are added to
-the views independently. Everything is deterministic in `seed`.
+the views independently. Everything is deterministic in `seed`. Opt-in scene features (curved
+surfaces, crowds, thin structures, disparity jumps, flat and repetitive textures, misalignment,
+unequal blur/exposure, scaling) are chosen by a `SceneSpec` (see `scenes`).
 """
 from __future__ import annotations
 
@@ -16,7 +18,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from . import scenes as sc
 from .sample import StereoSample
+from .scenes import SceneSpec
 from .textures import TexturePool
 
 #: Share of layers textured with a photograph patch when a TexturePool is given.
@@ -32,6 +36,7 @@ class _Layer:
     c: float
     mask: np.ndarray          # (H, Wext) bool, in left coordinates
     texture: np.ndarray       # (H, Wext, 3) float32 0..1
+    dmap: np.ndarray | None = None   # (H, Wext) disparity of a curved layer (None: the plane a, b, c)
 
 
 def _noise(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
@@ -104,10 +109,49 @@ def _shape_mask(rng: np.random.Generator, h: int, w: int, wext: int) -> np.ndarr
     return mask.astype(bool)
 
 
-def _make_layers(rng: np.random.Generator, h: int, w: int, max_disp: float,
-                 pool: TexturePool | None) -> tuple[list[_Layer], int]:
+def _disp_at(layer: _Layer, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    return layer.a + layer.b * xs + layer.c * ys if layer.dmap is None else layer.dmap[ys, xs]
+
+
+def _plane_layer(rng: np.random.Generator, mask: np.ndarray, d_c: float, bg: _Layer, texture) -> _Layer:
+    """A slanted plane through disparity d_c at the mask's centre, kept in front of the background."""
+    ys, xs = np.nonzero(mask)
+    b, c = rng.uniform(-0.15, 0.15), rng.uniform(-0.15, 0.15)
+    b = float(np.clip(b, -0.2, 0.2))
+    xc, yc = xs.mean(), ys.mean()
+    a = d_c - b * xc - c * yc
+    gap = (a + b * xs + c * ys - _disp_at(bg, xs, ys)).min()
+    if gap < 0.5:                                               # keep every shape in front of the background
+        a += 0.5 - gap
+    return _Layer(float(a), float(b), float(c), mask, texture(rng))
+
+
+def _local_texture(rng: np.random.Generator, mask: np.ndarray, pool: TexturePool | None) -> np.ndarray:
+    """A texture drawn only over the mask's bounding box (+2 px), for the many small feature layers."""
+    ys, xs = np.nonzero(mask)
+    y0, y1 = max(ys.min() - 2, 0), min(ys.max() + 3, mask.shape[0])
+    x0, x1 = max(xs.min() - 2, 0), min(xs.max() + 3, mask.shape[1])
+    tex = np.zeros((*mask.shape, 3), np.float32)
+    tex[y0:y1, x0:x1] = _texture(rng, y1 - y0, x1 - x0, pool)
+    return tex
+
+
+def _curve(frng: np.random.Generator, layer: _Layer, bg: _Layer, amp: float, cap: float) -> None:
+    """Bend a planar shape layer into a smooth surface, still in front of the background and below cap."""
+    h, wext = layer.mask.shape
+    ys, xs = np.nonzero(layer.mask)
+    yy, xx = np.mgrid[0:h, 0:wext]
+    dmap = layer.a + layer.b * xx + layer.c * yy + sc.curved_field(frng, h, wext, amp, xs.mean(), ys.mean())
+    dmap += max(0.0, 0.5 - float((dmap[ys, xs] - _disp_at(bg, xs, ys)).min()))
+    layer.dmap = dmap - max(0.0, float(dmap[ys, xs].max()) - cap)
+
+
+def _make_layers(rng: np.random.Generator, h: int, w: int, max_disp: float, pool: TexturePool | None,
+                 spec: SceneSpec = SceneSpec(), frng: np.random.Generator | None = None
+                 ) -> tuple[list[_Layer], int]:
     scale = max_disp * rng.uniform(0.15, 1.0) ** 1.5            # favour smaller disparity ranges
-    margin = int(np.ceil(scale * 1.6)) + 8
+    jump_top = max_disp * frng.uniform(0.55, 0.9) if "jumps" in spec else 0.0
+    margin = int(np.ceil(max(scale * 1.6, jump_top * 1.3))) + 8
     wext = w + margin
     layers = []
     bg_far = rng.uniform(0.0, 0.15) * scale
@@ -115,44 +159,78 @@ def _make_layers(rng: np.random.Generator, h: int, w: int, max_disp: float,
     c_bg = rng.uniform(0.0, 0.35) * scale / h                  # ground-plane-like vertical slant
     bg = _Layer(bg_far - min(0.0, b_bg * wext), b_bg, c_bg, np.ones((h, wext), bool), _texture(rng, h, wext, pool))
     layers.append(bg)
+    if "curved" in spec and frng.random() < 0.5:               # a gently curved background, never nearer
+        yy, xx = np.mgrid[0:h, 0:wext]
+        field = sc.curved_field(frng, h, wext, frng.uniform(0.05, 0.3) * scale, wext / 2, h / 2)
+        bg.dmap = bg.a + bg.b * xx + bg.c * yy + field - field.min()
     for _ in range(int(rng.integers(5, 16))):
         mask = _shape_mask(rng, h, w, wext)
-        ys, xs = np.nonzero(mask)
-        if len(xs) == 0:
+        if not mask.any():
             continue
         d_c = rng.uniform(0.2, 1.0) * scale
-        b, c = rng.uniform(-0.15, 0.15), rng.uniform(-0.15, 0.15)
-        b = float(np.clip(b, -0.2, 0.2))
-        xc, yc = xs.mean(), ys.mean()
-        a = d_c - b * xc - c * yc
-        gap = (a + b * xs + c * ys - (bg.a + bg.b * xs + bg.c * ys)).min()
-        if gap < 0.5:                                           # keep every shape in front of the background
-            a += 0.5 - gap
-        layers.append(_Layer(float(a), float(b), float(c), mask, _texture(rng, h, wext, pool)))
+        if "jumps" in spec and frng.random() < 0.35:           # far in front of the background
+            d_c = jump_top * frng.uniform(0.8, 1.0)
+        layers.append(_plane_layer(rng, mask, d_c, bg, lambda r: _texture(r, h, wext, pool)))
+    if frng is None:
+        return layers, wext
+    extra = [_shape_mask(frng, h, w, wext) for _ in range(int(frng.integers(20, 46)) if "crowd" in spec else 0)]
+    extra += [sc.thin_mask(frng, h, w, wext) for _ in range(int(frng.integers(4, 10)) if "thin" in spec else 0)]
+    for mask in (m for m in extra if m.any()):
+        d_c = frng.uniform(0.2, 1.0) * scale
+        if "jumps" in spec and frng.random() < 0.2:
+            d_c = jump_top * frng.uniform(0.8, 1.0)
+        layers.append(_plane_layer(frng, mask, d_c, bg, lambda r, m=mask: _local_texture(r, m, pool)))
+    for layer in layers[1:]:
+        if "curved" in spec and frng.random() < 0.5:
+            _curve(frng, layer, bg, frng.uniform(0.1, 0.4) * scale + 1.0, 0.97 * max_disp)
+    for layer in layers:
+        if "flat" in spec and frng.random() < 0.25:
+            layer.texture = sc.flat_texture(frng, h, wext)
+        elif "repeat" in spec and frng.random() < 0.25:
+            layer.texture = sc.repeat_texture(frng, h, wext)
     return layers, wext
+
+
+def _extent(layer: _Layer, w: int, right: bool) -> tuple[slice, slice]:
+    """The rows and view columns a layer can cover (a box with 2 px to spare), to render only there."""
+    rows, cols = np.flatnonzero(layer.mask.any(1)), np.flatnonzero(layer.mask.any(0))
+    y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    if right:
+        if layer.dmap is None:
+            d = [layer.a + layer.b * x + layer.c * y for x in (x0, x1) for y in (y0, y1)]
+        else:
+            d = [layer.dmap[y0:y1, x0:x1].min(), layer.dmap[y0:y1, x0:x1].max()]
+        x0, x1 = x0 - max(d) - 2, x1 - min(d) + 2
+    return slice(y0, y1), slice(int(np.clip(x0, 0, w)), int(np.clip(np.ceil(x1), 0, w)))
 
 
 def _render(layers: list[_Layer], h: int, w: int, wext: int, right: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Z-buffer render of one view: (image HxWx3 0..1, disparity HxW, layer id HxW)."""
-    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
-    best_d = np.full((h, w), -np.inf, np.float32)
+    grid_y, grid_x = np.mgrid[0:h, 0:w].astype(np.float32)
+    best = np.full((h, w), -np.inf, np.float32)
     image = np.zeros((h, w, 3), np.float32)
     ids = np.zeros((h, w), np.int32)
     for i, layer in enumerate(layers):
-        x_l = (xs + layer.a + layer.c * ys) / (1 - layer.b) if right else xs
-        d = layer.a + layer.b * x_l + layer.c * ys
+        box = _extent(layer, w, right)
+        ys, xs, best_d = grid_y[box], grid_x[box], best[box]
+        if layer.dmap is not None:
+            x_l = sc.curved_right_coords(layer.dmap[box[0]], w)[:, box[1]] if right else xs.astype(np.float64)
+            d = (x_l - xs if right else layer.dmap[box]).astype(np.float32)
+        else:
+            x_l = (xs + layer.a + layer.c * ys) / (1 - layer.b) if right else xs
+            d = layer.a + layer.b * x_l + layer.c * ys
         xi = np.rint(x_l).astype(np.int64)
         inside = (xi >= 0) & (xi < wext)
-        covered = np.zeros((h, w), bool)
+        covered = np.zeros(xs.shape, bool)
         covered[inside] = layer.mask[ys[inside].astype(np.int64), xi[inside]]
         win = covered & (d > best_d)
         if not win.any():
             continue
         color = cv2.remap(layer.texture, x_l.astype(np.float32), ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-        image[win] = color[win]
+        image[box][win] = color[win]
         best_d[win] = d[win]
-        ids[win] = i
-    return image, best_d, ids
+        ids[box][win] = i
+    return image, best, ids
 
 
 def _photometric(rng: np.random.Generator, img: np.ndarray, enabled: bool) -> np.ndarray:
@@ -167,24 +245,40 @@ def _photometric(rng: np.random.Generator, img: np.ndarray, enabled: bool) -> np
 
 
 def render_pair(seed: int, height: int, width: int, max_disp: float = 192.0, photometric: bool = True,
-                textures: TexturePool | None = None) -> StereoSample:
+                textures: TexturePool | None = None, scenes: SceneSpec | str = "planar") -> StereoSample:
     """One rectified stereo pair with exact left disparity (positive pixels), deterministic in seed.
 
     `photometric=False` skips the per-view gain/gamma/noise/blur (for exactness checks);
-    `textures` lets some layers wear photograph patches (deterministic for a given pool).
+    `textures` lets some layers wear photograph patches (deterministic for a given pool);
+    `scenes`: a `SceneSpec` or its spelling, e.g. "planar" (the default), "curved,thin", "all".
     """
+    spec = SceneSpec.parse(scenes)
     rng = np.random.default_rng(seed)
-    layers, wext = _make_layers(rng, height, width, max_disp, textures)
-    left, disp, left_ids = _render(layers, height, width, wext, right=False)
-    right, _, right_ids = _render(layers, height, width, wext, right=True)
-    shade = np.linspace(rng.uniform(0.8, 1.0), rng.uniform(0.8, 1.0), height, dtype=np.float32)[:, None, None]
+    h, w, d_max = height, width, max_disp
+    if "scale" in spec:                       # render at size / s, then resize to the asked size
+        sx, sy = sc.draw_scale(sc.stream(seed, "scale"))
+        h, w = max(16, round(height / sy)), max(16, round(width / sx))
+        d_max = max_disp * w / width
+    frng = sc.stream(seed, "geometry") if spec.features & set(sc.GEOMETRY) else None
+    layers, wext = _make_layers(rng, h, w, d_max, textures, spec, frng)
+    left, disp, left_ids = _render(layers, h, w, wext, right=False)
+    right, _, right_ids = _render(layers, h, w, wext, right=True)
+    shade = np.linspace(rng.uniform(0.8, 1.0), rng.uniform(0.8, 1.0), h, dtype=np.float32)[:, None, None]
     left, right = left * shade, right * shade
-    x_r = np.rint(np.arange(width)[None, :] - disp).astype(np.int64)
+    x_r = np.rint(np.arange(w)[None, :] - disp).astype(np.int64)
     seen = (x_r >= 0)
-    rows = np.broadcast_to(np.arange(height)[:, None], disp.shape)
+    rows = np.broadcast_to(np.arange(h)[:, None], disp.shape)
     noc = np.zeros_like(seen)
     noc[seen] = right_ids[rows[seen], x_r[seen]] == left_ids[seen]
-    valid = (disp >= 0) & (disp < max_disp)
+    valid = (disp >= 0) & (disp < d_max)
+    if "scale" in spec:
+        (left, right), disp, (valid, noc) = sc.rescale([left, right], disp, [valid, noc], left_ids, height, width)
+        valid &= (disp >= 0) & (disp < max_disp)
+    if "misalign" in spec:
+        right = sc.misalign(sc.stream(seed, "misalign"), right)[0]
+    if "blur" in spec:
+        crng = sc.stream(seed, "blur")
+        left, right = sc.camera_colour(crng, left), sc.camera_colour(crng, right)
     return StereoSample(left=_photometric(rng, left, photometric), right=_photometric(rng, right, photometric),
                         disp=disp.astype(np.float32), valid=valid, noc=noc & valid, name=f"synthetic-{seed}")
 

@@ -28,6 +28,7 @@ from ..core.hardware import cpu_has_native_bf16
 from ..core.precision import ALIASES as PRECISION_ALIASES
 from ..data import provenance
 from ..data.sample import StereoSample
+from ..data.scenes import SceneSpec
 from ..data.synthetic import heldout_set, render_pair
 from ..data.textures import TexturePool
 from ..model import STAGE1_MODULES, LiteMatch, build_model
@@ -41,6 +42,7 @@ class TrainConfig:
     variant: str = "base"
     data: str = "synthetic"
     textures: str | None = None      # folder of photographs for natural-image textures (synthetic data)
+    scenes: str = "planar"           # synthetic scene features (data.scenes.SceneSpec spelling)
     steps: int = 1000
     batch: int = 2
     crop: tuple[int, int] = (128, 256)
@@ -181,15 +183,15 @@ def pair_seeds(batch: int, seed: int, start: int, share: Sequence[int]) -> Itera
 
 
 def synthetic_batches(batch: int, crop: tuple[int, int], seed: int, start: int,
-                      textures: TexturePool | None = None, share: Sequence[int] | None = None
-                      ) -> Iterator[list[StereoSample]]:
+                      textures: TexturePool | None = None, share: Sequence[int] | None = None,
+                      scenes: str = "planar") -> Iterator[list[StereoSample]]:
     """Endless batches of procedural pairs rendered in this process (seeds: `pair_seeds`).
 
     `share`: the positions of each batch this rank renders (all of them in one process), so
     ranks never render the same pair and together render what one process would."""
     share = range(batch) if share is None else share
     for seeds in pair_seeds(batch, seed, start, share):
-        yield [render_pair(s, crop[0], crop[1], textures=textures) for s in seeds]
+        yield [render_pair(s, crop[0], crop[1], textures=textures, scenes=scenes) for s in seeds]
 
 
 def to_tensors(samples: list[StereoSample], device: str) -> tuple[torch.Tensor, ...]:
@@ -210,12 +212,15 @@ def dataset_batches(cfg: TrainConfig, start: int, share: range | None = None) ->
     if cfg.data == "synthetic" and cfg.workers:
         from ..data.render_pool import rendered_batches
 
-        return rendered_batches(pair_seeds(cfg.batch, cfg.seed, start, share), cfg.crop, cfg.textures, cfg.workers)
+        return rendered_batches(pair_seeds(cfg.batch, cfg.seed, start, share), cfg.crop, cfg.textures, cfg.workers,
+                                scenes=cfg.scenes)
     if cfg.data == "synthetic":
         pool = TexturePool.from_dir(cfg.textures) if cfg.textures else None
-        return synthetic_batches(cfg.batch, cfg.crop, cfg.seed, start, pool, share)
+        return synthetic_batches(cfg.batch, cfg.crop, cfg.seed, start, pool, share, cfg.scenes)
     if cfg.textures:
         raise ValueError("--textures applies to --data synthetic only; drop it for a real dataset")
+    if str(SceneSpec.parse(cfg.scenes)) != "planar":
+        raise ValueError("--scenes applies to --data synthetic only; drop it for a real dataset")
     from ..data.augment import Augmenter
     from ..data.datasets import open_dataset
 
