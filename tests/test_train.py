@@ -118,7 +118,7 @@ def test_worker_processes_render_the_same_batches_as_the_trainer_thread(tmp_path
     tex = tmp_path / "tex"
     tex.mkdir()
     save_image(tex / "a.png", (np.random.default_rng(0).random((40, 60, 3)) * 255).astype(np.uint8))
-    cfg = TrainConfig(batch=2, crop=(64, 96), seed=4, textures=str(tex))
+    cfg = TrainConfig(batch=2, crop=(64, 96), seed=4, textures=str(tex), scenes="curved,misalign")
     here = dataset_batches(cfg, start=3)
     there = dataset_batches(dataclasses.replace(cfg, workers=2), start=3)
     for _ in range(2):
@@ -201,12 +201,12 @@ def test_recorded_train_command_parses_back_to_the_same_config(tmp_path: Path):
     tex.mkdir()
     cfg = TrainConfig(stage=2, variant="ir", iters=4, textures=str(tex), init="runs/s1/last.pt", steps=100000,
                       minutes=45.0, batch=2, crop=(128, 256), lr=5e-4, seed=3, val_every=250, threads=1, out="runs/ir",
-                      readout="subbin", cvc_target="twohot")
+                      readout="subbin", cvc_target="twohot", scenes="curved,thin")
     argv = shlex.split(train_command(asdict(cfg)))
     assert argv[:2] == ["litematch", "train"]
     params = command.make_context("train", argv[2:]).params
     for key in ("stage", "variant", "iters", "textures", "init", "steps", "minutes", "batch", "lr", "seed",
-                "val_every", "threads", "readout", "cvc_target"):
+                "val_every", "threads", "readout", "cvc_target", "scenes"):
         assert params[key] == getattr(cfg, key), key
     assert params["crop"] == "128x256" and params["out_dir"] == "runs/ir"
 
