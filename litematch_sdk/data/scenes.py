@@ -61,8 +61,7 @@ def curved_field(rng: np.random.Generator, h: int, wext: int, amp: float, cx: fl
     """A smooth non-planar disparity offset (H, Wext) float64 of peak |amp|: a quadric about
     (cx, cy) or a low-frequency height field, scaled so |dd/dx| <= MAX_CURVE_SLOPE."""
     if rng.random() < 0.5:
-        yy, xx = np.mgrid[0:h, 0:wext].astype(np.float64)
-        u, v = (xx - cx) / (0.5 * h), (yy - cy) / (0.5 * h)
+        u, v = (np.arange(wext)[None] - cx) / (0.5 * h), (np.arange(h)[:, None] - cy) / (0.5 * h)
         q = rng.uniform(-1, 1, 3)
         f = q[0] * u * u + q[1] * v * v + q[2] * u * v
     else:
@@ -115,8 +114,8 @@ def thin_mask(rng: np.random.Generator, h: int, w: int, wext: int) -> np.ndarray
 
 def flat_texture(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
     """Nearly textureless: one colour with a faint smooth gradient (about 1 % of full scale)."""
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-    grad = (xx * rng.uniform(-1, 1) / w + yy * rng.uniform(-1, 1) / h) * 0.01
+    gx, gy = rng.uniform(-0.01, 0.01, 2)
+    grad = np.arange(w, dtype=np.float32)[None] * (gx / w) + np.arange(h, dtype=np.float32)[:, None] * (gy / h)
     tex = rng.uniform(0.1, 0.9, 3).astype(np.float32) + grad[..., None]
     return np.clip(tex, 0, 1).astype(np.float32)
 

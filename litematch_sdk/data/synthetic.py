@@ -140,7 +140,7 @@ def _curve(frng: np.random.Generator, layer: _Layer, bg: _Layer, amp: float, cap
     """Bend a planar shape layer into a smooth surface, still in front of the background and below cap."""
     h, wext = layer.mask.shape
     ys, xs = np.nonzero(layer.mask)
-    yy, xx = np.mgrid[0:h, 0:wext]
+    yy, xx = np.arange(h)[:, None], np.arange(wext)[None]
     dmap = layer.a + layer.b * xx + layer.c * yy + sc.curved_field(frng, h, wext, amp, xs.mean(), ys.mean())
     dmap += max(0.0, 0.5 - float((dmap[ys, xs] - _disp_at(bg, xs, ys)).min()))
     layer.dmap = dmap - max(0.0, float(dmap[ys, xs].max()) - cap)
@@ -160,7 +160,7 @@ def _make_layers(rng: np.random.Generator, h: int, w: int, max_disp: float, pool
     bg = _Layer(bg_far - min(0.0, b_bg * wext), b_bg, c_bg, np.ones((h, wext), bool), _texture(rng, h, wext, pool))
     layers.append(bg)
     if "curved" in spec and frng.random() < 0.5:               # a gently curved background, never nearer
-        yy, xx = np.mgrid[0:h, 0:wext]
+        yy, xx = np.arange(h)[:, None], np.arange(wext)[None]
         field = sc.curved_field(frng, h, wext, frng.uniform(0.05, 0.3) * scale, wext / 2, h / 2)
         bg.dmap = bg.a + bg.b * xx + bg.c * yy + field - field.min()
     for _ in range(int(rng.integers(5, 16))):
