@@ -31,6 +31,7 @@ from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
 from ..io.pairing import Pair, check_names, dir_pairs, read_manifest
 from ..runtime.outputs import batch_suffix
 from .ray_import import import_ray
+from .reaper import start_reaper, stop_reaper
 from .results import ResultsLog, last_options, last_status, normalise
 from .worker import RESULT_COLUMNS, BatchSpec, MatcherSpec, PairPredictor
 
@@ -145,6 +146,26 @@ def _loopback_ray(address: str | None) -> Iterator[None]:
         os.environ.pop(RAY_LOOPBACK_ENV, None)
 
 
+@contextlib.contextmanager
+def _ray_session(address: str | None) -> Iterator[Any]:
+    """Ray for one job: joined or started (`_connect`), shut down after it when this call started
+    it; a local instance it started is watched by `reaper` meanwhile, which ends the instance's
+    processes if the driver dies without shutting it down (SIGKILL, OOM kill)."""
+    with _loopback_ray(address):
+        ray = import_ray()
+        started = _connect(ray, address)
+    reaper = None
+    try:
+        if started and address in (None, "local"):
+            reaper = start_reaper(ray.get_runtime_context().get_session_name())
+        yield ray
+    finally:
+        if started:
+            ray.shutdown()
+        if reaper is not None:
+            stop_reaper(reaper)
+
+
 def _connect(ray: Any, address: str | None) -> bool:
     """Join or start Ray; True when this call started it (and so shuts it down). A local instance
     this call started whose node IP is not loopback gets a `RayExposedWarning`."""
@@ -242,10 +263,7 @@ def infer_pairs(source: PairSource, batch: BatchSpec, matcher: MatcherSpec = Mat
 def _run(todo: list[Pair], batch: BatchSpec, matcher: MatcherSpec, log: ResultsLog, summary: JobSummary,
          on_result: Callable[[dict[str, Any]], None] | None, *, workers: int, cpus_per_worker: int,
          address: str | None, max_restarts: int, max_task_retries: int, options: str | None = None) -> None:
-    with _loopback_ray(address):
-        ray = import_ray()
-        started = _connect(ray, address)
-    try:
+    with _ray_session(address) as ray:
         _check_cpus(ray, workers, cpus_per_worker, local=address in (None, "local"))
         ds = _dataset(ray, todo, batch, matcher, workers, cpus_per_worker, max_restarts, max_task_retries)
         try:
@@ -263,6 +281,3 @@ def _run(todo: list[Pair], batch: BatchSpec, matcher: MatcherSpec, log: ResultsL
             recorded = summary.ok + summary.failed
             raise DistributedError(f"the Ray job stopped after {recorded} of {len(todo)} pairs: {_last_line(e)}; "
                                    f"what finished is recorded in {summary.results}: rerun to resume") from e
-    finally:
-        if started:
-            ray.shutdown()
