@@ -1,12 +1,12 @@
-"""onnxruntime f32 against OpenVINO (its auto precision, and f32) on one graph, timed interleaved in one process.
+"""onnxruntime f32 against OpenVINO (its fastest float precision, and f32) on one graph, timed interleaved.
 
 Interleaving (each round runs every backend once) makes the ratios comparable on a machine whose
 load changes while it runs; `litematch bench` times each backend in its own process instead (for
 its memory peaks). Also times a fresh process's first prediction with OpenVINO's compiled-blob
-cache warm (import + compile + first run) against the steady state. OpenVINO runs its
-`precision="auto"` (bf16 where the CPU has native bf16, else f32), and f32 besides where auto is
-bf16. Random weights: latency does not depend on them; the disparity differences printed are of
-random weights.
+cache warm (import + compile + first run) against the steady state. OpenVINO runs its fastest float
+precision (`fastest_precision`: bf16 where the CPU has native bf16, opt-in since `auto` is f32), and
+f32 besides where that is bf16. Random weights: latency does not depend on them; the disparity
+differences printed are of random weights.
 
     python benchmarks/backend_speed.py --size 384x1248 --rounds 3 [--graph base.onnx] [--json out.json]
 """
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from litematch_sdk.backends.openvino_backend import OpenVinoBackend, resolve_precision, shared_core
+from litematch_sdk.backends.openvino_backend import OpenVinoBackend, fastest_precision, shared_core
 from litematch_sdk.backends.ort_backend import OrtBackend
 from litematch_sdk.data.synthetic import render_pair
 from litematch_sdk.evaluation.bench import parse_size
@@ -61,7 +61,7 @@ def main() -> None:
     pair = render_pair(0, h, w)
     left, right = (np.ascontiguousarray(a.transpose(2, 0, 1)[None], dtype=np.float32) for a in (pair.left, pair.right))
     out: dict = {"size": f"{h}x{w}", "threads": t, "loadavg_start": os.getloadavg()[0]}
-    auto = resolve_precision(shared_core(), "auto")
+    auto = fastest_precision(shared_core())                  # the name is historical: bf16 where native
     fast, ref = f"openvino {auto}", "onnxruntime f32"
     makers = {ref: lambda: OrtBackend(graph, "cpu", t),
               fast: lambda: OpenVinoBackend(graph, auto, t, cache_dir=work / "ovcache")}

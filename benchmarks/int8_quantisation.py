@@ -6,8 +6,9 @@ quantised by `nncf.quantize` (8-bit weights and activations, the rest of the gra
 CPU's inference precision), calibrated ONLY on procedural pairs `render_pair(seed)` with training
 seeds (never the bundled sample, seed 20,000,000, nor the held-out set, nor the real pair).
 
-"Float" below is OpenVINO's `precision="auto"`: bf16 where the CPU has native bf16 (AMX /
-AVX512-BF16), else f32; the int8 graph runs its non-quantised ops in that precision too.
+"Float" below is OpenVINO's fastest float precision (`fastest_precision`): bf16 where the CPU has
+native bf16 (AMX / AVX512-BF16; opt-in, `auto` is f32), else f32; the int8 graph runs its
+non-quantised ops in that precision too.
 
 Accuracy (full size, through `StereoMatcher`'s padding and cropping): the bundled sample pair
 (examples/data, 320x640) and the real Middlebury pair (`benchmarks/real_pair_middlebury.py`,
@@ -34,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from litematch_sdk.backends.openvino_backend import DEVICE, OpenVinoBackend, resolve_precision
+from litematch_sdk.backends.openvino_backend import DEVICE, OpenVinoBackend, fastest_precision
 from litematch_sdk.backends.ort_backend import OrtBackend
 from litematch_sdk.data.datasets import open_dataset
 from litematch_sdk.data.sample import StereoSample
@@ -192,7 +193,7 @@ def main() -> None:
         "pairs": args.calib, "size": "x".join(map(str, args.calib_size)),
         "seeds": [CALIB_SEED0, CALIB_SEED0 + args.calib - 1], "seconds": {}}, "threads": t,
         "loadavg_start": os.getloadavg()[0]}
-    ref, fast = "onnxruntime f32", resolve_precision(ov.Core(), "auto")     # bf16 where native, else f32
+    ref, fast = "onnxruntime f32", fastest_precision(ov.Core())     # bf16 where native, else f32
     backends = {ref: OrtBackend(args.graph, "cpu", t), f"openvino {fast}": OpenVinoBackend(args.graph, fast, t, None)}
     for scope in scopes:
         ir, out["calibration"]["seconds"][scope] = quantise(args.graph, work / f"int8-{scope}.xml", feeds, scope)

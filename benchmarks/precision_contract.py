@@ -2,7 +2,10 @@
 
 bf16 (or f16) against f32 on the same backend, on the bundled sample pair and the real Middlebury
 pair (scikit-image's copy), at a longest side of 256 px as tests/test_precision.py runs it on the
-tiny random model, whose near-flat output makes that test weak:
+tiny random model, whose near-flat output makes that test weak, and on the first ``--heldout`` pairs
+of the fixed held-out synthetic set at their own 256x512 (0 skips them). Besides the mean it prints
+how much of it the pixels moved by more than 1 px carry (arg-max flips between near-tied bins) and
+the median (the smooth part):
 
     python benchmarks/precision_contract.py --model litematch-base-synth-v4 --backend openvino
     python benchmarks/precision_contract.py --model base --backend torch --precision bf16
@@ -41,6 +44,7 @@ def main() -> None:
     ap.add_argument("--backend", default="openvino", choices=("torch", "onnxruntime", "openvino"))
     ap.add_argument("--precision", default="bf16", help="the reduced precision (bf16 or f16)")
     ap.add_argument("--max-side", type=int, default=256)
+    ap.add_argument("--heldout", type=int, default=16, help="held-out synthetic pairs (0: none)")
     args = ap.parse_args()
     full = StereoMatcher(args.model, backend=args.backend, precision="f32")
     reduced = StereoMatcher(args.model, backend=args.backend, precision=args.precision)
@@ -50,8 +54,21 @@ def main() -> None:
         a = reduced.predict(left, right, max_side=args.max_side).disparity
         b = full.predict(left, right, max_side=args.max_side).disparity
         bad1 = [error_counts(d, gt, valid).metrics()["bad1"] for d in (a, b)]
-        print(f"{name}: mean |delta d| {np.abs(a - b).mean():.4f} px, max {np.abs(a - b).max():.2f} px, "
-              f"Bad-1 {bad1[0]:.2f} vs {bad1[1]:.2f} %")
+        print(f"{name}: {spread(np.abs(a - b))}, Bad-1 {bad1[0]:.2f} vs {bad1[1]:.2f} %")
+    if args.heldout:
+        from litematch_sdk.data.synthetic import heldout_set
+
+        deltas = [np.abs(reduced.predict(s.left, s.right).disparity - full.predict(s.left, s.right).disparity)
+                  for s in heldout_set(args.heldout)]
+        print(f"held-out synthetic x{args.heldout} (256x512): {spread(np.concatenate([d.ravel() for d in deltas]))}")
+
+
+def spread(delta: np.ndarray) -> str:
+    """Mean, median and max of |delta d|, and the share of the mean carried by pixels moved > 1 px."""
+    flips = delta > 1
+    share = 100 * delta[flips].sum() / max(delta.sum(), 1e-12)
+    return (f"mean |delta d| {delta.mean():.4f} px (median {np.median(delta):.4f}, max {delta.max():.2f}; "
+            f"{100 * flips.mean():.2f} % of pixels > 1 px carry {share:.0f} %)")
 
 
 if __name__ == "__main__":

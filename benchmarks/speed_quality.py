@@ -83,7 +83,7 @@ def _methods(args: argparse.Namespace) -> list[tuple[str, Any, dict[str, Any]]]:
     wanted = [(args.model, args.backend, args.scales)] + [
         (e.split(":")[0], e.split(":")[1] if ":" in e else args.backend, [1.0]) for e in args.extra]
     for model, backend, scales in wanted:
-        matcher = MatcherSpec(model, backend=backend, threads=args.threads,
+        matcher = MatcherSpec(model, backend=backend, threads=args.threads, precision=args.precision,
                               random_init=args.random_weights).build()
         info = matcher.info
         for s in scales:
@@ -201,6 +201,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="another model at scale 1 (repeatable), e.g. ir or ir:torch")
     ap.add_argument("--backend", default="auto")
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--precision", default="auto", help="auto (f32), or bf16 as the README's table was measured")
     ap.add_argument("--real-root", type=Path, default=None, help="the folder real_pair_middlebury.py wrote")
     ap.add_argument("--synthetic-pairs", type=int, default=16)
     ap.add_argument("--synthetic-size", type=parse_size, default=(256, 512))

@@ -120,8 +120,8 @@ def test_all_backends_give_openvino_rows_in_bf16_and_f32(monkeypatch: pytest.Mon
     monkeypatch.setattr("litematch_sdk.backends.openvino_backend.native_bf16", lambda core: False)
     said: list[str] = []
     assert targets(BenchConfig(backends=("openvino",)), said.append) == [("openvino", "f32")]
-    assert said == ["no openvino bf16 row: this CPU has no native bf16 (AMX / AVX512-BF16), so OpenVINO's auto "
-                    "precision is f32 here"]
+    assert said == ["no openvino bf16 row: this CPU has no native bf16 (AMX / AVX512-BF16); OpenVINO's auto "
+                    "precision is f32 on every CPU"]
     assert targets(BenchConfig(backends=("torch", "openvino"), precision="bf16"), said.append) == [
         ("torch", "bf16"), ("openvino", "f32")]                  # what the backend compiles without native bf16
     assert said[1] == ("openvino bf16 is measured in f32: this CPU has no native bf16 (AMX / AVX512-BF16), so "

@@ -21,10 +21,12 @@ from litematch_sdk.backends.openvino_backend import (
     OpenVinoBackend,
     PrecisionFallbackWarning,
     compiled_precision,
+    fastest_precision,
     import_openvino,
     native_bf16,
     resolve_precision,
 )
+from litematch_sdk.core.precision import BF16_MEASURED, CONTRACT_MEAN_PX, precision_note
 from litematch_sdk.runtime.matcher import auto_backend
 
 pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),
@@ -49,14 +51,16 @@ def test_runs_the_graph_with_its_metadata(echo: Path) -> None:
 
 @pytest.mark.parametrize("native", [True, False], ids=["native-bf16", "no-native-bf16"])
 @pytest.mark.parametrize("asked", ["auto", "bf16"])
-def test_bf16_is_compiled_only_where_native(echo: Path, monkeypatch: pytest.MonkeyPatch, native: bool,
-                                            asked: str) -> None:
-    """The CPU's bf16 capability is monkeypatched both ways, so this holds on every CPU: without native
-    bf16, auto and a forced bf16 both compile f32 (the forced one warns) whatever OpenVINO would accept
-    (it emulates bf16 on Skylake-SP); with it, the hint is bf16 and the backend reports what OpenVINO
-    compiled, read back from the compiled model."""
+def test_auto_is_f32_and_bf16_is_compiled_only_where_native(echo: Path, monkeypatch: pytest.MonkeyPatch,
+                                                            native: bool, asked: str) -> None:
+    """The CPU's bf16 capability is monkeypatched both ways, so this holds on every CPU: auto compiles f32
+    with or without native bf16 (bf16 misses the accuracy contract on the shipped weights) and says
+    nothing; a forced bf16 compiles bf16 where native, with a `precision_note` on every result, and f32
+    elsewhere (with a warning) whatever OpenVINO would accept (it emulates bf16 on Skylake-SP). The
+    backend reports what OpenVINO compiled, read back from the compiled model."""
     monkeypatch.setattr(ov_backend, "native_bf16", lambda core: native)
-    assert resolve_precision(None, "auto") == ("bf16" if native else "f32") and resolve_precision(None, "f16") == "f16"
+    assert resolve_precision(None, "auto") == "f32" and resolve_precision(None, "f16") == "f16"
+    assert fastest_precision(None) == ("bf16" if native else "f32")
     hints: list[str] = []
     compile_once = ov_backend._compile_once
     monkeypatch.setattr(ov_backend, "_compile_once", lambda core, model, config, path: (
@@ -65,19 +69,31 @@ def test_bf16_is_compiled_only_where_native(echo: Path, monkeypatch: pytest.Monk
         warnings.simplefilter("always")
         backend = OpenVinoBackend(echo, asked)
     fallbacks = [str(w.message) for w in caught if issubclass(w.category, PrecisionFallbackWarning)]
-    ran = backend.describe()["precision"]
+    facts = backend.describe()
+    ran = facts["precision"]
     assert ran == compiled_precision(backend.compiled) == StereoMatcher.from_backend(backend).info["precision"]
-    if not native:
-        assert hints == ["f32"] and ran == "f32"
+    assert facts.get("precision_note") == precision_note("openvino", ran)
+    if asked == "auto" or not native:
+        assert hints == ["f32"] and ran == "f32" and "precision_note" not in facts
         said = ("OpenVINO compiled echo.onnx in f32, not the bf16 asked for (this CPU has no native bf16 "
                 "(AMX-BF16 / AVX512-BF16), where emulated bf16 is slower than f32)")
         assert fallbacks == ([] if asked == "auto" else [said])
     else:
         assert hints == ["bf16"]
         if native_bf16(import_openvino().Core()):                   # what OpenVINO reports of this CPU
-            assert ran == "bf16" and fallbacks == []
+            assert ran == "bf16" and fallbacks == [] and "0.02 px" in facts["precision_note"]
         else:                                                       # OpenVINO may still compile f32: it says so
             assert (ran == "bf16") == (fallbacks == [])
+
+
+def test_auto_precision_is_not_one_measured_outside_the_contract() -> None:
+    """`auto` is the fastest precision within the contract: bf16's measured error on the shipped weights
+    is over it in every runtime, so no runtime's auto resolves to bf16 (re-measure with
+    benchmarks/precision_contract.py before changing either)."""
+    assert all(max(m.values()) > CONTRACT_MEAN_PX for m in BF16_MEASURED.values())
+    assert ov_backend.AUTO_PRECISION == "f32" and precision_note("openvino", "f32") is None
+    assert str(max(BF16_MEASURED["openvino"].values())) in precision_note("openvino", "bf16")
+    assert "not verified" in precision_note("openvino", "f16")
 
 
 def test_auto_picks_openvino_on_cpu_then_onnxruntime_then_torch(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -130,3 +146,18 @@ def test_f32_matches_onnxruntime_at_odd_sizes(tiny_graph: Path, size: tuple[int,
     assert b.metadata["weights_sha256"] == a.metadata["weights_sha256"] is not None
     assert np.abs(a.disparity - b.disparity).max() <= 1e-3
     assert np.abs(a.confidence - b.confidence).max() <= 1e-3
+
+
+def test_a_fresh_home_only_compiles_the_shipped_ir_graph(isolated_home: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 27: the first ``--variant ir`` prediction of a fresh light install costs a compile, not an export
+    (`benchmarks/first_run.py` times it against a steady one): the graph shipped in weights_manifest/files runs
+    as it is, nothing is exported into the empty cache, and a second process loads OpenVINO's compiled blobs."""
+    from litematch_sdk.weights.manifest import find_entry, shipped_dir
+
+    monkeypatch.delenv("LITEMATCH_MANIFEST_DIR")                    # the package's own manifest
+    first = StereoMatcher("ir", backend="openvino", threads=1)
+    assert first.info["graph"] == str(shipped_dir() / "files" / find_entry("ir")["graph"]["file"])
+    assert not (isolated_home / "onnx").exists() and first.info["precision"] == "f32"
+    assert first.backend.compiled.get_property("LOADED_FROM_CACHE") is False
+    assert OpenVinoBackend(first.info["graph"], threads=1).compiled.get_property("LOADED_FROM_CACHE") is True
+    assert first.predict(rgb(64, 96, 1), rgb(64, 96, 2)).disparity.shape == (64, 96)

@@ -15,6 +15,7 @@ import pytest
 
 from litematch_sdk import StereoMatcher
 from litematch_sdk.backends.openvino_backend import import_openvino, native_bf16
+from litematch_sdk.core.precision import precision_note
 from litematch_sdk.evaluation.metrics import error_counts
 from litematch_sdk.io import load_image, read_disparity
 
@@ -68,6 +69,7 @@ def test_torch_autocast_meets_the_contract_and_f32_stays_exact(tiny_ckpt: Path, 
     exact = StereoMatcher(tiny_ckpt, backend="torch", precision="f32")
     reduced = StereoMatcher(tiny_ckpt, backend="torch", precision=precision)
     assert (full.info["precision"], reduced.info["precision"]) == ("f32", precision)
+    assert reduced.info["precision_note"] == precision_note("torch", precision) and "precision_note" not in full.info
     left, right, gt, valid = bundled()
     np.testing.assert_array_equal(exact.predict(left, right, max_side=MAX_SIDE).disparity,
                                   full.predict(left, right, max_side=MAX_SIDE).disparity)

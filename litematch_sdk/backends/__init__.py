@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     from .torch_backend import TorchBackend
 
 #: `PRECISIONS` (`litematch_sdk.core.precision`): what a caller may ask for. "auto" is each backend's fastest
-#: accurate choice: bf16 on OpenVINO where the CPU has native bf16, f32 everywhere else.
+#: choice within the accuracy contract: f32 (bf16 misses it on the shipped weights, so it is opt-in).
 #: The `precision` an exported graph's metadata gives, in the names above.
 GRAPH_PRECISIONS = {"fp32": "f32", "fp16": "f16"}
 

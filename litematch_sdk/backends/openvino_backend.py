@@ -1,15 +1,18 @@
-"""The OpenVINO backend: the exported LiteMatch graph compiled for the CPU, in bf16 where it is native.
+"""The OpenVINO backend: the exported LiteMatch graph compiled for the CPU, in f32 unless bf16 is asked for.
 
 OpenVINO reads the same ``.onnx`` file as onnxruntime, unchanged, with its metadata (one source
-of truth). ``precision="auto"`` compiles with ``INFERENCE_PRECISION_HINT=bf16`` on CPUs that
-report native bf16 (AVX512-BF16 / AMX) and f32 elsewhere. A forced ``"bf16"`` on a CPU without native
-bf16 compiles f32 with a `PrecisionFallbackWarning` on every CPU class: the hint is set to f32
-explicitly, because OpenVINO would otherwise accept bf16 on some CPUs (Skylake-SP) and emulate it,
-several times slower than f32, without a word. The precision reported (``describe()``, and so every
-result's metadata) is the one read back from the compiled model. Compiled blobs are cached under
-``<home>/openvino/<graph sha256>/`` (`litematch_sdk.runtime.cache`), verified before each use, so a second
-process starts fast. Each thread gets its own infer request, so one backend serves many threads.
-Imports neither torch nor (until a backend is built) openvino.
+of truth). ``precision="auto"`` compiles f32 on every CPU (`AUTO_PRECISION`): bf16 runs 2-2.8x faster
+where the CPU has it natively (AMX / AVX512-BF16) but misses the 0.02 px accuracy contract on the
+shipped weights (`litematch_sdk.core.precision.BF16_MEASURED`), and no f32 island OpenVINO lets a graph
+keep brought it under the contract with a speed gain left (README, Benchmarks). ``"bf16"`` is opt-in:
+``INFERENCE_PRECISION_HINT=bf16`` where native, and every result's ``precision_note`` says what it
+costs. A forced ``"bf16"`` on a CPU without native bf16 compiles f32 with a `PrecisionFallbackWarning`
+on every CPU class: the hint is set to f32 explicitly, because OpenVINO would otherwise accept bf16 on
+some CPUs (Skylake-SP) and emulate it, several times slower than f32, without a word. The precision
+reported (``describe()``, and so every result's metadata) is the one read back from the compiled
+model. Compiled blobs are cached under ``<home>/openvino/<graph sha256>/`` (`litematch_sdk.runtime.cache`),
+verified before each use, so a second process starts fast. Each thread gets its own infer request, so
+one backend serves many threads. Imports neither torch nor (until a backend is built) openvino.
 """
 from __future__ import annotations
 
@@ -21,6 +24,7 @@ import numpy as np
 
 from ..core.caller import warn
 from ..core.hardware import env_threads
+from ..core.precision import precision_note
 from . import PRECISIONS, BackendError, GraphLoadError, check_precision
 from .graph import first_line, graph_facts, run_error
 
@@ -32,6 +36,8 @@ DEVICE = "CPU"
 _FIRST_INFER = threading.Lock()
 _numpy_ready = False
 INSTALL = "pip install 'litematch-sdk[openvino]' (or pip install openvino)"
+#: What ``precision="auto"`` compiles, on every CPU: the fastest precision within the accuracy contract.
+AUTO_PRECISION = "f32"
 
 
 class PrecisionFallbackWarning(UserWarning):
@@ -74,11 +80,16 @@ def native_bf16(core: Any) -> bool:
 
 
 def resolve_precision(core: Any, precision: str) -> str:
-    """`precision` with "auto" made concrete: bf16 where native, else f32."""
+    """`precision` with "auto" made concrete: `AUTO_PRECISION` (f32) on every CPU, native bf16 or not
+    (`core` is kept for callers that pass it)."""
     precision = check_precision(precision, PRECISIONS, "the openvino backend")
-    if precision == "auto":
-        return "bf16" if native_bf16(core) else "f32"
-    return precision
+    return AUTO_PRECISION if precision == "auto" else precision
+
+
+def fastest_precision(core: Any) -> str:
+    """The fastest float precision OpenVINO computes here, accuracy aside: bf16 where native, else f32
+    (what the speed benchmarks time beside `AUTO_PRECISION`)."""
+    return "bf16" if native_bf16(core) else "f32"
 
 
 def compile_hint(core: Any, precision: str) -> str:
@@ -163,10 +174,12 @@ class OpenVinoBackend:
         return disp, conf
 
     def describe(self) -> dict[str, Any]:
-        return {"backend": "openvino", "device": "cpu", "providers": None, "precision": self.precision,
-                "threads": self._threads, "graph": str(self.path),
-                "dynamic": self.fixed_size is None,
-                **{k: self.meta.get(k) for k in ("variant", "iters", "weights_sha256", "random_init")}}
+        out = {"backend": "openvino", "device": "cpu", "providers": None, "precision": self.precision,
+               "threads": self._threads, "graph": str(self.path),
+               "dynamic": self.fixed_size is None,
+               **{k: self.meta.get(k) for k in ("variant", "iters", "weights_sha256", "random_init")}}
+        note = precision_note("openvino", self.precision)
+        return out if note is None else {**out, "precision_note": note}
 
 
 def _read(core: Any, path: Path) -> Any:

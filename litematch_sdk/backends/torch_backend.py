@@ -8,6 +8,7 @@ import numpy as np
 
 from ..core import config
 from ..core.extras import require
+from ..core.precision import precision_note
 from . import BackendError, check_precision
 
 torch = require("torch", "the torch backend (backend='torch')")
@@ -80,6 +81,8 @@ class TorchBackend:
 
     def describe(self) -> dict[str, Any]:
         cfg = self.model.cfg
-        return {"backend": "torch", "device": str(self.device), "providers": None, "precision": self.precision,
-                "threads": torch.get_num_threads(), "variant": cfg.variant,
-                "iters": cfg.ir_iters if cfg.variant == "ir" else None}
+        out = {"backend": "torch", "device": str(self.device), "providers": None, "precision": self.precision,
+               "threads": torch.get_num_threads(), "variant": cfg.variant,
+               "iters": cfg.ir_iters if cfg.variant == "ir" else None}
+        note = precision_note("torch", self.precision)
+        return out if note is None else {**out, "precision_note": note}

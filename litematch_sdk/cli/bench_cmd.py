@@ -54,8 +54,8 @@ def _report(rows: list[dict[str, Any]]) -> str:
 @click.option("--size", type=SizeParam(), default=None, help=f"Image size [default: {format_size(DEFAULT_SIZE)}].")
 @click.option("--sizes", type=SizeParam(many=True), default=None,
               help="Several sizes, e.g. 256x512,384x1248: also fits latency ~ pixels^k.")
-@precision_option("Compute precision (fp32 / fp16 accepted); auto times OpenVINO in bf16 (where native) and "
-                  "f32, the others in f32.")
+@precision_option("Compute precision (fp32 / fp16 accepted); auto times OpenVINO in f32 (its auto) and "
+                  "in bf16 where native (opt-in), the others in f32.")
 @click.option("--warmup", type=int, default=3, show_default=True, help="Untimed runs before timing.")
 @click.option("--runs", type=int, default=20, show_default=True, help="Timed runs.")
 @click.option("--threads", type=int, default=None, help="CPU threads [default: torch's default].")

@@ -90,8 +90,8 @@ def _tables(reports: dict[str, EvalReport]) -> str:
 @click.option("--root", type=click.Path(exists=True, file_okay=False), default=None, help="Dataset directory.")
 @click.option("--model", default="base", show_default=True, help="Manifest name, .pt checkpoint or .onnx graph.")
 @backend_option()
-@precision_option("Compute precision (fp32 / fp16 accepted for f32 / f16); auto = bf16 on openvino where "
-                  "the CPU has it natively, else f32.")
+@precision_option("Compute precision (fp32 / fp16 accepted for f32 / f16); auto = f32 on every backend "
+                  "(bf16 is opt-in: faster on AMX / AVX512-BF16 CPUs, outside the 0.02 px contract).")
 @click.option("--iters", type=int, default=None, help="IR iterations (ir models only).")
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="Evaluate only the first N pairs.")
 @click.option("--size", type=SizeParam(), default=None, help="Synthetic pair size [default: 256x512].")

@@ -134,8 +134,8 @@ def _openvino_check(report: Any, precision: str) -> str:
               help="The runtime to prepare the graph for: openvino also compiles it at --precision (filling the "
                    "compiled-model cache, so the first prediction starts fast) and reports it against onnxruntime.")
 @precision_option("The graph's precision (f16 / fp16: half precision inside, float32 inputs and outputs; auto = "
-                  "f32); with --backend openvino, the precision OpenVINO compiles the f32 graph in (auto = bf16 "
-                  "where the CPU has it natively).")
+                  "f32); with --backend openvino, the precision OpenVINO compiles the f32 graph in (auto = f32; "
+                  "bf16 is opt-in where the CPU has it natively).")
 def command(variant: str | None, iters: int | None, weights: str | None, random_weights: bool, output: Path | None,
             opset: int, dynamic: bool, height: int | None, width: int | None, batch: int | None,
             dynamic_batch: bool, fp16: bool, verify: bool, backend: str, precision: str) -> None:

@@ -76,8 +76,8 @@ def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, pa
 @click.option("--iters", type=click.IntRange(1, MAX_IR_ITERS), default=None,
               help=f"IR iterations (ir variant only; 1 to {MAX_IR_ITERS}, default 4).")
 @backend_option()
-@precision_option("Compute precision (fp32 / fp16 accepted for f32 / f16); auto = bf16 on openvino where "
-                  "the CPU has it natively, else f32.")
+@precision_option("Compute precision (fp32 / fp16 accepted for f32 / f16); auto = f32 on every backend "
+                  "(bf16 is opt-in: faster on AMX / AVX512-BF16 CPUs, outside the 0.02 px contract).")
 @device_option()
 @click.option("--cmap", default="turbo", show_default=True, help="Colour map of the disparity image.")
 @click.option("--raw", default=None, help="Also write raw disparity: .pfm, .npy or .png (KITTI 16-bit).")

@@ -24,8 +24,8 @@ from .common import USER_ERRORS, backend_option, device_option, messages_to_stde
 @click.option("--rig-unit", type=click.Choice(["m", "cm", "mm"]), default=None,
               help="Length unit of the rig files' baseline when they do not say. [default: the file's, else m]")
 @backend_option()
-@precision_option("Compute precision of every model (fp32 / fp16 accepted); auto = bf16 on openvino where the "
-                  "CPU has it natively, else f32.")
+@precision_option("Compute precision of every model (fp32 / fp16 accepted); auto = f32 on every backend "
+                  "(bf16 is opt-in: faster on AMX / AVX512-BF16 CPUs, outside the 0.02 px contract).")
 @device_option()
 @click.option("--threads", type=click.IntRange(min=1), default=None, help="Intra-op threads of the backend.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,

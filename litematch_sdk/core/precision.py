@@ -7,8 +7,11 @@ field ``precision`` keeps the file format's own "fp32" / "fp16" (`litematch_sdk.
 `canonical` reads it.
 
 What "auto" means is each runtime's own choice, resolved where the runtime is (`RESOLVERS` names
-them): torch computes in f32, onnxruntime in its graph's precision, OpenVINO in bf16 where the CPU
-has it natively (else f32), and training in bf16 where the device runs it natively (else f32).
+them): the fastest precision that keeps the accuracy contract (`CONTRACT_MEAN_PX`). For inference that
+is f32 in every runtime: torch and OpenVINO compute in f32, onnxruntime in its graph's precision.
+bf16 is opt-in (``precision="bf16"``): on the shipped weights it misses the contract (`BF16_MEASURED`),
+so it is never chosen for the caller. Training's "auto" is bf16 where the device runs it natively (else
+f32): a training step has no disparity contract, and bf16 halves its time.
 """
 from __future__ import annotations
 
@@ -24,6 +27,28 @@ RESOLVERS = {
     "openvino": "litematch_sdk.backends.openvino_backend:resolve_precision",
     "train": "litematch_sdk.training.train:resolve_precision",
 }
+#: The accuracy contract of a reduced precision against f32 on the same backend (issue 12, tests/test_precision.py):
+#: mean |delta d| at most this many pixels.
+CONTRACT_MEAN_PX = 0.02
+#: bf16 against f32 on the same backend, mean |delta d| in px, measured on the shipped base v4 weights on a
+#: Sapphire Rapids Xeon (AMX) by ``benchmarks/precision_contract.py``: the bundled pair and the real
+#: Middlebury pair at a 256-px side, the 16 held-out synthetic pairs at 256x512 (docs/precision.md).
+BF16_MEASURED = {"openvino": {"bundled": 0.069, "middlebury": 0.157, "heldout": 0.077},
+                 "torch": {"bundled": 0.037, "middlebury": 0.067, "heldout": 0.066}}
+
+
+def precision_note(runtime: str, precision: str) -> str | None:
+    """What a result of `runtime` run in reduced `precision` says (None for f32): that it is outside the
+    accuracy contract, with the worst error measured on the shipped weights where there is one."""
+    if precision == "f32":
+        return None
+    measured = BF16_MEASURED.get(runtime, {}) if precision == "bf16" else {}
+    if not measured:
+        return (f"{precision} is opt-in and not verified against the {CONTRACT_MEAN_PX} px contract on trained "
+                "weights; precision='f32' (auto) is")
+    return (f"{precision} is opt-in: on the shipped v4 weights it moved disparities by up to "
+            f"{max(measured.values())} px mean against f32 (contract: {CONTRACT_MEAN_PX} px); "
+            "precision='f32' (auto) meets it")
 
 
 def canonical(precision: str) -> str:

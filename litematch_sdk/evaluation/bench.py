@@ -297,8 +297,9 @@ def _check_config(cfg: BenchConfig) -> None:
 
 def targets(cfg: BenchConfig, log: Callable[[str], None] = lambda _: None) -> list[tuple[str, str]]:
     """The (backend, precision) rows `cfg` asks for. Precision "auto" gives torch and onnxruntime
-    in f32 and OpenVINO in bf16 (where native) and f32; a forced bf16 gives OpenVINO's f32 row where
-    bf16 is not native (what the backend compiles there). OpenVINO missing is skipped when more
+    in f32 and OpenVINO in f32 (its auto) and, where native, in bf16 (opt-in: faster, outside the
+    accuracy contract); a forced bf16 gives OpenVINO's f32 row where bf16 is not native (what the
+    backend compiles there). OpenVINO missing is skipped when more
     than one backend was asked for, and an error when it alone was."""
     from ..backends import PRECISIONS, BackendError
     from ..backends.openvino_backend import compile_hint, has_openvino, native_bf16, shared_core
@@ -317,8 +318,8 @@ def targets(cfg: BenchConfig, log: Callable[[str], None] = lambda _: None) -> li
                 raise BenchError(str(e)) from None
             native = native_bf16(core)
             if cfg.precision == "auto" and not native:
-                log("no openvino bf16 row: this CPU has no native bf16 (AMX / AVX512-BF16), so OpenVINO's auto "
-                    "precision is f32 here")
+                log("no openvino bf16 row: this CPU has no native bf16 (AMX / AVX512-BF16); OpenVINO's auto "
+                    "precision is f32 on every CPU")
             if cfg.precision == "bf16" and not native:
                 log("openvino bf16 is measured in f32: this CPU has no native bf16 (AMX / AVX512-BF16), so "
                     "OpenVINO compiles a forced bf16 in f32 here")
