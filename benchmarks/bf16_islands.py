@@ -33,7 +33,7 @@ import numpy as np
 from litematch_sdk.io import load_image
 
 REPO = Path(__file__).resolve().parents[1]
-GRAPH = REPO / "weights_manifest" / "files" / "litematch-base-synth-v4.onnx"
+GRAPH = REPO / "weights_manifest" / "files" / "litematch-base-synth-v5.onnx"
 HEAVY = {"Convolution", "GroupConvolution", "MatMul"}
 MARK = 'name="DisablePrecisionConversion" version="0" value'
 ENCODERS = ("model.e1", "model.e2", "model.fusions")

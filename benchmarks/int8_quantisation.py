@@ -1,6 +1,6 @@
 """int8 post-training quantisation of the base graph with NNCF: accuracy and speed against fp32.
 
-The exported graph (default: the shipped base graph, `litematch-base-synth-v4.onnx`; the figures
+The exported graph (default: the shipped base graph, `litematch-base-synth-v5.onnx`; the figures
 in export/README.md were measured on v1's) is read by OpenVINO and
 quantised by `nncf.quantize` (8-bit weights and activations, the rest of the graph left to the
 CPU's inference precision), calibrated ONLY on procedural pairs `render_pair(seed)` with training
@@ -46,7 +46,7 @@ from litematch_sdk.io import load_image, read_disparity
 from litematch_sdk.runtime.matcher import StereoMatcher
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = ROOT / "weights_manifest/files/litematch-base-synth-v4.onnx"
+SHIPPED = ROOT / "weights_manifest/files/litematch-base-synth-v5.onnx"
 SAMPLE = ROOT / "examples/data"
 #: Calibration seeds: training seeds, far from the sample's 20,000,000 and the held-out set's.
 CALIB_SEED0 = 1_000_000

@@ -7,7 +7,7 @@ of the fixed held-out synthetic set at their own 256x512 (0 skips them). Besides
 how much of it the pixels moved by more than 1 px carry (arg-max flips between near-tied bins) and
 the median (the smooth part):
 
-    python benchmarks/precision_contract.py --model litematch-base-synth-v4 --backend openvino
+    python benchmarks/precision_contract.py --model litematch-base-synth-v5 --backend openvino
     python benchmarks/precision_contract.py --model base --backend torch --precision bf16
 """
 from __future__ import annotations

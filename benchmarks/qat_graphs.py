@@ -24,7 +24,7 @@ from litematch_sdk.runtime.matcher import StereoMatcher
 from litematch_sdk.training import qat
 
 ROOT = Path(__file__).resolve().parents[1]
-FP32_GRAPH = ROOT / "weights_manifest/files/litematch-base-synth-v4.onnx"
+FP32_GRAPH = ROOT / "weights_manifest/files/litematch-base-synth-v5.onnx"
 
 
 def fold_weight_quantizers(model: onnx.ModelProto) -> int:
@@ -118,7 +118,7 @@ def run_graphs(teacher, student, info, sets, ref, args) -> dict[str, Any]:
 
     from litematch_sdk.backends.torch_backend import TorchBackend
 
-    path = args.out / "litematch-base-synth-v4-int8.onnx"
+    path = args.out / "litematch-base-synth-v5-int8.onnx"
     out: dict[str, Any] = {"export": int8_graph(student, info, path)}
     print(out["export"], flush=True)
     torch_q = disparities(StereoMatcher.from_backend(TorchBackend(student, threads=args.threads), model="q"), sets)

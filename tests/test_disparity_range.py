@@ -113,7 +113,7 @@ def test_the_limit_comes_from_the_graph_or_the_model_config() -> None:
 
 # --------------------------------------------------------------------------- issue 28 item 4: max_disparity
 
-SHIPPED_GRAPH = Path(__file__).resolve().parents[1] / "weights_manifest" / "files" / "litematch-base-synth-v4.onnx"
+SHIPPED_GRAPH = Path(__file__).resolve().parents[1] / "weights_manifest" / "files" / "litematch-base-synth-v5.onnx"
 SHIFT = 250
 
 

@@ -63,7 +63,7 @@ def test_new_configs_read_subbin_and_stored_configs_without_the_key_read_softarg
 
 
 def test_the_shipped_starters_read_out_sub_bin():
-    for name in ("litematch-base-synth-v4", "litematch-ir-synth-v4"):
+    for name in ("litematch-base-synth-v5", "litematch-ir-synth-v5"):
         assert load_model(name)[0].cfg.readout == "subbin", name
 
 

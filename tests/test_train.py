@@ -129,7 +129,7 @@ def test_worker_processes_render_the_same_batches_as_the_trainer_thread(tmp_path
 def test_ir_grown_from_the_shipped_base_gets_the_raft_head_and_all_base_weights():
     # `--stage 2 --variant ir --init <base>`: the shipped base's config carries v3's IR fields (hidden
     # 16/32/64, ir_head "gated": its lineage predates the RAFT-sized head); the grown IR model takes today's.
-    base, _ = load_model(Path(__file__).resolve().parents[1] / "weights_manifest/files/litematch-base-synth-v4.pt")
+    base, _ = load_model(Path(__file__).resolve().parents[1] / "weights_manifest/files/litematch-base-synth-v5.pt")
     assert base.cfg.ir_head == "gated" and base.cfg.ir_hidden_dims == (16, 32, 64)
     cfg = grown_config(base.cfg, "ir")
     assert (cfg.variant, cfg.ir_head, cfg.ir_hidden_dims) == ("ir", "raft", (128, 128, 128))
