@@ -210,6 +210,15 @@ def test_random_init_is_explicit_and_recorded(base_ckpt: Path) -> None:
         load_model("tiny")                                # never random weights silently
 
 
+def test_random_init_is_the_same_model_each_time_and_leaves_the_callers_rng_alone(base_ckpt: Path) -> None:
+    released(base_ckpt, "tiny")
+    torch.manual_seed(123)
+    state = torch.random.get_rng_state()
+    first, second = (load_model("tiny", random_init=True)[0] for _ in range(2))
+    assert torch.equal(torch.random.get_rng_state(), state)
+    assert torch.equal(outputs(first), outputs(second))     # a demo or test on random weights is reproducible
+
+
 def test_missing_checkpoint_and_unknown_name_are_errors(base_ckpt: Path) -> None:
     with pytest.raises(WeightsError, match="unknown checkpoint 'tiny': no checkpoints are registered"):
         load_model("tiny")

@@ -1,6 +1,7 @@
 """Building a LiteMatch from a manifest name or checkpoint file, with a strict key check."""
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +18,8 @@ torch = require("torch", "loading a LiteMatch model from a checkpoint")
 from ..model import LiteMatch, build_model  # noqa: E402 (after the torch check, so a light install gets its message)
 
 _MAX_KEYS = 10
+#: Seed of a ``random_init`` model, so a demo or test with random weights gives the same output each run.
+RANDOM_INIT_SEED = 0
 
 
 @dataclass(frozen=True)
@@ -111,7 +114,8 @@ def load_model(source: PathLike, *, variant: str | None = None, iters: int | Non
     The architecture comes from the checkpoint's config; `variant`, when given, must match it.
     `iters` overrides the IR iteration count (else the entry's default_iters). With
     ``random_init=True`` no weights are read: `source` is a variant name or a manifest name and
-    the model is randomly initialised, which `WeightsInfo.random_init` records.
+    the model is randomly initialised (seeded with `RANDOM_INIT_SEED`, the caller's RNG state left as
+    it was), which `WeightsInfo.random_init` records.
     """
     ckpt, sha = None, None
     if random_init:
@@ -122,7 +126,10 @@ def load_model(source: PathLike, *, variant: str | None = None, iters: int | Non
     _check_variant(cfg, variant, source)
     default_iters = entry["default_iters"] if entry is not None else None
     cfg = _with_iters(cfg, default_iters if iters is None else iters)
-    model = build_model(cfg.variant, config=cfg)
+    with torch.random.fork_rng(devices=[]) if random_init else contextlib.nullcontext():
+        if random_init:
+            torch.manual_seed(RANDOM_INIT_SEED)
+        model = build_model(cfg.variant, config=cfg)
     if ckpt is not None:
         state = remap_state_dict(ckpt.state_dict)
         _check_finite(state, ckpt.path)
