@@ -146,7 +146,10 @@ def accuracy(backends: dict[str, Any], pairs: list[StereoSample], ref: str) -> d
     return out
 
 
-def speed(backends: dict[str, Any], size: tuple[int, int], rounds: int, float_ov: str) -> dict[str, Any]:
+def interleaved_times(backends: dict[str, Any], size: tuple[int, int], rounds: int
+                      ) -> tuple[dict[str, list[float]], dict[str, float]]:
+    """Seconds per run of each backend on one procedural pair, one warm-up each, then `rounds` rounds
+    interleaved (so a load change hits every backend alike): (times, medians)."""
     pair = render_pair(0, *size)
     left, right = (np.ascontiguousarray(a.transpose(2, 0, 1)[None], dtype=np.float32) for a in (pair.left, pair.right))
     times: dict[str, list[float]] = {name: [] for name in backends}
@@ -157,7 +160,11 @@ def speed(backends: dict[str, Any], size: tuple[int, int], rounds: int, float_ov
             t0 = time.perf_counter()
             b.run(left, right)
             times[name].append(time.perf_counter() - t0)
-    med = {name: float(np.median(ts)) for name, ts in times.items()}
+    return times, {name: float(np.median(ts)) for name, ts in times.items()}
+
+
+def speed(backends: dict[str, Any], size: tuple[int, int], rounds: int, float_ov: str) -> dict[str, Any]:
+    times, med = interleaved_times(backends, size, rounds)
     return {"size": f"{size[0]}x{size[1]}", "rounds": rounds, "times_s": times, "median_s": med,
             "speed_vs_onnxruntime_f32": {n: med["onnxruntime f32"] / m for n, m in med.items()},
             f"speed_vs_{float_ov.replace(' ', '_')}": {n: med[float_ov] / m for n, m in med.items()}}

@@ -8,7 +8,6 @@ convolutions differ from fp32 (bf16 would add its own error).
 """
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +17,6 @@ from onnx import numpy_helper
 
 from litematch_sdk.backends.openvino_backend import OpenVinoBackend
 from litematch_sdk.backends.ort_backend import OrtBackend
-from litematch_sdk.data.synthetic import render_pair
 from litematch_sdk.runtime.export import export_onnx
 from litematch_sdk.runtime.matcher import StereoMatcher
 from litematch_sdk.training import qat
@@ -97,17 +95,9 @@ def backends(int8: Path, threads: int) -> dict[str, Any]:
 
 
 def speed(runs: dict[str, Any], size: tuple[int, int], rounds: int) -> dict[str, Any]:
-    pair = render_pair(0, *size)
-    left, right = (np.ascontiguousarray(a.transpose(2, 0, 1)[None], dtype=np.float32) for a in (pair.left, pair.right))
-    times: dict[str, list[float]] = {name: [] for name in runs}
-    for b in runs.values():
-        b.run(left, right)                                  # warm-up
-    for _ in range(rounds):                                 # interleaved: the load hits every backend alike
-        for name, b in runs.items():
-            t0 = time.perf_counter()
-            b.run(left, right)
-            times[name].append(time.perf_counter() - t0)
-    med = {name: float(np.median(ts)) for name, ts in times.items()}
+    from int8_quantisation import interleaved_times
+
+    times, med = interleaved_times(runs, size, rounds)
     return {"size": f"{size[0]}x{size[1]}", "rounds": rounds, "times_s": times, "median_s": med,
             "int8_speedup": {"onnxruntime": med["onnxruntime fp32"] / med["onnxruntime int8"],
                              "openvino": med["openvino f32"] / med["openvino int8+f32"]}}
