@@ -30,11 +30,12 @@ RESOLVERS = {
 #: The accuracy contract of a reduced precision against f32 on the same backend (issue 12, tests/test_precision.py):
 #: mean |delta d| at most this many pixels.
 CONTRACT_MEAN_PX = 0.02
-#: bf16 against f32 on the same backend, mean |delta d| in px, measured on the shipped base v4 weights on a
-#: Sapphire Rapids Xeon (AMX) by ``benchmarks/precision_contract.py``: the bundled pair and the real
-#: Middlebury pair at a 256-px side, the 16 held-out synthetic pairs at 256x512 (docs/precision.md).
-BF16_MEASURED = {"openvino": {"bundled": 0.069, "middlebury": 0.157, "heldout": 0.077},
-                 "torch": {"bundled": 0.037, "middlebury": 0.067, "heldout": 0.066}}
+#: bf16 against f32 on the same backend, mean |delta d| in px, measured on the shipped base v5 weights on a
+#: Sapphire Rapids Xeon (AMX) by ``benchmarks/precision_contract.py --model base --backend openvino|torch``:
+#: the bundled pair and the real Middlebury pair at a 256-px side, the 16 held-out synthetic pairs at 256x512
+#: (docs/precision.md; v4 measured 0.069 / 0.157 / 0.077 and 0.037 / 0.067 / 0.066).
+BF16_MEASURED = {"openvino": {"bundled": 0.069, "middlebury": 0.138, "heldout": 0.094},
+                 "torch": {"bundled": 0.032, "middlebury": 0.042, "heldout": 0.061}}
 
 
 def precision_note(runtime: str, precision: str) -> str | None:
@@ -46,7 +47,7 @@ def precision_note(runtime: str, precision: str) -> str | None:
     if not measured:
         return (f"{precision} is opt-in and not verified against the {CONTRACT_MEAN_PX} px contract on trained "
                 "weights; precision='f32' (auto) is")
-    return (f"{precision} is opt-in: on the shipped v4 weights it moved disparities by up to "
+    return (f"{precision} is opt-in: on the shipped v5 weights it moved disparities by up to "
             f"{max(measured.values())} px mean against f32 (contract: {CONTRACT_MEAN_PX} px); "
             "precision='f32' (auto) meets it")
 
