@@ -75,3 +75,25 @@ def test_eval_cli_synthetic_with_sgbm(tmp_path: Path) -> None:
 def test_eval_cli_argument_errors(args: list[str], message: str) -> None:
     res = CliRunner().invoke(main, ["eval", *args])
     assert res.exit_code != 0 and message in res.output
+
+
+def test_eval_cli_scale_reaches_predict(tmp_path: Path) -> None:
+    from litematch_sdk.data.synthetic import heldout_set
+    from litematch_sdk.runtime.matcher import MatcherSpec
+    from litematch_sdk.runtime.options import PredictOptions
+
+    def run(*extra: str) -> dict:
+        out = tmp_path / f"out{len(extra)}.json"
+        res = CliRunner().invoke(main, ["eval", "--dataset", "synthetic", "--random-weights", "--pairs", "2",
+                                        "--size", "64x128", "--backend", "torch", "--json", str(out), *extra])
+        assert res.exit_code == 0, res.output
+        assert ("at scale 2" in res.output) == bool(extra)
+        return json.loads(out.read_text())
+
+    scaled, plain = run("--scale", "2"), run()
+    assert scaled["scale"] == 2 and plain["scale"] is None and "--scale 2" in scaled["command"]
+    epe = [d["results"]["model"]["aggregate"]["image"]["all"]["epe"] for d in (scaled, plain)]
+    matcher = MatcherSpec("base", backend="torch", random_init=True).build()
+    direct = evaluate(lambda left, right: matcher.predict(left, right, PredictOptions(scale=2)),
+                      heldout_set(2, 64, 128)).metrics()["epe"]
+    assert epe[0] == pytest.approx(direct, abs=1e-4) and abs(epe[0] - epe[1]) > 1e-3

@@ -94,6 +94,9 @@ def test_graph_passes_checker_and_has_only_plain_ops(exported):
     graph = onnx.load(str(report.path))
     ops = {n.op_type for n in graph.graph.node}
     assert "DFT" not in ops and {"MatMul", "Sin", "Conv"} <= ops
+    # the high-pass width is integer arithmetic: a floor division would be exported as Cast/Div/Floor
+    # in float, which a bf16 runtime rounds above 256 (K off by one at W = 512; docs/precision.md)
+    assert "Floor" not in ops
     assert {n.domain for n in graph.graph.node} <= {"", "ai.onnx"} and not graph.functions
     assert [o.version for o in graph.opset_import if o.domain in ("", "ai.onnx")] == [18]
     dims = {v.name: [d.dim_param or d.dim_value for d in v.type.tensor_type.shape.dim]

@@ -8,7 +8,9 @@ is symmetric, so the filtered image is real.
 Because the low-pass rectangle is separable, lowpass(I) = A_H . I . A_W with A_N the real,
 symmetric N x N circulant whose kernel is a Dirichlet kernel of the circular index distance;
 highpass(I) = I - lowpass(I). A_N is built from the runtime shape with exact integer argument
-reduction (Range, Sub, Where, Mod, Sin, Div), so H and W stay dynamic after export.
+reduction (Range, Sub, Where, Mod, ReduceSum) before one float Div and Sin per entry, so H and W
+stay dynamic after export and no integer quantity passes through a float op (a bf16 runtime would
+round integers above 256).
 """
 from __future__ import annotations
 
@@ -35,8 +37,8 @@ def lowpass_matrix(n: int, like: torch.Tensor) -> torch.Tensor:
     """
     idx = torch.arange(n, device=like.device, dtype=torch.int64)
     n_t = idx[-1:] + 1                                  # n as a tensor (keeps export symbolic)
-    half_width = torch.div(n_t + 3, 4, rounding_mode="floor") - 1
-    taps = 2 * half_width + 1                           # number of kept frequencies, 2K + 1
+    kept = (4 * idx < n_t).sum()                        # K + 1 = #{u >= 0 : 4u < n}, integer ops only
+    taps = 2 * kept - 1                                 # number of kept frequencies, 2K + 1
     t = idx[:, None] - idx[None, :]
     t = torch.where(t < 0, t + n_t, t)                  # circular distance in [0, n)
     num = _sin_pi_ratio(torch.remainder(taps * t, 2 * n_t), n_t, like.dtype)
