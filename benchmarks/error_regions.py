@@ -2,7 +2,8 @@
 
 Splits each pair's valid ground-truth pixels into four regions and prints, per method (the
 models you name and OpenCV SGBM on the same pairs), each region's share of the pixels, its EPE,
-its Bad-2 and Bad-3, and how many points of the whole pair's Bad-3 it contributes:
+its median |error| (the sub-pixel precision where matching succeeded), its Bad-1, Bad-2 and Bad-3,
+and how many points of the whole pair's Bad-1 and Bad-3 it contributes:
 
 - border: x < ground-truth disparity, pixels whose match lies left of the right image;
 - edge: within 3 px of a depth discontinuity (|Sobel(GT)| > 8 px, dilated 7x7), border excluded;
@@ -10,11 +11,12 @@ its Bad-2 and Bad-3, and how many points of the whole pair's Bad-3 it contribute
 - rest: everything else.
 
     python benchmarks/real_pair_middlebury.py --out runs/middlebury-real
-    python benchmarks/error_regions.py --model base --root runs/middlebury-real
+    python benchmarks/error_regions.py --model base --root runs/middlebury-real [--scale 1.5]
 """
 from __future__ import annotations
 
 import argparse
+import functools
 from pathlib import Path
 
 import cv2
@@ -23,6 +25,7 @@ import numpy as np
 from litematch_sdk import StereoMatcher
 from litematch_sdk.data.datasets import open_dataset
 from litematch_sdk.evaluation.baselines import sgbm_disparity
+from litematch_sdk.runtime.options import PredictOptions
 
 EDGE_GRADIENT = 8.0      # px of disparity change per Sobel response: a depth discontinuity
 EDGE_REACH = 7           # dilation window (px) around it
@@ -48,19 +51,23 @@ def report(name: str, errors: list[np.ndarray], masks: list[dict[str, np.ndarray
     print(name)
     for region in ("border", "edge", "flat", "rest"):
         e = np.concatenate([err[m[region]] for err, m in zip(errors, masks)])
-        print(f"  {region:6s} {100 * e.size / total:5.1f} % of pixels  EPE {e.mean():6.2f}"
-              f"  Bad-2 {100 * (e > 2).mean():5.1f} %  Bad-3 {100 * (e > 3).mean():5.1f} %"
-              f"  -> {100 * (e > 3).sum() / total:4.1f} points of Bad-3")
+        print(f"  {region:6s} {100 * e.size / total:5.1f} % of pixels  EPE {e.mean():6.2f}  median {np.median(e):5.2f}"
+              f"  Bad-1 {100 * (e > 1).mean():5.1f} %  Bad-2 {100 * (e > 2).mean():5.1f} %"
+              f"  Bad-3 {100 * (e > 3).mean():5.1f} %  -> {100 * (e > 1).sum() / total:4.1f} points of Bad-1,"
+              f" {100 * (e > 3).sum() / total:4.1f} of Bad-3")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", action="append", required=True, help="manifest name or .pt (repeatable)")
     ap.add_argument("--root", type=Path, required=True, help="a Middlebury-layout folder of pairs")
+    ap.add_argument("--scale", type=float, default=None, help="network size as a multiple of the pair's (models only)")
     args = ap.parse_args()
+    options = PredictOptions(scale=args.scale)
     samples = list(open_dataset("middlebury", str(args.root)))
     masks = [regions(s.left, s.disp, s.valid) for s in samples]
-    methods = {name: StereoMatcher(name, backend="torch", threads=1).predict for name in args.model}
+    methods = {name: functools.partial(StereoMatcher(name, backend="torch", threads=1).predict, options=options)
+               for name in args.model}
     methods["StereoSGBM"] = sgbm_disparity
     for name, predict in methods.items():
         errors = []
