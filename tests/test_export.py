@@ -94,9 +94,23 @@ def test_graph_passes_checker_and_has_only_plain_ops(exported):
     graph = onnx.load(str(report.path))
     ops = {n.op_type for n in graph.graph.node}
     assert "DFT" not in ops and {"MatMul", "Sin", "Conv"} <= ops
-    # the high-pass width is integer arithmetic: a floor division would be exported as Cast/Div/Floor
-    # in float, which a bf16 runtime rounds above 256 (K off by one at W = 512; docs/precision.md)
-    assert "Floor" not in ops
+    # shape arithmetic (the high-pass width) stays integer: a floor division of a size would be exported
+    # as Cast/Div/Floor in float, which a bf16 runtime rounds above 256 (docs/precision.md); a Floor
+    # is allowed only on data (the IR lookup's disparity), i.e. downstream of a convolution
+    producer = {out: n for n in graph.graph.node for out in n.output}
+
+    def on_data(node) -> bool:
+        seen, todo = set(), list(node.input)
+        while todo:
+            name = todo.pop()
+            if name in seen or name not in producer:
+                continue
+            seen.add(name)
+            if producer[name].op_type == "Conv":
+                return True
+            todo += producer[name].input
+        return False
+    assert all(on_data(n) for n in graph.graph.node if n.op_type == "Floor")
     assert {n.domain for n in graph.graph.node} <= {"", "ai.onnx"} and not graph.functions
     assert [o.version for o in graph.opset_import if o.domain in ("", "ai.onnx")] == [18]
     dims = {v.name: [d.dim_param or d.dim_value for d in v.type.tensor_type.shape.dim]
