@@ -8,9 +8,9 @@ is symmetric, so the filtered image is real.
 Because the low-pass rectangle is separable, lowpass(I) = A_H . I . A_W with A_N the real,
 symmetric N x N circulant whose kernel is a Dirichlet kernel of the circular index distance;
 highpass(I) = I - lowpass(I). A_N is built from the runtime shape with exact integer argument
-reduction (Range, Sub, Where, Mod, ReduceSum) before one float Div and Sin per entry, so H and W
-stay dynamic after export and no integer quantity passes through a float op (a bf16 runtime would
-round integers above 256).
+reduction (Range, Sub, Where, Mod, ReduceSum), so H and W stay dynamic after export and no size
+arithmetic passes through a float op (a bf16 runtime rounds integers above 256): only the reduced
+ratio r / n inside each Sin and the tap count, the matrix's own entries, are float.
 """
 from __future__ import annotations
 
