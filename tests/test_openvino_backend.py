@@ -59,7 +59,7 @@ def test_auto_is_f32_and_bf16_is_compiled_only_where_native(echo: Path, monkeypa
     elsewhere (with a warning) whatever OpenVINO would accept (it emulates bf16 on Skylake-SP). The
     backend reports what OpenVINO compiled, read back from the compiled model."""
     monkeypatch.setattr(ov_backend, "native_bf16", lambda core: native)
-    assert resolve_precision(None, "auto") == "f32" and resolve_precision(None, "f16") == "f16"
+    assert resolve_precision("auto") == "f32" and resolve_precision("f16") == "f16"
     assert fastest_precision(None) == ("bf16" if native else "f32")
     hints: list[str] = []
     compile_once = ov_backend._compile_once

@@ -79,9 +79,8 @@ def native_bf16(core: Any) -> bool:
     return "BF16" in core.get_property(DEVICE, "OPTIMIZATION_CAPABILITIES")
 
 
-def resolve_precision(core: Any, precision: str) -> str:
-    """`precision` with "auto" made concrete: `AUTO_PRECISION` (f32) on every CPU, native bf16 or not
-    (`core` is kept for callers that pass it)."""
+def resolve_precision(precision: str) -> str:
+    """`precision` with "auto" made concrete: `AUTO_PRECISION` (f32) on every CPU, native bf16 or not."""
     precision = check_precision(precision, PRECISIONS, "the openvino backend")
     return AUTO_PRECISION if precision == "auto" else precision
 
@@ -121,7 +120,7 @@ class OpenVinoBackend:
         if threads is not None and threads < 1:
             raise BackendError(f"threads must be >= 1, got {threads}")
         threads = env_threads() if threads is None else threads            # OpenVINO ignores OMP_NUM_THREADS
-        asked = resolve_precision(core, precision)
+        asked = resolve_precision(precision)
         model = _read(core, self.path)
         facts = graph_facts(_metadata(model), self.path, [i.get_any_name() for i in model.inputs],
                             [o.get_any_name() for o in model.outputs])
