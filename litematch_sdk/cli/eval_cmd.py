@@ -100,6 +100,9 @@ def _tables(reports: dict[str, EvalReport]) -> str:
 @click.option("--scale", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Run the network at this multiple of each pair's size (PredictOptions.scale); disparities "
                    "are read back at the pair's size. SGBM always runs at the pair's size.")
+@click.option("--local-search", is_flag=True,
+              help="Refine the network's disparity by the full-resolution census local search "
+                   "(PredictOptions.local_search).")
 @click.option("--baseline", type=click.Choice(["sgbm"]), default=None, help="Also evaluate OpenCV StereoSGBM.")
 @click.option("--random-weights", is_flag=True, help="Untrained model (pipeline checks only; numbers are meaningless).")
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None,
@@ -107,13 +110,14 @@ def _tables(reports: dict[str, EvalReport]) -> str:
 @click.pass_context
 def command(ctx: click.Context, dataset: str, root: str | None, model: str, backend: str, precision: str,
             iters: int | None, limit: int | None, size: tuple[int, int] | None, pairs: int | None, scale: float | None,
-            baseline: str | None, random_weights: bool, json_out: str | None) -> None:
+            local_search: bool, baseline: str | None, random_weights: bool, json_out: str | None) -> None:
     """Evaluate a LiteMatch model (and optionally SGBM) on a dataset: EPE, D1, Bad-X and ms/pair."""
     check_output_file(json_out, "--json")
     samples = _samples(dataset, root, size, pairs)
     matcher = _matcher(model, backend, precision, iters, random_weights)
-    options = PredictOptions(scale=scale)
+    options = PredictOptions(scale=scale, local_search=local_search)
     label = (f"LiteMatch {matcher.info['model']}" + (f" at scale {scale:g}" if scale is not None else "")
+             + (" + local search" if local_search else "")
              + (" (random weights)" if random_weights else ""))
     methods = {"model": (label, lambda left, right: matcher.predict(left, right, options))}
     if baseline == "sgbm":
@@ -127,7 +131,7 @@ def command(ctx: click.Context, dataset: str, root: str | None, model: str, back
             "command": command_line(ctx), "dataset": dataset, "root": root, "pairs": len(reports["model"].images),
             "size": _format_value(size or SYNTHETIC_DEFAULTS["size"]) if dataset == "synthetic" else None,
             "model": matcher.info["model"], "weights_sha256": matcher.info["weights_sha256"],
-            "random_weights": random_weights, "scale": scale, "matcher": matcher.info,
+            "random_weights": random_weights, "scale": scale, "local_search": local_search, "matcher": matcher.info,
             "default_aggregate": DEFAULT_AGGREGATE,
             "results": {key: r.to_dict() for key, r in reports.items()}})
         click.echo(f"wrote {json_out}")

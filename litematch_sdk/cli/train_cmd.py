@@ -47,9 +47,10 @@ def _check_resume(path: str | None) -> None:
 
 
 @click.command("train")
-@click.option("--stage", type=click.IntRange(1, 3), required=True,
+@click.option("--stage", type=click.IntRange(1, 4), required=True,
               help="1: encoders + cost volume; 2: refinement (stage 1 frozen); 3: joint fine-tune of a trained "
-                   "model, every parameter, L_stage1 + L_stage2 (supplement S3; use a low --lr).")
+                   "model, every parameter, L_stage1 + L_stage2 (supplement S3; use a low --lr); 4: the "
+                   "full-resolution stage alone (ours; every other parameter frozen).")
 @click.option("--variant", type=click.Choice(config.VARIANTS), default="base", show_default=True)
 @click.option("--data", default="synthetic", show_default=True,
               help="'synthetic' (procedural pairs) or NAME:PATH, e.g. sceneflow:/data/SceneFlow.")
@@ -76,6 +77,13 @@ def _check_resume(path: str | None) -> None:
 @click.option("--e-corr", "e_corr", type=click.Choice(config.E_CORR_FORMS), default=None,
               help="E_corr's form for a model grown from --init: 'transformer' is the figure's (issue 26 item 2; "
                    "E_corr and Psi then train from scratch); default: the checkpoint's.")
+@click.option("--fullres", type=click.Choice(config.FULLRES_FORMS), default=None,
+              help="The full-resolution refinement stage after the upsampling (ours, beyond the paper): 'local' "
+                   "adds it to --init's model (trained from scratch: --stage 4 first), 'none' drops it; default: "
+                   "the checkpoint's.")
+@click.option("--dense-c2", type=click.FloatRange(min=0), default=0.0, show_default=True,
+              help="Weight of a dense soft-argmax Smooth-L1 on C2 beside the sub-bin one (stages 1 and 3): holds "
+                   "the whole refined volume, which a long joint run at a sustained LR otherwise lets drift.")
 @click.option("--device", default="cpu", show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--val-every", type=click.IntRange(1), default=250, show_default=True)
@@ -99,7 +107,8 @@ def _check_resume(path: str | None) -> None:
               help="Processes rendering synthetic pairs ahead of the trainer (for a GPU); 0: one thread of this "
                    "process.")
 def command(stage, variant, data, textures, scenes, steps, batch, crop, lr, out_dir, init, resume, iters, e_corr,
-            device, seed, val_every, threads, minutes, precision, ddp_timeout, readout, cvc_target, workers):
+            fullres, dense_c2, device, seed, val_every, threads, minutes, precision, ddp_timeout, readout, cvc_target,
+            workers):
     """Train LiteMatch on procedural data or a dataset you point at.
 
     \b
@@ -107,6 +116,7 @@ def command(stage, variant, data, textures, scenes, steps, batch, crop, lr, out_
     litematch train --stage 2 --variant base --init runs/stage1/last.pt --out runs/base
     litematch train --stage 2 --variant ir --iters 4 --init runs/base/last.pt --out runs/ir
     litematch train --stage 3 --variant base --init runs/base/last.pt --lr 1e-4 --out runs/joint
+    litematch train --stage 4 --init runs/base/last.pt --fullres local --lr 1e-3 --out runs/fullres
     torchrun --nproc-per-node 4 -m litematch_sdk.cli train --stage 1 --batch 8 --device cuda --out runs/stage1
     """
     from ..training.train import TrainConfig, train
@@ -123,7 +133,7 @@ def command(stage, variant, data, textures, scenes, steps, batch, crop, lr, out_
     cfg = TrainConfig(stage=stage, variant=variant, data=data, textures=textures, scenes=scenes, steps=steps,
                       batch=batch,
                       crop=_crop(crop), lr=lr, out=out_dir, init=init, resume=resume, device=device, seed=seed,
-                      iters=iters, e_corr=e_corr,
+                      iters=iters, e_corr=e_corr, fullres=fullres, dense_c2=dense_c2,
                       val_every=val_every, ckpt_every=val_every, threads=threads, minutes=minutes,
                       precision=precision, readout=readout, cvc_target=cvc_target,
                       workers=workers, **({"ddp_timeout": ddp_timeout} if ddp_timeout else {}))

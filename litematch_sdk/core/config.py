@@ -48,6 +48,10 @@ LEGACY_VALUES: dict[str, Any] = {"ir_head": "gated", "e_corr": "conv", "readout"
 #: checkpoints, and the default: the base model is trained on it), and "transformer", the figure's
 #: convolution block then transformer blocks at 1/4, 1/8, 1/16 (opt-in, `E_CORR_TRANSFORMER`).
 E_CORR_FORMS = ("conv", "transformer")
+#: The full-resolution refinement stage after the upsampling (ours, beyond the paper;
+#: `model/fullres_refinement.py`): "none" (the paper's network) or "local" (a local cost slice of
+#: shallow full-resolution features around the upsampled disparity, a residual and a confidence).
+FULLRES_FORMS = ("none", "local")
 #: Fields that may be 0 (every other whole-number field must be >= 1).
 ZERO_ALLOWED = ("ir_context_blocks",)
 #: Largest channel width and maximum disparity a config may ask for: far above the paper's
@@ -108,6 +112,10 @@ class LiteMatchConfig:
     ir_corr_radius: int = 4
     ir_corr_levels: int = 4
     ir_iters: int = 4
+    # Full-resolution refinement (ours, not the paper's): form, offsets +-R px, (feature, hidden) widths
+    fullres: str = "none"
+    fullres_radius: int = 4
+    fullres_dims: tuple[int, int] = (16, 24)
 
     def __post_init__(self) -> None:
         errors = config_errors(self)
@@ -178,6 +186,8 @@ def config_errors(cfg: "LiteMatchConfig") -> list[str]:
                       f"got {cfg.corr_level_dims}")
     if cfg.ir_head not in IR_HEADS:
         errors.append(f"ir_head must be one of {', '.join(IR_HEADS)}, got {cfg.ir_head!r}")
+    if cfg.fullres not in FULLRES_FORMS:
+        errors.append(f"fullres must be one of {', '.join(FULLRES_FORMS)}, got {cfg.fullres!r}")
     if cfg.downsample != DOWNSAMPLE:
         errors.append(f"downsample must be {DOWNSAMPLE} (the encoders reach 1/4 resolution), got {cfg.downsample}")
     if cfg.max_disp % DOWNSAMPLE or cfg.max_disp > MAX_MAX_DISP:

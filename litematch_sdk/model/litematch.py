@@ -8,6 +8,7 @@ import torch.nn.functional as F
 from ..core.config import MIN_SIDE, NORM_MEAN, NORM_STD, PAD_MULTIPLE, LiteMatchConfig
 from .cost_volume import CostVolumeRefinement, correlation_volume, peak_probability, read_disparity
 from .cross_view_encoder import CrossViewEncoder
+from .fullres_refinement import FullResolutionRefinement
 from .fusion import GatedFusion
 from .high_frequency_encoder import HighFrequencyEncoder
 from .highpass import highpass
@@ -53,6 +54,7 @@ class LiteMatch(nn.Module):
         self.cost_refine = CostVolumeRefinement(cfg)
         self.refine = NonIterativeRefinement(cfg)
         self.ir = IterativeRefinementHead(cfg) if cfg.variant == "ir" else None
+        self.fullres = FullResolutionRefinement(cfg) if cfg.fullres != "none" else None
 
     # -- section 3.1 -------------------------------------------------------------------------
     def features(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -107,17 +109,27 @@ class LiteMatch(nn.Module):
                 out["disparity"] = out["D_iters"][-1]
             else:
                 out["disparity"] = convex_upsample(steps[-1].disp, steps[-1].mask, factor)
+        if self.fullres is not None:
+            out["D_coarse"] = out["disparity"]
+            out["disparity"], out["conf_logit"] = self.fullres(left, right, out["disparity"],
+                                                               self.coarse_confidence(c2, left))
         return out
+
+    @staticmethod
+    def coarse_confidence(c2: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+        """Peak probability of Softmax_d(C2), the distribution the CVC loss sharpens, upsampled
+        bilinearly to the input's resolution (B,1,H,W)."""
+        return F.interpolate(peak_probability(c2), size=like.shape[-2:], mode="bilinear", align_corners=False)
 
     def infer(self, left: torch.Tensor, right: torch.Tensor, iters: int | None = None
               ) -> tuple[torch.Tensor, torch.Tensor]:
         """Deployment form: (disparity (B,1,H,W) in pixels, confidence (B,1,H,W) in [0,1]).
 
-        Confidence is the peak probability of Softmax_d(C2), the distribution the CVC loss
-        sharpens, upsampled bilinearly to full resolution. Only the final disparity is upsampled
-        (one convex mask), as in `forward` in eval mode.
+        Confidence is `coarse_confidence`, or with the full-resolution stage its learned
+        confidence (the probability that the pixel is within 3 px of the truth). Only the final
+        disparity is upsampled (one convex mask), as in `forward` in eval mode.
         """
         out = self._run(left, right, iters, 2, every_step=False)
-        conf = F.interpolate(peak_probability(out["C2"]), size=left.shape[-2:], mode="bilinear",
-                             align_corners=False)
-        return out["disparity"], conf
+        if self.fullres is not None:
+            return out["disparity"], torch.sigmoid(out["conf_logit"])
+        return out["disparity"], self.coarse_confidence(out["C2"], left)

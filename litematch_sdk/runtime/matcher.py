@@ -33,6 +33,7 @@ from ..core.caller import warn
 from ..io.stereo_input import load_pair, peek_size
 from .cache import onnx_cache_dir, onnx_cache_key  # noqa: F401  (public here since the first release)
 from .disparity_range import DisparityRangeWarning, check_range, disparity_limit, fitting_scale
+from .local_search import local_search
 from .memory import MemoryLimitError, check_memory
 from .opening import OpenRequest, PathLike, open_backend
 from .options import PredictOptions
@@ -197,11 +198,23 @@ class StereoMatcher:
         disp, conf = self.backend.run(lt, rt)
         result = self._finish(disp, conf, plan, t0, t1, time.perf_counter(), max_disparity=o.max_disparity)
         result.metadata["swapped_views"] = o.swap
+        if o.local_search:
+            result = self._searched(result, l_img, r_img)
         if self._checks_swap and float(result.confidence.mean()) < CHECK_BELOW:
             result.metadata["swap_check"] = self._swap_check(l_img, r_img)
         if rig is None and not options.active:
             return result
         return self._trusted(result, l_img, r_img, plan, options, rig, geometry)
+
+    @staticmethod
+    def _searched(result: StereoResult, l_img: np.ndarray, r_img: np.ndarray) -> StereoResult:
+        """`result` with its disparity refined by the full-resolution local search (`runtime.local_search`)."""
+        t0 = time.perf_counter()
+        disp, report = local_search(l_img, r_img, result.disparity)
+        latency = {**result.metadata["latency_ms"], "local_search": (time.perf_counter() - t0) * 1e3}
+        latency["total"] = latency["total"] + latency["local_search"]
+        meta = {**result.metadata, "local_search": report.as_dict(), "latency_ms": latency}
+        return replace(result, disparity=disp, metadata=meta)
 
     def _swap_check(self, l_img: np.ndarray, r_img: np.ndarray) -> dict[str, float | bool]:
         """Both orders of the decoded pair at a longest side of `CHECK_SIDE`; warns when swapped looks right."""

@@ -17,14 +17,15 @@ if TYPE_CHECKING:
 
 #: The fields that are `StereoMatcher.predict`'s keyword arguments (the rest describe the outputs).
 PREDICT_FIELDS = ("scale", "max_side", "bgr", "rig", "lr_check", "min_confidence", "speckle_size", "value_range",
-                  "max_disparity", "swap")
+                  "max_disparity", "swap", "local_search")
 
 
 @dataclass(frozen=True)
 class PredictOptions:
     """The network size (`scale` or `max_side`, and `max_disparity`: the largest disparity expected,
     in input px, which picks a scale that fits it), `swap` (the pair was given right view first: exchange
-    them), the input convention (`bgr`, `value_range`), a raw
+    them), `local_search` (snap the disparity to a distinct census-cost minimum within +-4 px at the
+    input's resolution, `runtime.local_search`), the input convention (`bgr`, `value_range`), a raw
     pair's `rig`, the validity filters (`lr_check` px, `min_confidence` 0..1, `speckle_size` px) and
     the output pictures: `style` and the depth / point-cloud bounds `min_depth`, `max_depth` (the
     rig's unit). See `StereoMatcher.predict` for each."""
@@ -42,6 +43,7 @@ class PredictOptions:
     max_depth: float | None = None
     max_disparity: float | None = None
     swap: bool = False
+    local_search: bool = False
 
     def predict_kw(self) -> dict[str, Any]:
         """The keyword arguments of `StereoMatcher.predict` these options stand for."""

@@ -5,6 +5,7 @@ from typing import Callable
 
 from ..core.config import CVC_TARGETS
 from ..core.extras import require
+from ..model.cost_volume import soft_argmax
 
 torch = require("torch", "the training losses module")
 F = torch.nn.functional
@@ -86,13 +87,32 @@ def downsample_gt(disp: torch.Tensor, valid: torch.Tensor, factor: int) -> tuple
 
 
 def stage1_loss(out: dict, disp_gt: torch.Tensor, valid: torch.Tensor, factor: int,
-                denominator: Denominator = own_count, cvc_target: str = "onehot") -> tuple[torch.Tensor, dict]:
-    """L_stage1 = sum_{i=0,2} SmoothL1(D_i - D_gt4) + L_CVC(C_i, D_gt4) (section 3.4); `cvc_target` per CVC_TARGETS."""
+                denominator: Denominator = own_count, cvc_target: str = "onehot",
+                dense_c2: float = 0.0) -> tuple[torch.Tensor, dict]:
+    """L_stage1 = sum_{i=0,2} SmoothL1(D_i - D_gt4) + L_CVC(C_i, D_gt4) (section 3.4); `cvc_target` per CVC_TARGETS.
+
+    `dense_c2` > 0 adds that weight x SmoothL1(soft-argmax(C2) - D_gt4) (ours): under the sub-bin
+    read-out L1 on D2 reaches C2 through three logits only, and a sustained LR lets the rest of the
+    volume drift (docs/architecture.md, "Long joint runs"); the soft-argmax reaches every bin."""
     gt4, valid4 = downsample_gt(disp_gt, valid, factor)
     terms = {}
     for i in (0, 2):
         terms[f"l1_D{i}"] = masked_smooth_l1(out[f"D{i}"], gt4, valid4, denominator)
         terms[f"cvc_C{i}"] = cvc_loss(out[f"C{i}"], gt4, valid4, denominator=denominator, target=cvc_target)
+    if dense_c2 > 0:
+        terms["l1_soft_D2"] = dense_c2 * masked_smooth_l1(soft_argmax(out["C2"]), gt4, valid4, denominator)
+    return sum(terms.values()), terms
+
+
+def fullres_loss(out: dict, disp_gt: torch.Tensor, valid: torch.Tensor, within: float,
+                 denominator: Denominator = own_count, conf_weight: float = 0.1) -> tuple[torch.Tensor, dict]:
+    """The full-resolution stage's loss (ours): L1 of the refined disparity plus `conf_weight` x the
+    BCE of its confidence logit against "within `within` px of the truth" (the error is detached)."""
+    refined = out["disparity"].reshape(disp_gt.shape)
+    right = ((refined.detach() - disp_gt).abs() <= within).float()
+    logit = out["conf_logit"].reshape(disp_gt.shape).float()
+    bce = F.binary_cross_entropy_with_logits(logit[valid], right[valid], reduction="sum") / denominator(valid.sum())
+    terms = {"l1_D_full": masked_l1(refined, disp_gt, valid, denominator), "bce_conf": conf_weight * bce}
     return sum(terms.values()), terms
 
 

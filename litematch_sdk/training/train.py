@@ -32,7 +32,8 @@ from ..data.scenes import SceneSpec
 from ..data.synthetic import heldout_set, render_pair
 from ..data.textures import TexturePool
 from ..model import STAGE1_MODULES, LiteMatch, build_model
-from .losses import stage1_loss, stage2_loss
+from ..model.fullres_refinement import CONFIDENT_WITHIN_PX
+from .losses import fullres_loss, stage1_loss, stage2_loss
 from .train_ddp import DEFAULT_TIMEOUT_S, Job, joined
 
 
@@ -54,6 +55,8 @@ class TrainConfig:
     seed: int = 0
     iters: int | None = None         # IR iterations during training
     e_corr: str | None = None        # switch an --init checkpoint's E_corr ("conv" | "transformer"); trained afresh
+    fullres: str | None = None       # add (or drop) the full-resolution stage on an --init checkpoint (FULLRES_FORMS)
+    dense_c2: float = 0.0            # weight of the dense soft-argmax L1 on C2 beside the sub-bin one (stages 1, 3)
     val_every: int = 250
     ckpt_every: int = 250
     val_pairs: int = 8
@@ -69,6 +72,8 @@ class TrainConfig:
 PRECISIONS = ("auto", "bf16", "f32")      # in litematch_sdk.core.precision's spelling; fp32 is accepted
 #: Supplement S3's optional joint fine-tune of a trained model: every parameter, L_stage1 + L_stage2.
 JOINT_STAGE = 3
+#: Ours: the full-resolution refinement stage alone (every other parameter frozen), its own loss.
+FULLRES_STAGE = 4
 
 
 def forward_stage(stage: int) -> int:
@@ -77,15 +82,19 @@ def forward_stage(stage: int) -> int:
 
 
 def grown_config(start: LiteMatchConfig, variant: str, e_corr: str | None = None,
-                 readout: str | None = None) -> LiteMatchConfig:
+                 readout: str | None = None, fullres: str | None = None) -> LiteMatchConfig:
     """The config of a `variant` model grown from a checkpoint's config `start`: its fields, except
     the IR head's (``ir_*``, today's defaults when the variant changes: base -> ir gets a new
     RAFT-sized head, trained from scratch), when `e_corr` is given, E_corr's (that form's), and
-    when `readout` is given, the read-out (which changes no weight)."""
+    when `readout` is given, the read-out (which changes no weight), and when `fullres` is given,
+    the full-resolution stage's form (a new one trains from scratch)."""
     fresh = variant_config(variant, e_corr=e_corr or "conv")
     renewed = {"variant"} | ({f for f in fresh.to_dict() if f.startswith("ir_")} if variant != start.variant else set())
     if e_corr is not None and e_corr != start.e_corr:
         renewed |= {"e_corr", "corr_cost_dims", "corr_disp_dims", "corr_feat_dim", "corr_dim", "corr_level_dims"}
+    if fullres is not None and fullres != start.fullres:
+        renewed |= {"fullres", "fullres_radius", "fullres_dims"}
+        fresh = dataclasses.replace(fresh, fullres=fullres)
     if readout is not None:
         renewed.add("readout")
         fresh = dataclasses.replace(fresh, readout=readout)
@@ -95,12 +104,12 @@ def grown_config(start: LiteMatchConfig, variant: str, e_corr: str | None = None
 
 def grow(model: LiteMatch, cfg: LiteMatchConfig) -> LiteMatch:
     """A model of `cfg` holding every weight of `model` that fits; only a new IR head, E_corr and
-    Psi (whose input width follows E_corr's form) may start fresh."""
+    Psi (whose input width follows E_corr's form) and a new full-resolution stage may start fresh."""
     new = build_model(cfg.variant, config=cfg)
     want = new.state_dict()
     fits = {k: v for k, v in model.state_dict().items() if k in want and want[k].shape == v.shape}
     missing = new.load_state_dict(fits, strict=False).missing_keys
-    may = ("ir.",) + (("refine.corr.", "refine.psi.") if cfg.e_corr != model.cfg.e_corr else ())
+    may = ("ir.", "fullres.") + (("refine.corr.", "refine.psi.") if cfg.e_corr != model.cfg.e_corr else ())
     if any(not k.startswith(may) for k in missing):
         raise ValueError(f"cannot initialise {cfg.variant} from this checkpoint: missing {missing[:5]}")
     return new
@@ -164,10 +173,16 @@ def is_stage1_param(name: str) -> bool:
 
 
 def trainable_parameters(model: LiteMatch, stage: int) -> list[torch.nn.Parameter]:
-    """Stage 1: encoders + cost refinement. Stage 2: everything else; stage-1 params frozen. Stage 3: all."""
+    """Stage 1: encoders + cost refinement. Stage 2: everything else; stage-1 params frozen. Stage 3: all.
+    Stage 4: the full-resolution stage only."""
+    if stage == FULLRES_STAGE and model.fullres is None:
+        raise ValueError("stage 4 trains the full-resolution stage, which this model lacks: add --fullres local")
     params = []
     for name, p in model.named_parameters():
-        train = stage == JOINT_STAGE or is_stage1_param(name) == (stage == 1)
+        if stage == FULLRES_STAGE:
+            train = name.startswith("fullres.")
+        else:
+            train = stage == JOINT_STAGE or is_stage1_param(name) == (stage == 1)
         p.requires_grad_(train)
         if train:
             params.append(p)
@@ -258,13 +273,18 @@ def validate(model: LiteMatch, pairs: list[StereoSample], stage: int, device: st
 
 
 def training_loss(stage: int, outputs: dict, disp: torch.Tensor, valid: torch.Tensor, factor: int,
-                  denominator: Callable[[torch.Tensor], torch.Tensor], cvc_target: str = "onehot") -> torch.Tensor:
-    """L_stage1 (stage 1), L_stage2 (stage 2), or their sum (the joint stage 3 of supplement S3)."""
+                  denominator: Callable[[torch.Tensor], torch.Tensor], cvc_target: str = "onehot",
+                  dense_c2: float = 0.0) -> torch.Tensor:
+    """L_stage1 (stage 1), L_stage2 (stage 2), or their sum (the joint stage 3 of supplement S3); with
+    a full-resolution stage, its loss is added in stages 2-4 (stage 4 has it alone)."""
     loss = torch.zeros((), device=disp.device)
     if stage in (1, JOINT_STAGE):
-        loss = loss + stage1_loss(outputs, disp, valid, factor, denominator=denominator, cvc_target=cvc_target)[0]
+        loss = loss + stage1_loss(outputs, disp, valid, factor, denominator=denominator, cvc_target=cvc_target,
+                                  dense_c2=dense_c2)[0]
     if stage in (2, JOINT_STAGE):
         loss = loss + stage2_loss(outputs, disp, valid, denominator=denominator)[0]
+    if stage != 1 and "conf_logit" in outputs:
+        loss = loss + fullres_loss(outputs, disp, valid, CONFIDENT_WITHIN_PX, denominator=denominator)[0]
     return loss
 
 
@@ -303,7 +323,7 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
     if cfg.init:
         model, init_info = load_model(cfg.init)
         init_meta = read_checkpoint(init_info.path).meta if init_info.path else None
-        target = grown_config(model.cfg, cfg.variant, cfg.e_corr, cfg.readout)
+        target = grown_config(model.cfg, cfg.variant, cfg.e_corr, cfg.readout, cfg.fullres)
         model = grow(model, target) if target != model.cfg else model
     elif cfg.stage != 1:
         raise ValueError(f"stage {cfg.stage} needs trained weights to start from: pass --init CKPT")
@@ -311,7 +331,8 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
         # from scratch the soft-argmax's dense gradient trains the volume; the sub-bin arg-max's reaches
         # three bins (docs/architecture.md item 18): switch with --readout subbin once it is trained
         fresh = variant_config(cfg.variant, e_corr=cfg.e_corr or "conv")
-        model = build_model(cfg.variant, config=dataclasses.replace(fresh, readout=cfg.readout or "softargmax"))
+        model = build_model(cfg.variant, config=dataclasses.replace(fresh, readout=cfg.readout or "softargmax",
+                                                                    fullres=cfg.fullres or "none"))
     model.to(device, memory_format=torch.channels_last).train()
     params = trainable_parameters(model, cfg.stage)
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=1e-5)
@@ -327,8 +348,9 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
         step, elapsed_before = int(state["step"]), float(state["elapsed"])
         log(f"resumed at step {step}")
     net = job.wrap(model)                        # DDP under torchrun (after freezing: it syncs trainable params)
-    frozen = {k: v.detach().clone() for k, v in model.state_dict().items() if is_stage1_param(k)} \
-        if cfg.stage == 2 else {}
+    frozen = {k: v.detach().clone() for k, v in model.state_dict().items()
+              if (is_stage1_param(k) if cfg.stage == 2 else not k.startswith("fullres."))} \
+        if cfg.stage in (2, FULLRES_STAGE) else {}
     val: list[StereoSample] = []                # rendered at the first validation (rank 0 only)
     batches = prefetch(dataset_batches(cfg, step, share))
     precision = resolve_precision(cfg.precision, device)
@@ -353,7 +375,7 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
         with autocast(precision, device):
             outputs = net(left, right, iters=cfg.iters, intermediates=True, stage=forward_stage(cfg.stage))
         loss = training_loss(cfg.stage, to_float32(outputs), disp, valid, model.cfg.downsample, job.count,
-                             cfg.cvc_target)
+                             cfg.cvc_target, cfg.dense_c2)
         tick = _lap(phase, "forward", tick)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -384,5 +406,5 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
                                job.world)
     for k, v in frozen.items():
         if not torch.equal(v, model.state_dict()[k]):
-            raise RuntimeError(f"stage-1 parameter {k} changed during stage 2")
+            raise RuntimeError(f"frozen parameter {k} changed during stage {cfg.stage}")
     return out / "last.pt"
