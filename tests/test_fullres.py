@@ -117,3 +117,29 @@ def test_fullres_cost_is_within_its_budget():
         stage(torch.zeros(size), torch.zeros(size), torch.zeros(1, 1, *size[2:]), torch.zeros(1, 1, *size[2:]))
     macs = counter.get_total_flops() / 2
     assert macs == pytest.approx(11.42e9, rel=0.01) and macs < 0.15 * 82.9e9
+
+
+def test_replayed_trunk_pool_trains_the_stage_alone_and_is_refused_elsewhere(tmp_path: Path):
+    torch.manual_seed(0)
+    init = save_checkpoint(tmp_path / "init.pt", build_model("base", config=LiteMatchConfig(**TINY)))
+    out = train(TrainConfig(stage=4, steps=4, init=str(init), fullres="local", replay=2, pool=2, lr=1e-2,
+                            out=str(tmp_path / "fr"), **QUICK), log=lambda s: None)
+    before, after = load_model(init)[0].state_dict(), load_model(out)[0].state_dict()
+    moved = {k for k, v in after.items() if k not in before or not torch.equal(before[k], v)}
+    assert "fullres.out.weight" in moved and all(k.startswith("fullres.") for k in moved)
+    with pytest.raises(ValueError, match="--replay applies to stage 4"):
+        train(TrainConfig(stage=2, steps=1, init=str(init), replay=2, out=str(tmp_path / "s2"), **QUICK),
+              log=lambda s: None)
+
+
+def test_trunk_pool_refreshes_one_entry_every_replay_calls():
+    from litematch_sdk.training.trunk_pool import TrunkPool
+
+    model = tiny_fullres()
+    fresh = iter([tuple(torch.full((1, 3, 64, 96), float(i)) for _ in range(2)) + (torch.zeros(1, 64, 96),
+                  torch.ones(1, 64, 96, dtype=torch.bool)) for i in range(10)])
+    pool = TrunkPool(model, fresh, size=2, replay=3, seed=0)
+    seen = [pool.next()[0][0, 0, 0, 0].item() for _ in range(8)]
+    assert seen[:2] == [0.0, 1.0]                  # the pool fills first
+    assert seen[2] == 2.0 and seen[5] == 3.0        # calls 3 and 6 (every 3rd) render fresh ones
+    assert set(seen[3:5] + seen[6:]) <= {0.0, 1.0, 2.0, 3.0}

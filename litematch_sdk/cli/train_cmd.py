@@ -84,6 +84,9 @@ def _check_resume(path: str | None) -> None:
 @click.option("--dense-c2", type=click.FloatRange(min=0), default=0.0, show_default=True,
               help="Weight of a dense soft-argmax Smooth-L1 on C2 beside the sub-bin one (stages 1 and 3): holds "
                    "the whole refined volume, which a long joint run at a sustained LR otherwise lets drift.")
+@click.option("--replay", type=click.IntRange(1), default=1, show_default=True,
+              help="Stage 4: train on a pool of 32 batches with their frozen trunk's outputs, rendering one "
+                   "fresh batch every REPLAY steps (the trunk's forward pass is most of a stage-4 step).")
 @click.option("--device", default="cpu", show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--val-every", type=click.IntRange(1), default=250, show_default=True)
@@ -107,8 +110,8 @@ def _check_resume(path: str | None) -> None:
               help="Processes rendering synthetic pairs ahead of the trainer (for a GPU); 0: one thread of this "
                    "process.")
 def command(stage, variant, data, textures, scenes, steps, batch, crop, lr, out_dir, init, resume, iters, e_corr,
-            fullres, dense_c2, device, seed, val_every, threads, minutes, precision, ddp_timeout, readout, cvc_target,
-            workers):
+            fullres, dense_c2, replay, device, seed, val_every, threads, minutes, precision, ddp_timeout, readout,
+            cvc_target, workers):
     """Train LiteMatch on procedural data or a dataset you point at.
 
     \b
@@ -133,7 +136,7 @@ def command(stage, variant, data, textures, scenes, steps, batch, crop, lr, out_
     cfg = TrainConfig(stage=stage, variant=variant, data=data, textures=textures, scenes=scenes, steps=steps,
                       batch=batch,
                       crop=_crop(crop), lr=lr, out=out_dir, init=init, resume=resume, device=device, seed=seed,
-                      iters=iters, e_corr=e_corr, fullres=fullres, dense_c2=dense_c2,
+                      iters=iters, e_corr=e_corr, fullres=fullres, dense_c2=dense_c2, replay=replay,
                       val_every=val_every, ckpt_every=val_every, threads=threads, minutes=minutes,
                       precision=precision, readout=readout, cvc_target=cvc_target,
                       workers=workers, **({"ddp_timeout": ddp_timeout} if ddp_timeout else {}))

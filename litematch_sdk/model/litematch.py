@@ -82,9 +82,10 @@ class LiteMatch(nn.Module):
         return out if want_all else out["disparity"]
 
     def _run(self, left: torch.Tensor, right: torch.Tensor, iters: int | None, stage: int,
-             every_step: bool) -> dict:
+             every_step: bool, with_fullres: bool = True) -> dict:
         """The outputs as a dict. `every_step`: D_base and every D_t upsampled (``D_iters``, ``G_iters``);
-        otherwise only the final disparity is, and an IR model skips D_base and unused masks."""
+        otherwise only the final disparity is, and an IR model skips D_base and unused masks.
+        `with_fullres`: apply the full-resolution stage when the model has one."""
         check_pair(left, right)
         f_l, f_r = self.features(left, right)
         c0, c2 = self.cost_volumes(f_l, f_r)
@@ -109,7 +110,7 @@ class LiteMatch(nn.Module):
                 out["disparity"] = out["D_iters"][-1]
             else:
                 out["disparity"] = convex_upsample(steps[-1].disp, steps[-1].mask, factor)
-        if self.fullres is not None:
+        if self.fullres is not None and with_fullres:
             out["D_coarse"] = out["disparity"]
             out["disparity"], out["conf_logit"] = self.fullres(left, right, out["disparity"],
                                                                self.coarse_confidence(c2, left))
@@ -120,6 +121,12 @@ class LiteMatch(nn.Module):
         """Peak probability of Softmax_d(C2), the distribution the CVC loss sharpens, upsampled
         bilinearly to the input's resolution (B,1,H,W)."""
         return F.interpolate(peak_probability(c2), size=like.shape[-2:], mode="bilinear", align_corners=False)
+
+    def coarse(self, left: torch.Tensor, right: torch.Tensor, iters: int | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+        """What the full-resolution stage starts from: the upsampled disparity and `coarse_confidence`."""
+        out = self._run(left, right, iters, 2, every_step=False, with_fullres=False)
+        return out["disparity"], self.coarse_confidence(out["C2"], left)
 
     def infer(self, left: torch.Tensor, right: torch.Tensor, iters: int | None = None
               ) -> tuple[torch.Tensor, torch.Tensor]:

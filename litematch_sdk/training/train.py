@@ -35,6 +35,7 @@ from ..model import STAGE1_MODULES, LiteMatch, build_model
 from ..model.fullres_refinement import CONFIDENT_WITHIN_PX
 from .losses import fullres_loss, stage1_loss, stage2_loss
 from .train_ddp import DEFAULT_TIMEOUT_S, Job, joined
+from .trunk_pool import TrunkPool, stage_outputs
 
 
 @dataclass
@@ -57,6 +58,8 @@ class TrainConfig:
     e_corr: str | None = None        # switch an --init checkpoint's E_corr ("conv" | "transformer"); trained afresh
     fullres: str | None = None       # add (or drop) the full-resolution stage on an --init checkpoint (FULLRES_FORMS)
     dense_c2: float = 0.0            # weight of the dense soft-argmax L1 on C2 beside the sub-bin one (stages 1, 3)
+    replay: int = 1                  # stage 4: steps per fresh batch from a pool of trunk outputs (trunk_pool)
+    pool: int = 32                   # stage 4 with replay > 1: batches kept in that pool
     val_every: int = 250
     ckpt_every: int = 250
     val_pairs: int = 8
@@ -288,6 +291,17 @@ def training_loss(stage: int, outputs: dict, disp: torch.Tensor, valid: torch.Te
     return loss
 
 
+def replay_pool(cfg: TrainConfig, model: LiteMatch, batches: Iterator, world: int) -> TrunkPool | None:
+    """Stage 4 with `cfg.replay` > 1: the pool of trunk outputs it replays (one process only); else None."""
+    if cfg.replay == 1:
+        return None
+    if cfg.stage != FULLRES_STAGE:
+        raise ValueError(f"--replay applies to stage {FULLRES_STAGE} (its trunk is frozen), not stage {cfg.stage}")
+    if world > 1:
+        raise ValueError("--replay runs in one process; under torchrun train stage 4 with --replay 1")
+    return TrunkPool(model, batches, cfg.pool, cfg.replay, cfg.seed, cfg.iters)
+
+
 def _lap(phase: dict, name: str, tick: float) -> float:
     now = time.perf_counter()
     phase[name] += now - tick
@@ -353,6 +367,7 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
         if cfg.stage in (2, FULLRES_STAGE) else {}
     val: list[StereoSample] = []                # rendered at the first validation (rank 0 only)
     batches = prefetch(dataset_batches(cfg, step, share))
+    pool = replay_pool(cfg, model, (to_tensors(b, device) for b in batches), job.world)
     precision = resolve_precision(cfg.precision, device)
     ranks = f", {job.world} ranks x {len(share)} pairs of the global batch {cfg.batch}" if job.world > 1 else ""
     log(f"precision {precision}, {torch.get_num_threads()} threads, device {device}{ranks}")
@@ -370,10 +385,16 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
         for group in opt.param_groups:
             group["lr"] = cfg.lr * one_cycle(progress())
         tick = time.perf_counter()
-        left, right, disp, valid = to_tensors(next(batches), device)
-        tick = _lap(phase, "data", tick)
-        with autocast(precision, device):
-            outputs = net(left, right, iters=cfg.iters, intermediates=True, stage=forward_stage(cfg.stage))
+        if pool is not None:
+            entry = pool.next()
+            disp, valid = entry[2], entry[3]
+            tick = _lap(phase, "data+trunk", tick)
+            outputs = stage_outputs(model, entry, lambda: autocast(precision, device))
+        else:
+            left, right, disp, valid = to_tensors(next(batches), device)
+            tick = _lap(phase, "data", tick)
+            with autocast(precision, device):
+                outputs = net(left, right, iters=cfg.iters, intermediates=True, stage=forward_stage(cfg.stage))
         loss = training_loss(cfg.stage, to_float32(outputs), disp, valid, model.cfg.downsample, job.count,
                              cfg.cvc_target, cfg.dense_c2)
         tick = _lap(phase, "forward", tick)
