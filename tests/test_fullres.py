@@ -139,7 +139,12 @@ def test_trunk_pool_refreshes_one_entry_every_replay_calls():
     fresh = iter([tuple(torch.full((1, 3, 64, 96), float(i)) for _ in range(2)) + (torch.zeros(1, 64, 96),
                   torch.ones(1, 64, 96, dtype=torch.bool)) for i in range(10)])
     pool = TrunkPool(model, fresh, size=2, replay=3, seed=0)
-    seen = [pool.next()[0][0, 0, 0, 0].item() for _ in range(8)]
+    seen = [pool.entry()[0][0, 0, 0, 0].item() for _ in range(8)]
     assert seen[:2] == [0.0, 1.0]                  # the pool fills first
     assert seen[2] == 2.0 and seen[5] == 3.0        # calls 3 and 6 (every 3rd) render fresh ones
     assert set(seen[3:5] + seen[6:]) <= {0.0, 1.0, 2.0, 3.0}
+    tall = tuple(torch.arange(200.0).view(1, 1, 200, 1).expand(1, c, 200, 8) for c in (3, 3, 1, 1, 1, 1))
+    strip = pool.strip(tall)
+    rows = strip[0][0, 0, :, 0]
+    assert all(t.shape[-2] == 64 for t in strip) and torch.equal(rows, torch.arange(rows[0], rows[0] + 64))
+    assert all(torch.equal(t[0, 0, :, 0], rows) for t in strip)     # one window for every tensor

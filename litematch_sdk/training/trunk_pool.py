@@ -4,7 +4,10 @@ With every other parameter frozen, the trunk's output for a pair never changes, 
 forward pass costs ~50x the stage's forward and backward. So the trainer keeps a pool of batches
 with their trunk outputs (the upsampled disparity and the coarse confidence), draws each step's
 batch from it, and renders one fresh batch (replacing a random slot) every `replay` steps: the
-stage sees `replay` x more steps per hour at the cost of seeing each pair several times.
+stage sees `replay` x more steps per hour at the cost of seeing each pair several times. Each
+step trains on a random strip of `STRIP_ROWS` rows of its entry, full width (the stage is local:
+its receptive field is 17 px and its cost slice looks only along the row), so a replayed entry
+gives a different strip each time and a step costs a fraction of the whole crop's.
 """
 from __future__ import annotations
 
@@ -13,6 +16,8 @@ from typing import Callable, Iterator
 import numpy as np
 import torch
 
+#: Rows of each training strip (whole entries when they are no taller).
+STRIP_ROWS = 64
 #: One pool entry: left, right, disparity, valid, the trunk's disparity and its coarse confidence.
 Entry = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
 
@@ -37,6 +42,10 @@ class TrunkPool:
         return left, right, disp, valid, d, conf
 
     def next(self) -> Entry:
+        """A random `STRIP_ROWS`-row strip of the next entry (see the class docstring)."""
+        return self.strip(self.entry())
+
+    def entry(self) -> Entry:
         self.calls += 1
         if len(self.entries) < self.size:
             self.entries.append(self.fresh())
@@ -46,6 +55,13 @@ class TrunkPool:
             self.entries[slot] = self.fresh()
             return self.entries[slot]
         return self.entries[int(self.rng.integers(self.size))]
+
+    def strip(self, entry: Entry) -> Entry:
+        h = entry[0].shape[-2]
+        if h <= STRIP_ROWS:
+            return entry
+        y = int(self.rng.integers(h - STRIP_ROWS + 1))
+        return tuple(t[..., y:y + STRIP_ROWS, :] for t in entry)
 
 
 def stage_outputs(model: torch.nn.Module, entry: Entry, autocast: Callable[[], object]) -> dict:
