@@ -52,6 +52,15 @@ E_CORR_FORMS = ("conv", "transformer")
 #: `model/fullres_refinement.py`): "none" (the paper's network) or "local" (a local cost slice of
 #: shallow full-resolution features around the upsampled disparity, a residual and a confidence).
 FULLRES_FORMS = ("none", "local")
+#: The IR head's conventions (docs/architecture.md, "IR conventions"): each field's first value is the
+#: shipped starters' behaviour (the default), the other RAFT-Stereo's, so a RAFT-style update block runs
+#: as it was trained. Gate: our selective gate on dD, or none (D_{t+1} = D_t + dD). Mask: a residual on
+#: the base model's logits M, or the head's own (the base mask is then not computed). Motion input:
+#: disparity / bins, or raw 1/4-resolution pixels. Flow channels: 1 (disparity) or 2 (RAFT's flow with a
+#: zero vertical part). Activation of the motion encoder, dD head and mask head.
+IR_CONVENTIONS: dict[str, tuple[Any, ...]] = {
+    "ir_gate": ("selective", "none"), "ir_mask": ("residual", "own"), "ir_motion_input": ("normalized", "raw"),
+    "ir_flow_channels": (1, 2), "ir_activation": ("leaky_relu", "relu"), "ir_align_corners": (False, True)}
 #: Fields that may be 0 (every other whole-number field must be >= 1).
 ZERO_ALLOWED = ("ir_context_blocks",)
 #: Largest channel width and maximum disparity a config may ask for: far above the paper's
@@ -116,6 +125,13 @@ class LiteMatchConfig:
     fullres: str = "none"
     fullres_radius: int = 4
     fullres_dims: tuple[int, int] = (16, 24)
+    # IR conventions (`IR_CONVENTIONS`; the defaults are the shipped starters')
+    ir_gate: str = "selective"
+    ir_mask: str = "residual"
+    ir_motion_input: str = "normalized"
+    ir_flow_channels: int = 1
+    ir_activation: str = "leaky_relu"
+    ir_align_corners: bool = False
 
     def __post_init__(self) -> None:
         errors = config_errors(self)
@@ -152,6 +168,8 @@ def check_iters(iters: Any) -> int:
 def _field_error(name: str, value: Any, kind: Any) -> str | None:
     """What is wrong with one field's value given its annotation (int, float, str, tuple[int, ...])."""
     limit = MAX_WIDTH if name.endswith(("_dim", "_dims", "_hidden")) else None
+    if kind == "bool":
+        return None if isinstance(value, bool) else f"{name} must be true or false, got {value!r}"
     if kind == "str":
         return None if isinstance(value, str) else f"{name} must be a string, got {value!r}"
     if kind == "float":
@@ -188,6 +206,8 @@ def config_errors(cfg: "LiteMatchConfig") -> list[str]:
         errors.append(f"ir_head must be one of {', '.join(IR_HEADS)}, got {cfg.ir_head!r}")
     if cfg.fullres not in FULLRES_FORMS:
         errors.append(f"fullres must be one of {', '.join(FULLRES_FORMS)}, got {cfg.fullres!r}")
+    errors += [f"{k} must be one of {', '.join(map(str, v))}, got {getattr(cfg, k)!r}"
+               for k, v in IR_CONVENTIONS.items() if getattr(cfg, k) not in v]
     if cfg.downsample != DOWNSAMPLE:
         errors.append(f"downsample must be {DOWNSAMPLE} (the encoders reach 1/4 resolution), got {cfg.downsample}")
     if cfg.max_disp % DOWNSAMPLE or cfg.max_disp > MAX_MAX_DISP:

@@ -31,6 +31,6 @@ def pool2x(x: torch.Tensor) -> torch.Tensor:
     return F.avg_pool2d(x, 3, stride=2, padding=1)
 
 
-def resize_to(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    """A coarser level's state at `like`'s resolution (bilinear)."""
-    return F.interpolate(x, size=like.shape[-2:], mode="bilinear", align_corners=False)
+def resize_to(x: torch.Tensor, like: torch.Tensor, align_corners: bool = False) -> torch.Tensor:
+    """A coarser level's state at `like`'s resolution (bilinear; RAFT-Stereo aligns the corners)."""
+    return F.interpolate(x, size=like.shape[-2:], mode="bilinear", align_corners=align_corners)

@@ -18,6 +18,10 @@ def lrelu(x: torch.Tensor) -> torch.Tensor:
     return F.leaky_relu(x, 0.1)
 
 
+#: `LiteMatchConfig.ir_activation` -> function: ours (LeakyReLU 0.1) or RAFT-Stereo's ReLU.
+ACTIVATIONS = {"leaky_relu": lrelu, "relu": F.relu}
+
+
 class LayerNorm2d(nn.Module):
     """LayerNorm over the channel axis of a (B, C, H, W) tensor (the LN of eqs. 1-2)."""
 

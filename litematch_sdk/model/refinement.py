@@ -1,12 +1,16 @@
 """Non-iterative disparity refinement module (section 3.3, eqs. 10-11): the base model's head."""
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
 from ..core.config import LiteMatchConfig
 from .layers import TransformerBlock, conv3x3, lrelu
+
+Activation = Callable[[torch.Tensor], torch.Tensor]
 
 
 class PyramidEncoder(nn.Module):
@@ -43,26 +47,31 @@ class DisparityContextEncoder(PyramidEncoder):
 
 class MotionEncoder(nn.Module):
     """RAFT's motion encoder: costs (1x1, 3x3) and disparity (7x7, 3x3), with optional context
-    channels, fused by a 3x3 convolution; the disparity itself is appended as the last channel.
+    channels, fused by a 3x3 convolution; the disparity itself is appended as the last channel(s).
 
     E_corr of eq. 10 runs it on C2 with a projection of f_L4 as context; the IR head of eq. 12
-    runs it on the costs looked up around the current estimate.
+    runs it on the costs looked up around the current estimate. `flow_channels` 2 reads and
+    appends RAFT-Stereo's 2-channel flow, the disparity with a zero vertical part.
     """
 
     def __init__(self, cost_planes: int, cost_dims: tuple[int, int], disp_dims: tuple[int, int], out: int,
-                 context: int = 0):
+                 context: int = 0, flow_channels: int = 1, act: Activation = lrelu):
         super().__init__()
+        self.act = act
+        self.flow_channels = flow_channels
         self.cost1 = nn.Conv2d(cost_planes, cost_dims[0], 1)
         self.cost2 = conv3x3(cost_dims[0], cost_dims[1])
-        self.disp1 = nn.Conv2d(1, disp_dims[0], 7, 1, 3)
+        self.disp1 = nn.Conv2d(flow_channels, disp_dims[0], 7, 1, 3)
         self.disp2 = conv3x3(disp_dims[0], disp_dims[1])
-        self.fuse = conv3x3(cost_dims[1] + disp_dims[1] + context, out - 1)
+        self.fuse = conv3x3(cost_dims[1] + disp_dims[1] + context, out - flow_channels)
 
     def forward(self, cost: torch.Tensor, disp_n: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
-        parts = [lrelu(self.cost2(lrelu(self.cost1(cost)))), lrelu(self.disp2(lrelu(self.disp1(disp_n))))]
+        act = self.act
+        flow = disp_n if self.flow_channels == 1 else torch.cat([disp_n, torch.zeros_like(disp_n)], dim=1)
+        parts = [act(self.cost2(act(self.cost1(cost)))), act(self.disp2(act(self.disp1(flow))))]
         if context is not None:
             parts.append(context)
-        return torch.cat([lrelu(self.fuse(torch.cat(parts, dim=1))), disp_n], dim=1)
+        return torch.cat([act(self.fuse(torch.cat(parts, dim=1))), flow], dim=1)
 
 
 class CorrespondenceEncoder(nn.Module):
@@ -90,25 +99,27 @@ class CorrespondenceEncoder(nn.Module):
 class DisparityHead(nn.Module):
     """Two convolutions from features to a 1-channel disparity residual."""
 
-    def __init__(self, dim: int, hidden: int):
+    def __init__(self, dim: int, hidden: int, act: Activation = lrelu):
         super().__init__()
+        self.act = act
         self.conv1 = conv3x3(dim, hidden)
         self.conv2 = conv3x3(hidden, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.conv2(lrelu(self.conv1(x)))
+        return self.conv2(self.act(self.conv1(x)))
 
 
 class UpsampleMaskHead(nn.Module):
     """Predicts the (9 * factor^2)-channel convex-upsampling mask M, scaled by 0.25 as in RAFT."""
 
-    def __init__(self, dim: int, hidden: int, factor: int):
+    def __init__(self, dim: int, hidden: int, factor: int, act: Activation = lrelu):
         super().__init__()
+        self.act = act
         self.conv1 = conv3x3(dim, hidden)
         self.conv2 = nn.Conv2d(hidden, 9 * factor * factor, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return 0.25 * self.conv2(lrelu(self.conv1(x)))
+        return 0.25 * self.conv2(self.act(self.conv1(x)))
 
 
 class HierarchicalDecoder(nn.Module):
