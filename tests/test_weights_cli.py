@@ -35,13 +35,13 @@ def test_list_shows_entries_as_table_and_json(base_ckpt: Path) -> None:
     assert result.exit_code == 0, result.output
     lines = result.output.splitlines()
     assert lines[0].split() == ["NAME", "ALIASES", "VARIANT", "PARAMS", "SIZE", "SHA256", "PRESENT", "GRAPH",
-                                "METRICS"]
+                                "HISTORY", "METRICS"]
     size = f"{entry['size_bytes'] / 1e6:.1f}"
     params = sum(p.numel() for p in tiny_model().parameters())
     shown = f"{params / 1e6:.2f}M"
-    assert lines[1].split() == ["mine", "-", "base", shown, size, "MB", entry["sha256"][:12], "yes", "-",
+    assert lines[1].split() == ["mine", "-", "base", shown, size, "MB", entry["sha256"][:12], "yes", "-", "-",
                                 "sceneflow:", "epe=1.25"]
-    assert lines[2].split() == ["tiny", "base", "base", shown, size, "MB", entry["sha256"][:12], "no", "-", "-"]
+    assert lines[2].split() == ["tiny", "base", "base", shown, size, "MB", entry["sha256"][:12], "no", "-", "-", "-"]
     rows = json.loads(run("list", "--json").output)
     assert [(r["name"], r["params"], r["present"]) for r in rows] == [("mine", params, True), ("tiny", params, False)]
 

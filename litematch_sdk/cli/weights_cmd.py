@@ -12,6 +12,7 @@ import click
 
 from ..core.config import VARIANTS, LiteMatchConfig
 from ..core.extras import is_missing
+from ..data.provenance import lineage
 from ..weights import (
     WeightsError,
     add_entry,
@@ -27,6 +28,7 @@ from ..weights import (
     verify_file,
 )
 from ..weights.manifest import param_count
+from .weights_import import compose_cmd, config_option, import_cmd, read_config_file
 
 
 @contextlib.contextmanager
@@ -92,7 +94,10 @@ def command() -> None:
 @command.command("list")
 @click.option("--json", "as_json", is_flag=True, help="Print the entries as JSON.")
 def list_cmd(as_json: bool) -> None:
-    """Show every checkpoint of the shipped and the user manifest."""
+    """Show every checkpoint of the shipped and the user manifest.
+
+    HISTORY counts the distinct training runs in an entry's provenance (both parents of a composed
+    file included) and their steps; --json has the whole record."""
     with _user_errors():
         rows = [_row(e) for e in list_entries()]
     if as_json:
@@ -101,11 +106,11 @@ def list_cmd(as_json: bool) -> None:
     if not rows:
         click.echo("no checkpoints registered; add one with `litematch weights add FILE --name N --variant V`")
         return
-    header = ("NAME", "ALIASES", "VARIANT", "PARAMS", "SIZE", "SHA256", "PRESENT", "GRAPH", "METRICS")
+    header = ("NAME", "ALIASES", "VARIANT", "PARAMS", "SIZE", "SHA256", "PRESENT", "GRAPH", "HISTORY", "METRICS")
     table = [header] + [(r["name"], ",".join(r["aliases"]) or "-", r["variant"],
                          "-" if r["params"] is None else f"{r['params'] / 1e6:.2f}M",
                          f"{r['size_bytes'] / 1e6:.1f} MB", r["sha256"][:12], "yes" if r["present"] else "no",
-                         _graph_text(r), _metrics_text(r["metrics"])) for r in rows]
+                         _graph_text(r), lineage(r["provenance"]), _metrics_text(r["metrics"])) for r in rows]
     widths = [max(len(row[i]) for row in table) for i in range(len(header))]
     for row in table:
         click.echo("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip())
@@ -164,14 +169,28 @@ def fetch_cmd(name: str) -> None:
 @click.option("--metrics", "metrics_files", multiple=True, type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="A `litematch eval --json` report of this checkpoint to record (repeatable).")
 @click.option("--force", is_flag=True, help="Overwrite an existing entry of the same name.")
+@config_option
 def add_cmd(file: Path, name: str, variant: str, aliases: tuple[str, ...], urls: tuple[str, ...],
-            license_: str, manifest_dir: Path | None, metrics_files: tuple[Path, ...], force: bool) -> None:
+            license_: str, manifest_dir: Path | None, metrics_files: tuple[Path, ...], force: bool,
+            config_file: Path | None) -> None:
     """Register checkpoint FILE under --name, checking it is a --variant checkpoint.
 
     Provenance comes from the checkpoint (the trainer records data, steps, hardware and the
-    command); metrics only from evaluation reports you pass with --metrics.
+    command); metrics only from evaluation reports you pass with --metrics. A bare state dict
+    (torch.save(model.state_dict())) is imported with its names as they are (`weights import`
+    without renames; --config when its model is not the variant's paper size).
     """
+    from ..weights.importing import import_weights, is_litematch_checkpoint
+
     with _user_errors():
+        if not is_litematch_checkpoint(file):
+            if metrics_files or urls:
+                raise WeightsError("--metrics and --url need a LiteMatch checkpoint: register the state dict first, "
+                                   "then evaluate the registered name and add it again with --force")
+            dest = import_weights(file, name=name, variant=variant, config=read_config_file(config_file),
+                                  aliases=aliases, license=license_, manifest_dir=manifest_dir, replace=force)
+            click.echo(f"registered {name!r} (imported from a state dict): {dest}")
+            return
         metrics = {}
         sha = sha256_file(file) if metrics_files else None
         for path in metrics_files:
@@ -209,3 +228,7 @@ def add_graph_cmd(name: str, manifest_dir: Path | None, fp16: bool, height: int 
     except ValueError as e:                # WeightsError, and the export's argument and parity errors
         raise click.ClickException(str(e)) from None
     click.echo(f"wrote {path}; the entry of {name!r} lists it (`litematch weights verify {name}` checks it)")
+
+
+command.add_command(import_cmd)
+command.add_command(compose_cmd)

@@ -79,3 +79,22 @@ def record(train_config: dict[str, Any], steps: int, hardware_desc: str,
     if init_meta is not None and (init := of_meta(init_meta)) is not None:
         prov["init"] = init
     return prov
+
+
+def _nodes(prov: dict[str, Any]) -> list[dict[str, Any]]:
+    """Every record of a provenance tree: itself, its ``init`` and both ``composed`` parents, recursively."""
+    children = [prov["init"]] if isinstance(prov.get("init"), dict) else []
+    children += [p for p in (prov.get("composed") or {}).values() if isinstance(p, dict)]
+    return [prov] + [n for child in children for n in _nodes(child)]
+
+
+def lineage(prov: dict[str, Any] | None) -> str:
+    """A one-line history: the distinct training runs (a run both parents of a composed file share counts
+    once), their steps, and whether it was composed or imported; "-" when nothing is recorded."""
+    nodes = _nodes(prov or {})
+    runs = {(n.get("command"), n.get("steps")) for n in nodes if isinstance(n.get("steps"), int) and n["steps"] > 0}
+    marks = [m for m, key in (("composed", "composed"), ("imported", "imported")) if any(key in n for n in nodes)]
+    if not runs and not marks:
+        return "-"
+    text = f"{len(runs)} run{'s' if len(runs) != 1 else ''}, {sum(s for _, s in runs):,} steps" if runs else ""
+    return ", ".join(filter(None, [text, *marks]))

@@ -172,7 +172,8 @@ def read_checkpoint(path: PathLike) -> Checkpoint:
     return _parse(safe_torch_load(p), p)
 
 
-def _strip_wrappers(sd: dict[str, Any]) -> dict[str, Any]:
+def strip_wrappers(sd: dict[str, Any]) -> dict[str, Any]:
+    """`sd` without the ``module.`` / ``model.`` prefixes that every key shares (DataParallel, wrappers)."""
     while sd and (prefix := next((p for p in _WRAPPER_PREFIXES if all(k.startswith(p) for k in sd)), None)):
         sd = {k[len(prefix):]: v for k, v in sd.items()}
     return sd
@@ -185,4 +186,4 @@ def _foreign_key(key: str) -> str:
 
 def remap_state_dict(sd: dict[str, Any]) -> dict[str, Any]:
     """Strip ``module.`` / ``model.`` prefixes shared by every key, then apply `FOREIGN_KEY_MAPS`."""
-    return {_foreign_key(k): v for k, v in _strip_wrappers(dict(sd)).items()}
+    return {_foreign_key(k): v for k, v in strip_wrappers(dict(sd)).items()}

@@ -77,7 +77,7 @@ def _load_strict(model: LiteMatch, sd: dict[str, torch.Tensor], path: Path) -> N
     model.load_state_dict(sd, strict=True)
 
 
-def _check_finite(sd: dict[str, torch.Tensor], path: Path) -> None:
+def check_finite(sd: dict[str, torch.Tensor], path: Path) -> None:
     """Refuse weights holding NaN or inf: they give all-invalid (black) maps, not an error."""
     bad = [f"{k} ({int((~torch.isfinite(v)).sum())} of {v.numel()})" for k, v in sd.items()
            if v.is_floating_point() and not bool(torch.isfinite(v).all())]
@@ -132,7 +132,7 @@ def load_model(source: PathLike, *, variant: str | None = None, iters: int | Non
         model = build_model(cfg.variant, config=cfg)
     if ckpt is not None:
         state = remap_state_dict(ckpt.state_dict)
-        _check_finite(state, ckpt.path)
+        check_finite(state, ckpt.path)
         _load_strict(model, state, ckpt.path)
     info = WeightsInfo(name=entry["name"] if entry is not None else str(source), variant=cfg.variant,
                        iters=cfg.ir_iters if cfg.variant == "ir" else None,
