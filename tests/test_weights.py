@@ -415,6 +415,7 @@ def test_pyproject_ships_every_subpackage_and_the_manifest() -> None:
         "list every subpackage in [tool.setuptools] packages of pyproject.toml, or wheels will lack it"
     assert setup["package-dir"]["litematch_sdk.weights_manifest"] == "weights_manifest"
     assert "*.json" in setup["package-data"]["litematch_sdk.weights_manifest"]
+    assert "maps/*.yaml" in setup["package-data"]["litematch_sdk.weights_manifest"], "the weight maps must ship"
 
 
 def test_shipped_entries_record_their_parameter_count() -> None:

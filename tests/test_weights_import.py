@@ -143,6 +143,14 @@ def test_a_transform_that_matches_nothing_or_fails_is_refused(env: SimpleNamespa
     assert "transforms[1].ops[0] (reshape) on e1.stem.down1.bias 8: shape '[5, 5]' is invalid" in str(e.value)
 
 
+def test_the_shipped_map_is_found_by_name() -> None:
+    from litematch_sdk.weights.maps import find_map
+
+    assert find_map("raft-stereo-update-block").read_bytes() == RAFT_MAP.read_bytes()
+    with pytest.raises(WeightsError, match="neither a file nor a shipped map; shipped maps: raft-stereo-update-block"):
+        find_map("raft")
+
+
 def test_a_toml_map_reads_as_its_yaml_twin(env: SimpleNamespace) -> None:
     path = env.tmp / "m.toml"
     path.write_text('format = "litematch-map/1"\nkeep = ["e1\\\\..*"]\n[config]\nir_gate = "none"\n\n'
@@ -248,3 +256,37 @@ def test_the_map_is_needed_and_scales_carry_a_convention(env: SimpleNamespace,
     model = convert(file, "ir", env.tmp / "scaled.yaml", RAFT_ARCH).model
     assert model.ir.motion_div == bins
     assert np.abs(predict(model) - predict(original)).max() < 1e-4
+
+
+# --------------------------------------------------------------------------- compose
+
+def test_compose_takes_stage1_from_one_and_the_rest_from_the_ir_checkpoint(env: SimpleNamespace) -> None:
+    from litematch_sdk.data.provenance import record
+    from litematch_sdk.weights import save_checkpoint
+
+    def history(steps: int, out: str) -> dict:
+        return {"provenance": {"data": "synthetic", "steps": steps, "hardware": "cpu", "command": f"train {out}"}}
+
+    s1, ir = tiny_model("base", seed=1), tiny_model("ir", seed=2)
+    s1_file = save_checkpoint(env.tmp / "s1.pt", s1, meta=history(300, "runs/s1"), half=False)
+    ir_file = save_checkpoint(env.tmp / "ir.pt", ir, meta=history(200, "runs/ir"), half=False)
+    out = env.tmp / "ir_init.pt"
+    result = run("compose", "--stage1", str(s1_file), "--ir", str(ir_file), "--out", str(out))
+    assert result.exit_code == 0, result.output
+    model, _ = load_model(out)
+    s1_state, ir_state = s1.state_dict(), ir.state_dict()
+    for key, value in model.state_dict().items():
+        source = s1_state if key.split(".")[0] in ("e1", "e2", "fusions", "cost_refine") else ir_state
+        assert torch.equal(value, source[key].half().float()), key
+    assert any(not torch.equal(s1_state[k], ir_state[k]) for k in s1_state if k.startswith("e1."))
+    assert run("add", str(out), "--name", "init", "--variant", "ir").exit_code == 0
+    prov = find_entry("init")["provenance"]
+    assert prov["command"] == f"litematch weights compose --stage1 {s1_file} --ir {ir_file} --out {out}"
+    parents = prov["composed"]
+    assert (parents["stage1"]["command"], parents["stage1"]["steps"], parents["stage1"]["sha256"]) == (
+        "train runs/s1", 300, sha256_file(s1_file))
+    assert (parents["stage2"]["command"], parents["stage2"]["steps"]) == ("train runs/ir", 200)
+    row = next(line for line in run("list").output.splitlines() if line.startswith("init "))
+    assert "2 runs, 500 steps, composed" in row
+    trained = record({"data": "synthetic"}, 7, "cpu", {"provenance": prov})      # `train --init ir_init.pt`
+    assert trained["init"]["composed"]["stage1"]["steps"] == 300
