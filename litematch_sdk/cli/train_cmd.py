@@ -4,6 +4,7 @@ from __future__ import annotations
 import click
 
 from ..core import config
+from ..training.schedules import SCHEDULES
 from .common import precision_option
 
 
@@ -109,9 +110,13 @@ def _check_resume(path: str | None) -> None:
 @click.option("--workers", type=click.IntRange(0), default=0, show_default=True,
               help="Processes rendering synthetic pairs ahead of the trainer (for a GPU); 0: one thread of this "
                    "process.")
+@click.option("--schedule", type=click.Choice(SCHEDULES), default="ours", show_default=True,
+              help="LR schedule: ours (OneCycle, 5% warm-up, linear decay to a 2% floor; for short CPU runs) or paper "
+                   "(Selective-IGEV's OneCycle: 1% warm-up from LR/25, linear decay to LR/250000; for the paper's "
+                   "200k-step GPU runs).")
 def command(stage, variant, data, textures, scenes, steps, batch, crop, lr, out_dir, init, resume, iters, e_corr,
             fullres, dense_c2, replay, device, seed, val_every, threads, minutes, precision, ddp_timeout, readout,
-            cvc_target, workers):
+            cvc_target, workers, schedule):
     """Train LiteMatch on procedural data or a dataset you point at.
 
     \b
@@ -139,7 +144,7 @@ def command(stage, variant, data, textures, scenes, steps, batch, crop, lr, out_
                       iters=iters, e_corr=e_corr, fullres=fullres, dense_c2=dense_c2, replay=replay,
                       val_every=val_every, ckpt_every=val_every, threads=threads, minutes=minutes,
                       precision=precision, readout=readout, cvc_target=cvc_target,
-                      workers=workers, **({"ddp_timeout": ddp_timeout} if ddp_timeout else {}))
+                      workers=workers, schedule=schedule, **({"ddp_timeout": ddp_timeout} if ddp_timeout else {}))
     try:
         path = train(cfg, log=lambda s: click.echo(s, err=True))
     except (ValueError, FileNotFoundError, RankFailure) as e:

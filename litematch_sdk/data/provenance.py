@@ -18,7 +18,7 @@ KEYS = ("data", "steps", "hardware", "command")
 #: TrainConfig fields that `litematch train` exposes, in the order its command line lists them.
 CLI_FIELDS = ("stage", "variant", "iters", "data", "textures", "scenes", "init", "resume", "steps", "minutes", "batch",
               "crop", "lr", "device", "seed", "val_every", "threads", "precision", "readout", "cvc_target",
-              "workers", "out")
+              "workers", "schedule", "out")
 
 
 def train_command(train_config: dict[str, Any]) -> str:
@@ -26,7 +26,7 @@ def train_command(train_config: dict[str, Any]) -> str:
     parts = ["litematch", "train"]
     for key in CLI_FIELDS:
         value = train_config.get(key)
-        if value is None or (key == "scenes" and value == "planar"):
+        if value is None or (key, value) in (("scenes", "planar"), ("schedule", "ours")):
             continue
         if key == "crop":
             value = "x".join(map(str, value))

@@ -34,6 +34,7 @@ from ..data.textures import TexturePool
 from ..model import STAGE1_MODULES, LiteMatch, build_model
 from ..model.fullres_refinement import CONFIDENT_WITHIN_PX
 from .losses import fullres_loss, stage1_loss, stage2_loss
+from .schedules import lr_multiplier
 from .train_ddp import DEFAULT_TIMEOUT_S, Job, joined
 from .trunk_pool import TrunkPool, stage_outputs
 
@@ -70,6 +71,7 @@ class TrainConfig:
     cvc_target: str = "onehot"       # losses.CVC_TARGETS: the paper's one-hot or the sub-bin two-hot
     workers: int = 0                 # processes rendering synthetic pairs (0: a thread of this process)
     ddp_timeout: float = DEFAULT_TIMEOUT_S   # under torchrun: seconds a collective waits for the other ranks
+    schedule: str = "ours"           # schedules.SCHEDULES: our OneCycle (one_cycle) or Selective-IGEV's (paper)
 
 
 PRECISIONS = ("auto", "bf16", "f32")      # in litematch_sdk.core.precision's spelling; fp32 is accepted
@@ -383,7 +385,7 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
 
     while step < cfg.steps and progress() < 1:
         for group in opt.param_groups:
-            group["lr"] = cfg.lr * one_cycle(progress())
+            group["lr"] = cfg.lr * lr_multiplier(cfg.schedule, progress(), ours=one_cycle)
         tick = time.perf_counter()
         if pool is not None:
             entry = pool.next()
