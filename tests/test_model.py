@@ -68,7 +68,7 @@ def test_parameter_budget_matches_paper():
 
 @pytest.mark.parametrize("component", COMPONENTS, ids=lambda c: c.name)
 def test_each_component_is_sized_as_table5_implies(component):
-    # Table 5's row differences (and Table S1 for IR) price each component; within 15 %.
+    # Table 4's row differences (and Table S1 for IR) price each component; within 15 %.
     n = count_params(build_model("ir"), component.modules)
     assert abs(n / (component.paper_params * 1e6) - 1) < COMPONENT_TOLERANCE, (component.name, n)
 
@@ -283,7 +283,7 @@ def test_config_round_trip_and_variant_errors():
 
 def test_transformer_e_corr_is_the_figures_and_fits_table5():
     # a convolution block, then one transformer block at each of 1/4, 1/8, 1/16, Psi fusing 2C -> C;
-    # within 15 % of Table 5's 0.11M, and opt-in: the default (and every stored config) is "conv"
+    # within 15 % of Table 4's 0.11M, and opt-in: the default (and every stored config) is "conv"
     from litematch_sdk.model.layers import TransformerBlock
 
     cfg = variant_config("base", e_corr="transformer")

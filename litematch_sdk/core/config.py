@@ -223,7 +223,7 @@ def config_errors(cfg: "LiteMatchConfig") -> list[str]:
 
 #: The fields of the figure's E_corr (issue 26 item 2): a slimmer motion block (cost 32/32,
 #: disparity 8/8, f_L4 16 -> 16 channels) before the transformer pyramid, 0.10M with its
-#: projections (Table 5: 0.11M).
+#: projections (Table 4: 0.11M).
 E_CORR_TRANSFORMER: dict[str, Any] = {"e_corr": "transformer", "corr_cost_dims": (32, 32),
                                       "corr_disp_dims": (8, 8), "corr_feat_dim": 16}
 

@@ -1,6 +1,6 @@
 """The paper's parameter budget per component, read off its own tables, and ours beside it.
 
-Table 5 adds one component per row, so the differences between its rows are the components'
+Table 4 adds one component per row, so the differences between its rows are the components'
 sizes; Table S1 gives the IR total. Each component names the top-level modules that hold it.
 """
 from __future__ import annotations
@@ -19,11 +19,11 @@ class Component:
 
 
 COMPONENTS = (
-    Component("HFE", ("e2", "fusions"), 0.15, 'Table 5: "+HFE" - "+CVC-Loss" = 2.42 - 2.27'),
-    Component("CA", ("e1.blocks",), 0.32, 'Table 5: "+HFE+CA" - "+HFE" = 2.74 - 2.42'),
-    Component("E_corr", ("refine.corr",), 0.11, 'Table 5: "Base" - "+HFE+Refin. (w/o Corr)" = 3.36 - 3.25'),
-    Component("cost-volume refinement", ("cost_refine",), 0.62, "Table 5: 3.25 - 2.74 + 0.11"),
-    Component("baseline (E1 stem + NIR)", ("e1.stem", "refine"), 2.27, 'Table 5: "Baseline" row'),
+    Component("HFE", ("e2", "fusions"), 0.15, 'Table 4: "+HFE" - "+CVC-Loss" = 2.42 - 2.27'),
+    Component("CA", ("e1.blocks",), 0.32, 'Table 4: "+HFE+CA" - "+HFE" = 2.74 - 2.42'),
+    Component("E_corr", ("refine.corr",), 0.11, 'Table 4: "Base" - "+HFE+Refin. (w/o Corr)" = 3.36 - 3.25'),
+    Component("cost-volume refinement", ("cost_refine",), 0.62, "Table 4: 3.25 - 2.74 + 0.11"),
+    Component("baseline (E1 stem + NIR)", ("e1.stem", "refine"), 2.27, 'Table 4: "Baseline" row'),
     Component("IR head", ("ir",), 6.22, "Table S1: 9.58 - 3.36"),
 )
 

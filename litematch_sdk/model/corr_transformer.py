@@ -6,7 +6,7 @@ block is RAFT's motion encoder over C2, D2 and a projection of f_L4; its three "
 Transformer Blocks" of decreasing height are one Restormer block at each of 1/4, 1/8, 1/16
 (widths 16/32/48, one head per 16 channels); a 1x1 convolution per level brings each to the
 decoder's width C, so Psi fuses [E_geo,i, E_corr,i] 2C -> C as labelled. 0.10M parameters with
-`config.E_CORR_TRANSFORMER` (Table 5: 0.11M). The convolutional `CorrespondenceEncoder` stays the
+`config.E_CORR_TRANSFORMER` (Table 4: 0.11M). The convolutional `CorrespondenceEncoder` stays the
 default: the shipped checkpoints and the base model's training use it.
 """
 from __future__ import annotations

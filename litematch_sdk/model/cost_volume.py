@@ -88,7 +88,7 @@ class CostVolumeRefinement(nn.Module):
     """C_n = C_{n-1} + phi([C_{n-1}, f_L4]), n = 1..cost_refine_steps (eq. 9). Returns [C_1, C_2, ...].
 
     Each step n has its own phi: one phi shared by both steps would need twice the width to reach
-    Table 5's 0.62M and would cost 36 GMACs at 384x1248 instead of 19 (docs/architecture.md).
+    Table 4's 0.62M and would cost 36 GMACs at 384x1248 instead of 19 (docs/architecture.md).
     """
 
     def __init__(self, cfg: LiteMatchConfig):

@@ -77,7 +77,7 @@ class MotionEncoder(nn.Module):
 class CorrespondenceEncoder(nn.Module):
     """E_corr: the motion encoder over C2, D2 and f_L4 at 1/4, average-pooled to 1/8 and 1/16.
 
-    Light on purpose: Table 5 prices E_corr at 0.11M (3.36M - 3.25M without it).
+    Light on purpose: Table 4 prices E_corr at 0.11M (3.36M - 3.25M without it).
     """
 
     def __init__(self, cfg: LiteMatchConfig):
