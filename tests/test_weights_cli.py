@@ -39,9 +39,10 @@ def test_list_shows_entries_as_table_and_json(base_ckpt: Path) -> None:
     size = f"{entry['size_bytes'] / 1e6:.1f}"
     params = sum(p.numel() for p in tiny_model().parameters())
     shown = f"{params / 1e6:.2f}M"
-    assert lines[1].split() == ["mine", "-", "base", shown, size, "MB", entry["sha256"][:12], "yes", "-", "-",
-                                "sceneflow:", "epe=1.25"]
-    assert lines[2].split() == ["tiny", "base", "base", shown, size, "MB", entry["sha256"][:12], "no", "-", "-", "-"]
+    assert lines[1].split() == ["mine", "-", "base", shown, size, "MB", entry["sha256"][:12], "yes", "-", "1",
+                                "run,", "10", "steps", "sceneflow:", "epe=1.25"]      # HISTORY: its meta's steps
+    assert lines[2].split() == ["tiny", "base", "base", shown, size, "MB", entry["sha256"][:12], "no", "-", "1", "run,",
+                                "10", "steps", "-"]
     rows = json.loads(run("list", "--json").output)
     assert [(r["name"], r["params"], r["present"]) for r in rows] == [("mine", params, True), ("tiny", params, False)]
 

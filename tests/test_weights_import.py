@@ -242,7 +242,8 @@ def test_the_map_is_needed_and_scales_carry_a_convention(env: SimpleNamespace,
     bins, is the raw input with its readers' weights scaled by the bins, which a map says with two scale ops."""
     original, file = raft_import
     raw = yaml.safe_load(RAFT_MAP.read_text())
-    unsigned = {**raw, "transforms": raw["transforms"][:1]}
+    unsigned = {**raw, "transforms": [raw["transforms"][0], {**raw["transforms"][-1],
+                                                             "ops": raw["transforms"][-1]["ops"][:1]}]}
     (env.tmp / "unsigned.yaml").write_text(yaml.safe_dump(unsigned))
     wrong = convert(file, "ir", env.tmp / "unsigned.yaml", RAFT_ARCH).model
     assert np.abs(predict(wrong) - predict(original)).max() > 0.1
