@@ -12,7 +12,6 @@ import torch.nn as nn
 from helpers import released, tiny_model, weights_fixtures
 from litematch_sdk.core.config import LiteMatchConfig
 from litematch_sdk.weights import (
-    FOREIGN_KEY_MAPS,
     FORMAT,
     ChecksumError,
     UnsafeCheckpointError,
@@ -25,13 +24,13 @@ from litematch_sdk.weights import (
     list_entries,
     load_model,
     read_checkpoint,
-    remap_state_dict,
     resolve,
     save_checkpoint,
     schema_errors,
     sha256_file,
     shipped_dir,
 )
+from litematch_sdk.weights.checkpoint import strip_wrappers
 from litematch_sdk.weights.manifest import load_schema
 
 REPO = Path(__file__).resolve().parents[1]
@@ -177,14 +176,7 @@ def test_module_prefix_is_stripped_before_loading(base_ckpt: Path, env: SimpleNa
     model, _ = load_model(wrapped)
     reference, _ = load_model(base_ckpt)
     assert torch.equal(outputs(model), outputs(reference))
-    assert remap_state_dict({"module.a": 1, "b": 2}) == {"module.a": 1, "b": 2}    # not shared: kept
-
-
-def test_foreign_key_maps_rename_longest_prefix(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(FOREIGN_KEY_MAPS, "backbone.", "e1.")
-    monkeypatch.setitem(FOREIGN_KEY_MAPS, "backbone.hf.", "e2.")
-    assert remap_state_dict({"module.backbone.stem.w": 1, "module.backbone.hf.x": 2, "module.ir.y": 3}) == \
-        {"e1.stem.w": 1, "e2.x": 2, "ir.y": 3}
+    assert strip_wrappers({"module.a": 1, "b": 2}) == {"module.a": 1, "b": 2}    # not shared: kept
 
 
 def test_variant_and_iters_checks(base_ckpt: Path, env: SimpleNamespace) -> None:

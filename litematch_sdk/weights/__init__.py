@@ -34,9 +34,8 @@ from .manifest import (
 
 #: Names that need torch, imported on first access so the manifest, verification and graph lookup
 #: work on a light install (without torch the access raises `MissingExtraError` naming the extra).
-_NEED_TORCH = {"FOREIGN_KEY_MAPS": ".checkpoint", "Checkpoint": ".checkpoint", "read_checkpoint": ".checkpoint",
-               "remap_state_dict": ".checkpoint", "save_checkpoint": ".checkpoint", "WeightsInfo": ".load",
-               "load_model": ".load"}
+_NEED_TORCH = {"Checkpoint": ".checkpoint", "read_checkpoint": ".checkpoint", "save_checkpoint": ".checkpoint",
+               "WeightsInfo": ".load", "load_model": ".load", "import_weights": ".importing"}
 
 
 def __getattr__(name: str) -> Any:
@@ -48,10 +47,10 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = [
-    "ENV_HOME", "ENV_MANIFEST_DIR", "ENV_OFFLINE", "FOREIGN_KEY_MAPS", "FORMAT", "Checkpoint", "ChecksumError",
+    "ENV_HOME", "ENV_MANIFEST_DIR", "ENV_OFFLINE", "FORMAT", "Checkpoint", "ChecksumError",
     "UnsafeCheckpointError", "WeightsError", "WeightsInfo", "add_entry", "add_graph", "cache_path",
     "check_graph_metadata", "download", "entry_errors", "fetch_graph", "find_entry", "graph_entry", "graph_file",
-    "home_dir", "list_entries", "load_model", "local_path", "metrics_from_eval", "offline", "read_checkpoint",
-    "remap_state_dict", "resolve", "resolve_entry", "save_checkpoint", "schema_errors", "sha256_file",
+    "home_dir", "import_weights", "list_entries", "load_model", "local_path", "metrics_from_eval", "offline",
+    "read_checkpoint", "resolve", "resolve_entry", "save_checkpoint", "schema_errors", "sha256_file",
     "shipped_dir", "user_manifest_dir", "verify_file",
 ]

@@ -1,4 +1,4 @@
-"""The LiteMatch checkpoint file (needs torch): atomic save, safe read and key remapping.
+"""The LiteMatch checkpoint file (needs torch): atomic save, safe read, wrapper prefixes stripped.
 
 A checkpoint is a ``torch.save`` of a plain dict that ``torch.load(..., weights_only=True)``
 reads without executing code::
@@ -29,14 +29,8 @@ torch = require("torch", "reading or writing LiteMatch checkpoints (.pt)")
 
 from ..model import LiteMatch  # noqa: E402 (after the torch check, so a light install gets its message)
 
-__all__ = ["FOREIGN_KEY_MAPS", "FORMAT", "Checkpoint", "ChecksumError", "UnsafeCheckpointError", "WeightsError",
-           "read_checkpoint", "remap_state_dict", "save_checkpoint", "sha256_file"]
-
-#: Foreign parameter-name prefix -> this SDK's prefix, applied by `remap_state_dict` after the
-#: ``module.`` / ``model.`` wrapper prefixes are stripped; the longest matching prefix wins.
-#: Empty for now: the authors' official checkpoint (https://mdraqibkhan.github.io/Litematch) is not
-#: released. When it is, its name table goes here, with a test that loads it strictly.
-FOREIGN_KEY_MAPS: dict[str, str] = {}
+__all__ = ["FORMAT", "Checkpoint", "ChecksumError", "UnsafeCheckpointError", "WeightsError",
+           "read_checkpoint", "save_checkpoint", "sha256_file", "strip_wrappers"]
 
 _WRAPPER_PREFIXES = ("module.", "model.")
 
@@ -177,13 +171,3 @@ def strip_wrappers(sd: dict[str, Any]) -> dict[str, Any]:
     while sd and (prefix := next((p for p in _WRAPPER_PREFIXES if all(k.startswith(p) for k in sd)), None)):
         sd = {k[len(prefix):]: v for k, v in sd.items()}
     return sd
-
-
-def _foreign_key(key: str) -> str:
-    match = max((p for p in FOREIGN_KEY_MAPS if key.startswith(p)), key=len, default=None)
-    return key if match is None else FOREIGN_KEY_MAPS[match] + key[len(match):]
-
-
-def remap_state_dict(sd: dict[str, Any]) -> dict[str, Any]:
-    """Strip ``module.`` / ``model.`` prefixes shared by every key, then apply `FOREIGN_KEY_MAPS`."""
-    return {_foreign_key(k): v for k, v in strip_wrappers(dict(sd)).items()}

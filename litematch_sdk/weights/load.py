@@ -9,7 +9,7 @@ from typing import Any
 
 from ..core.config import VARIANTS, LiteMatchConfig, check_iters, variant_config
 from ..core.extras import require
-from .checkpoint import Checkpoint, PathLike, WeightsError, read_checkpoint, remap_state_dict, sha256_file
+from .checkpoint import Checkpoint, PathLike, WeightsError, read_checkpoint, sha256_file, strip_wrappers
 from .fetch import resolve_entry
 from .manifest import find_entry
 
@@ -73,7 +73,8 @@ def _load_strict(model: LiteMatch, sd: dict[str, torch.Tensor], path: Path) -> N
     if parts:
         raise WeightsError(f"{path} does not fit the LiteMatch {model.cfg.variant!r} model of its config: "
                            f"{'; '.join(parts)}; it was written by another model version: re-save it with "
-                           "save_checkpoint from the matching SDK or add a FOREIGN_KEY_MAPS rule")
+                           "save_checkpoint from the matching SDK, or map its names with `litematch weights import "
+                           "FILE --map MAP`")
     model.load_state_dict(sd, strict=True)
 
 
@@ -131,7 +132,7 @@ def load_model(source: PathLike, *, variant: str | None = None, iters: int | Non
             torch.manual_seed(RANDOM_INIT_SEED)
         model = build_model(cfg.variant, config=cfg)
     if ckpt is not None:
-        state = remap_state_dict(ckpt.state_dict)
+        state = strip_wrappers(ckpt.state_dict)
         check_finite(state, ckpt.path)
         _load_strict(model, state, ckpt.path)
     info = WeightsInfo(name=entry["name"] if entry is not None else str(source), variant=cfg.variant,
