@@ -72,6 +72,8 @@ def test_a_state_dict_of_the_wrong_size_says_what_does_not_fit(env: SimpleNamesp
     result = run("add", str(file), "--name", "mine", "--variant", "base")          # the paper's size, not TINY
     assert result.exit_code == 1 and "mis-shaped tensor(s): e1.stem" in result.output
     assert "nothing was registered" in result.output and list_entries() == []
+    result = run("add", str(file), "--name", "mine", "--variant", "base", "--url", "https://example.org/sd.pt")
+    assert result.exit_code == 1 and "--metrics and --url need a LiteMatch checkpoint" in result.output
 
 
 def test_pickled_code_is_refused_before_anything_runs(env: SimpleNamespace) -> None:

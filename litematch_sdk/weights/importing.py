@@ -173,7 +173,8 @@ def convert(file: PathLike, variant: str, map_ref: PathLike | None = None,
     if errors:
         raise WeightsError(f"{path} does not fit the LiteMatch {variant!r} model through map {wmap.name}: "
                            + "; ".join(errors) + "; nothing was registered. Fix the map's rename, keep, ignore or "
-                           "transforms rules (or its config) and import again")
+                           "transforms rules or its config (or give --config when the file's model is not the "
+                           "paper's size) and import again")
     check_finite(state, path)
     model.load_state_dict(state, strict=True)
     _check_runs(model, path)
