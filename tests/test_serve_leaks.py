@@ -57,7 +57,8 @@ def served(backend: GatedBackend, name: str = "gated") -> dict[str, StereoMatche
 
 
 def client(matchers: dict[str, StereoMatcher], rigs: dict | None = None, **settings: object) -> TestClient:
-    return TestClient(create_app(matchers, ServeSettings(**settings), rigs), raise_server_exceptions=False)
+    return TestClient(create_app(matchers, ServeSettings(**settings), rigs), base_url="http://127.0.0.1",
+                      raise_server_exceptions=False)
 
 
 @pytest.fixture

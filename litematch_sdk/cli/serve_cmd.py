@@ -34,6 +34,9 @@ from .common import USER_ERRORS, backend_option, device_option, messages_to_stde
               help="Requests that may wait for a worker; more get 503 with Retry-After.")
 @click.option("--api-key", envvar="LITEMATCH_API_KEY", default=None, show_envvar=True,
               help="Require this key (Authorization: Bearer KEY or X-API-Key) on /v1/* and /metrics.")
+@click.option("--allowed-host", "allowed_hosts", multiple=True, metavar="NAME",
+              help="Host name clients reach the server by (repeatable; *.example.com and * accepted); other Host "
+                   "headers get 400. [default: the loopback names on a loopback bind, else any]")
 @click.option("--max-pixels", type=click.IntRange(min=1), default=2_100_000, show_default=True,
               help="Largest network input (padded height x width) after scale / max_side.")
 @click.option("--max-image-pixels", type=click.IntRange(min=1), default=16_000_000, show_default=True,
@@ -53,7 +56,8 @@ from .common import USER_ERRORS, backend_option, device_option, messages_to_stde
               default="info", show_default=True)
 def command(host: str, port: int, models: tuple[str, ...], iters: int | None, rigs: tuple[str, ...],
             rig_unit: str | None, backend: str, precision: str, device: str,
-            threads: int | None, workers: int, queue: int, api_key: str | None, max_pixels: int,
+            threads: int | None, workers: int, queue: int, api_key: str | None, allowed_hosts: tuple[str, ...],
+            max_pixels: int,
             max_image_pixels: int, max_request_pixels: int, max_body_mb: float, timeout: float,
             header_timeout: float, max_connections: int, random_weights: bool,
             log_level: str) -> None:
@@ -66,6 +70,7 @@ def command(host: str, port: int, models: tuple[str, ...], iters: int | None, ri
         raise click.ClickException(str(e)) from None
     try:
         settings = ServeSettings(host=host, port=port, workers=workers, queue=queue, api_key=api_key or None,
+                                 allowed_hosts=allowed_hosts,
                                  max_pixels=max_pixels, max_image_pixels=max_image_pixels,
                                  max_request_pixels=max_request_pixels,
                                  max_body_bytes=int(max_body_mb * 2**20), timeout_s=timeout,

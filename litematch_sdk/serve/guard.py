@@ -8,8 +8,10 @@ that has not finished by the request's deadline is refused (408).
 from __future__ import annotations
 
 import asyncio
+import re
 import secrets
 import time
+from urllib.parse import parse_qsl
 
 from starlette.exceptions import HTTPException
 from starlette.responses import JSONResponse
@@ -22,6 +24,9 @@ from .settings import ServeSettings
 PUBLIC_PATHS = frozenset({"/", "/healthz", "/readyz", "/v1/openapi.json"})
 PUBLIC_PREFIXES = ("/static/",)
 DEADLINE_KEY = "litematch_deadline"
+#: Query parameter names a client might put a key in; the server never reads a key from the URL.
+_KEY_PARAM = re.compile(r"(api[_-]?)?key|token|access[_-]?token|auth(orization)?", re.IGNORECASE)
+KEY_HEADERS = "'Authorization: Bearer KEY' or 'X-API-Key: KEY'"
 
 
 def _header(scope: Scope, name: bytes) -> str | None:
@@ -37,6 +42,12 @@ def presented_key(scope: Scope) -> str | None:
     if auth is not None and auth[:7].lower() == "bearer ":
         return auth[7:].strip()
     return _header(scope, b"x-api-key")
+
+
+def key_in_query(scope: Scope) -> bool:
+    """Whether the URL carries a parameter named like an API key (``?api_key=...``, ``?token=...``)."""
+    query = scope.get("query_string", b"").decode("latin-1")
+    return any(_KEY_PARAM.fullmatch(name) for name, _ in parse_qsl(query, keep_blank_values=True))
 
 
 def needs_key(path: str) -> bool:
@@ -83,11 +94,14 @@ class GuardMiddleware:
         s = self.settings
         if s.api_key is not None and needs_key(scope["path"]):
             key = presented_key(scope)
+            if key is None and key_in_query(scope):
+                return error_response(401, "unauthorized", "API key in the query string: this server reads "
+                                      f"keys from a header only ({KEY_HEADERS}), since URLs end up in logs and "
+                                      "browser history; send it that way", {"WWW-Authenticate": "Bearer"})
             if key is None or not secrets.compare_digest(key.encode(), s.api_key.encode()):
                 what = "missing" if key is None else "wrong"
-                return error_response(401, "unauthorized", f"API key {what}: send 'Authorization: Bearer KEY' "
-                                      "or 'X-API-Key: KEY' with the key the server was started with",
-                                      {"WWW-Authenticate": "Bearer"})
+                return error_response(401, "unauthorized", f"API key {what}: send {KEY_HEADERS} "
+                                      "with the key the server was started with", {"WWW-Authenticate": "Bearer"})
         length = _header(scope, b"content-length")
         if length is not None:
             if not length.isdigit():

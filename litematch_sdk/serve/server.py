@@ -5,6 +5,7 @@ import uvicorn
 from fastapi import FastAPI
 
 from .protocol import install_log_rate, protocol_class
+from .security import install_redaction
 from .settings import ServeSettings
 
 #: Seconds uvicorn waits after SIGTERM/Ctrl-C for requests in flight, beyond the request timeout.
@@ -15,7 +16,8 @@ EXPOSED_WARNING = ("serving on {host}, which other machines can reach, without a
 
 def uvicorn_config(app: FastAPI, settings: ServeSettings, log_level: str = "info") -> uvicorn.Config:
     """uvicorn's config: one process (the models live in it), graceful shutdown that outlasts a request,
-    h11 with a request-head timeout and a connection cap (serve.protocol), per-message log rate.
+    h11 with a request-head timeout and a connection cap (serve.protocol), per-message log rate,
+    query strings redacted from the log (serve.security).
 
     uvicorn's own `limit_concurrency` does not cap connections (it answers a request 503 once that
     many are open, after accepting and keeping them all); the protocol caps them at
@@ -28,6 +30,7 @@ def uvicorn_config(app: FastAPI, settings: ServeSettings, log_level: str = "info
                             http=protocol_class(settings.header_timeout_s, settings.max_connections),
                             limit_concurrency=2 * settings.max_connections)
     install_log_rate()          # after Config, which configures uvicorn's loggers
+    install_redaction()         # query-string values (a key pasted into a URL) never reach a log line
     return config
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 import ipaddress
 from dataclasses import dataclass
 
+from .security import allowed_hosts
+
 MIB = 1024 * 1024
 
 
@@ -21,6 +23,8 @@ class ServeSettings:
     response), and at most `max_connections` are open: one more evicts the one waiting longest for
     its head, or gets 503 when all are busy (see serve.protocol). With
     `api_key` set, /v1/* and /metrics need ``Authorization: Bearer KEY`` or ``X-API-Key: KEY``.
+    `allowed_hosts` are the Host names the server answers to (``*.example.com`` patterns and ``*``
+    allowed); empty means the loopback names for a loopback bind, any host otherwise (`hosts`).
     """
 
     host: str = "127.0.0.1"
@@ -35,6 +39,7 @@ class ServeSettings:
     header_timeout_s: float = 10.0
     max_connections: int = 256
     api_key: str | None = None
+    allowed_hosts: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("workers", "max_connections", "max_body_bytes", "max_image_pixels", "max_request_pixels",
@@ -54,6 +59,11 @@ class ServeSettings:
             raise ValueError("the API key must be printable ASCII without leading or trailing spaces: a client's "
                              "key arrives stripped and latin-1 decoded, so this one could never match; make one "
                              "with `python -c 'import secrets; print(secrets.token_urlsafe(32))'`")
+        for pattern in self.allowed_hosts:
+            if not pattern or "*" in pattern[1:] or (pattern.startswith("*") and pattern != "*"
+                                                     and not pattern.startswith("*.")):
+                raise ValueError(f"allowed host {pattern!r} is not a host name or pattern: give a name "
+                                 "(example.com, 10.0.0.5), a domain wildcard (*.example.com) or * for any")
         if self.api_key is not None and len(self.api_key) < 16:
             raise ValueError("the API key must be at least 16 characters; make one with "
                              "`python -c 'import secrets; print(secrets.token_urlsafe(32))'`")
@@ -62,6 +72,11 @@ class ServeSettings:
     def capacity(self) -> int:
         """Requests admitted at once: running plus waiting."""
         return self.workers + self.queue
+
+    @property
+    def hosts(self) -> tuple[str, ...]:
+        """The Host names answered: `allowed_hosts`, else loopback names for a loopback bind, else any."""
+        return allowed_hosts(self.host, self.loopback, self.allowed_hosts)
 
     @property
     def loopback(self) -> bool:
