@@ -73,6 +73,7 @@ def test_batch_dirs_skip_a_bad_pair_and_exit_1(home: Path) -> None:
     assert res.exit_code == 1
     assert "R/b.png" in res.stderr and "corrupt" in res.stderr and "1 of 3 pairs failed" in res.stderr
     assert "wrote 2 of 3 results to OUT" in res.stdout
+    assert "infer" not in res.stderr.splitlines()          # no progress bar label when stderr is not a terminal
     assert sorted(p.name for p in (home / "OUT").iterdir()) == ["a.png", "a_disp.npy", "c.png", "c_disp.npy"]
 
 

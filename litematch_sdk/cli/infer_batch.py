@@ -8,6 +8,7 @@ from typing import Any
 
 import click
 
+from ..geometry.depth_limits import kept_range
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
 from ..io.pairing import Pair, check_names, dir_pairs, glob_pairs, read_manifest
 from ..runtime.matcher import MatcherSpec, StereoMatcher
@@ -40,17 +41,21 @@ def _run_local(matcher: StereoMatcher, pairs: list[Pair], failures: list[str], o
     for msg in failures:
         click.echo(f"failed: {msg}", err=True)
     total, done = len(pairs) + len(failures), 0
-    with click.progressbar(pairs, label="infer", file=sys.stderr) as bar:
+    # the bar only on a terminal: piped, click prints its label alone, a stray "infer" line on stderr
+    tty = sys.stderr.isatty()
+    below_bar = "\n" if tty else ""
+    with click.progressbar(pairs, label="infer", file=sys.stderr, hidden=not tty) as bar:
         for pair in bar:
             left, right = pair.left, pair.right
             try:
-                write_outputs(matcher.predict(left, right, options), left,
-                              batch_targets(out_dir, pair.name, *suffixes), options.style, options.depth_range)
+                result = matcher.predict(left, right, options)
+                write_outputs(result, left, batch_targets(out_dir, pair.name, *suffixes), options.style,
+                              kept_range(result, options.depth_range))
                 done += 1
             except (*USER_ERRORS, MemoryError) as e:
                 why = e if not isinstance(e, MemoryError) else "out of memory: run it smaller with --max-side"
                 failures.append(f"{left} / {right}: {why}")
-                click.echo(f"\nfailed: {left} / {right}: {why}", err=True)
+                click.echo(f"{below_bar}failed: {left} / {right}: {why}", err=True)
     click.echo(f"wrote {done} of {total} results to {out_dir}")
     if failures:
         raise click.ClickException(f"{len(failures)} of {total} pairs failed")

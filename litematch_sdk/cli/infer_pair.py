@@ -6,6 +6,7 @@ from typing import Any
 
 import click
 
+from ..geometry.depth_limits import depth_note, kept_range
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
 from ..runtime.matcher import MatcherSpec
 from ..runtime.options import PredictOptions
@@ -40,8 +41,10 @@ def run_pair(left: Path, right: Path, output: Path, raw: str | None, confidence:
     with messages_to_stderr():
         try:
             matcher = spec.build()
-            for path in write_outputs(matcher.predict(left, right, options), left, targets, options.style,
-                                      options.depth_range):
+            result = matcher.predict(left, right, options)
+            for path in write_outputs(result, left, targets, options.style, kept_range(result, options.depth_range)):
                 click.echo(f"wrote {path}")
+            if "depth_limits" in result.metadata and (targets.depth or targets.ply):
+                click.echo(depth_note(result.metadata["depth_limits"]), err=True)
         except USER_ERRORS as e:
             raise click.ClickException(str(e)) from None

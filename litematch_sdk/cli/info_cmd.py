@@ -2,6 +2,7 @@
 
     litematch info --variant base [--size 384x1248] [--json]   # params, GMACs (torch)
     litematch info export/litematch-base.onnx [--json]         # metadata, I/O, ops (no torch)
+    litematch info --calib rig.yaml [--json]                   # the rig's geometry and depth range in metres
 """
 from __future__ import annotations
 
@@ -142,16 +143,63 @@ def _graph_text(info: dict[str, Any]) -> list[str]:
     return lines
 
 
+def calib_info(calib: tuple[Path, ...], unit: str | None) -> dict[str, Any]:
+    """A calibration's rectified geometry and the depth range it measures with the shipped models'
+    disparity limit (`geometry.depth_limits`)."""
+    from ..camera import CalibrationError, StereoRig
+    from ..core.config import LiteMatchConfig
+    from ..geometry.depth_limits import FAR_LIMIT_M, depth_limits
+    from ..geometry.pointcloud import METRES_PER_UNIT
+
+    try:
+        rig = StereoRig.from_file(*calib, unit=unit)
+        # a rectified rig's focal length, baseline and doffs do not depend on the image size
+        g = rig.rectification(rig.size or ((2, 2) if rig.rectified else None))
+    except CalibrationError as e:
+        raise click.ClickException(str(e)) from None
+    max_disp = LiteMatchConfig().max_disp
+    limits = depth_limits(g.focal, g.baseline, g.doffs, g.unit, max_disp)
+    metres = METRES_PER_UNIT[g.unit]
+    return {**rig.describe(), "focal_px": g.focal, "doffs_px": g.doffs, "max_disparity_px": max_disp,
+            "far_limit_m": FAR_LIMIT_M, "depth_range_m": {"near": limits.near and limits.near * metres,
+                                                           "far": limits.far * metres},
+            "disparity_floor_px": limits.floor_px}
+
+
+def _calib_text(info: dict[str, Any]) -> list[str]:
+    r = info["depth_range_m"]
+    return [f"{info['source']}: {'rectified' if info['rectified'] else 'raw'} rig, size {info['size'] or '(any)'}",
+            f"  focal {info['focal_px']:.2f} px, baseline {info['baseline']:g} {info['unit']}, doffs "
+            f"{info['doffs_px']:g} px",
+            f"  measurable depth {r['near']:.3g} m (at {info['max_disparity_px']} px, full resolution) to "
+            f"{r['far']:.3g} m (at the {info['disparity_floor_px']:.2f} px floor; far limit "
+            f"{info['far_limit_m']:g} m, disparities of at least 0.5 px)",
+            "  depth files, point clouds and /v1/depth keep this range unless --max-depth / max_depth is given"]
+
+
 @click.command("info")
 @click.argument("graph", required=False, type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--variant", type=click.Choice(VARIANTS), default=None, help="Describe this model variant.")
 @click.option("--iters", type=click.IntRange(min=1), default=None, help="IR iterations (ir only).")
 @click.option("--size", default=None, help=f"Input size HxW of the GMACs count. [default: {DEFAULT_SIZE}]")
+@click.option("--calib", multiple=True, type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="Describe this calibration (twice for ROS left + right): its geometry and depth range in metres.")
+@click.option("--calib-unit", type=click.Choice(["m", "cm", "mm"]), default=None,
+              help="Length unit of the calibration's baseline when the file does not say. [default: m]")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
-def command(graph: Path | None, variant: str | None, iters: int | None, size: str | None, as_json: bool) -> None:
-    """Params and GMACs of --variant, or the metadata, I/O and ops of an exported GRAPH (.onnx)."""
+def command(graph: Path | None, variant: str | None, iters: int | None, size: str | None,
+            calib: tuple[Path, ...], calib_unit: str | None, as_json: bool) -> None:
+    """Params and GMACs of --variant, the metadata, I/O and ops of an exported GRAPH (.onnx), or
+    the geometry and measurable depth range of a --calib file."""
+    if calib:
+        if graph is not None or variant is not None or len(calib) > 2:
+            raise click.UsageError("--calib describes a calibration (once, or twice for ROS left + right) on its "
+                                   "own; drop GRAPH / --variant")
+        info = calib_info(calib, calib_unit)
+        click.echo(json.dumps(info, indent=2) if as_json else "\n".join(_calib_text(info)))
+        return
     if (graph is None) == (variant is None):
-        raise click.UsageError("give either GRAPH (an .onnx file) or --variant base|ir")
+        raise click.UsageError("give either GRAPH (an .onnx file), --variant base|ir or --calib FILE")
     if graph is not None:
         if iters is not None or size is not None:
             raise click.UsageError("--iters and --size describe a --variant; an exported GRAPH has them fixed")

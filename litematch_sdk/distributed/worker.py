@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from ..geometry.depth_limits import kept_range
 from ..runtime.matcher import MatcherSpec
 from ..runtime.options import PredictOptions
 from ..runtime.outputs import Targets, batch_targets, write_outputs
@@ -72,7 +73,8 @@ class PairPredictor:
             b = self.batch
             result = self.matcher.predict(left, right, b.options)
             model_ms = float(result.metadata["latency_ms"]["model"])
-            written = write_outputs(result, Path(left), b.targets(name), b.options.style, b.options.depth_range)
+            written = write_outputs(result, Path(left), b.targets(name), b.options.style,
+                                    kept_range(result, b.options.depth_range))
         except Exception as e:          # a bad pair (or a bug on one pair) is reported, never fatal to the job
             status, error = "failed", f"{type(e).__name__}: {e}"
         return {"name": name, "left": left, "right": right, "status": status, "error": error,

@@ -19,6 +19,7 @@ from urllib.parse import quote
 import cv2
 import numpy as np
 
+from ..geometry.depth_limits import kept_range
 from ..geometry.pointcloud import write_depth
 from ..io import write_disparity
 from ..runtime.result import StereoResult
@@ -56,7 +57,9 @@ def disparity_of(result: StereoResult) -> Quantity:
 
 def depth_of(result: StereoResult, unit: str, min_depth: float | None = None,
              max_depth: float | None = None) -> Quantity:
-    """Depth in the rig's `unit` (the result must come from ``predict(..., rig=)``)."""
+    """Depth in the rig's `unit` (the result must come from ``predict(..., rig=)``), beyond the rig's far
+    limit dropped unless `max_depth` is given (`geometry.depth_limits.kept_range`, which records the range)."""
+    min_depth, max_depth = kept_range(result, (min_depth, max_depth))
     depth = result.to_depth(min_depth=min_depth, max_depth=max_depth)
     return Quantity("depth", depth, np.isfinite(depth), unit,
                     lambda path, values, _valid: write_depth(path, values, unit))
@@ -109,7 +112,9 @@ def _raw(q: Quantity, suffix: str) -> bytes:
 def summary(name: str, result: StereoResult) -> dict[str, Any]:
     """What every response says about the prediction (JSON body, or X-LiteMatch-* headers)."""
     m = result.metadata
-    return {"model": name, "backend": m.get("backend"), "device": m.get("device"), "variant": m.get("variant"),
+    limits = {"depth_limits": m["depth_limits"]} if "depth_limits" in m else {}
+    return {**limits, "model": name, "backend": m.get("backend"), "device": m.get("device"),
+            "variant": m.get("variant"),
             "iters": m.get("iters"), "random_init": bool(m.get("random_init")),
             "weights_sha256": m.get("weights_sha256"), "height": int(result.disparity.shape[0]),
             "width": int(result.disparity.shape[1]), "network_size": list(m["network_size"]),
@@ -127,7 +132,8 @@ def _headers(info: dict[str, Any]) -> dict[str, str]:
     return {"X-LiteMatch-Model": header_value(info["model"]), "X-LiteMatch-Backend": str(info["backend"]),
             "X-LiteMatch-Random-Init": str(info["random_init"]).lower(),
             "X-LiteMatch-Size": f"{info['width']}x{info['height']}",
-            "X-LiteMatch-Latency-Ms": f"{info['latency_ms']['total']:.2f}"}
+            "X-LiteMatch-Latency-Ms": f"{info['latency_ms']['total']:.2f}",
+            **({"X-LiteMatch-Max-Depth": f"{info['depth_limits']['max_depth']:g}"} if "depth_limits" in info else {})}
 
 
 def render(name: str, result: StereoResult, q: Quantity, output: str, *, cmap: str = "turbo",
