@@ -4,8 +4,9 @@ Depth is f·B / (d + doffs): a disparity near 0 px, which is mostly matching noi
 of hundreds of metres (2,025 m on an indoor desk scene). So depth files, PLY clouds and
 ``/v1/depth`` drop disparities below a floor unless the caller gives its own ``max_depth``: the
 disparity of `FAR_LIMIT_M` (50 m), but never a total disparity d + doffs below `MIN_DISPARITY_PX`
-(0.5 px, where sub-pixel matching stops being a measurement): far = min(50 m, f·B / 0.5 px). The near limit is the depth of the largest disparity the
-model reports (192 px at full resolution for the shipped models).
+(0.5 px, where sub-pixel matching stops being a measurement): far = min(50 m, f·B / 0.5 px).
+The near limit is the depth of the largest disparity the model reports (192 px at full
+resolution for the shipped models).
 
     limits = depth_limits(focal=700, baseline=0.12, max_disparity_px=192)  # 0.4375 m .. 50 m, floor 1.68 px
 """
