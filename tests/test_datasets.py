@@ -164,3 +164,61 @@ def test_open_dataset_errors(tmp_path: Path) -> None:
             open_dataset(name, tmp_path)
         assert cls.layout in str(err.value)
     assert "disp_occ_0" in Kitti2015.layout and "colored_0" in Kitti2012.layout
+
+
+def _folder(root: Path, n: int = 3, gt: str = ".pfm", names: tuple[str, str] = ("{k}_left", "{k}_right")) -> list:
+    """`n` pairs in the folder layout; returns (left, right, disp, valid) per pair, sorted by key."""
+    out = []
+    for i in range(n):
+        key = f"p{i}"
+        left, right = _write_views(root / "left" / f"{names[0].format(k=key)}.png",
+                                   root / "right" / f"{names[1].format(k=key)}.png")
+        disp, valid = _disp(), RNG.random((H, W)) > 0.2
+        (root / "disp").mkdir(exist_ok=True)
+        if gt == ".png":
+            write_kitti_disparity(root / "disp" / f"{key}.png", disp, valid)
+        elif gt == ".npy":
+            np.save(root / "disp" / f"{key}_disp.npy", np.where(valid, disp, np.inf))
+        else:
+            write_pfm(root / "disp" / f"{key}.pfm", np.where(valid, disp, np.inf))
+        out.append((left, right, disp, valid))
+    return out
+
+
+@pytest.mark.parametrize("gt", [".pfm", ".npy", ".png"])
+def test_folder_of_your_own_pairs(tmp_path: Path, gt: str) -> None:
+    want = _folder(tmp_path, gt=gt)
+    ds = open_dataset("folder", tmp_path)
+    assert [p.name for p in ds.pairs] == ["p0", "p1", "p2"]
+    for i, (left, right, disp, valid) in enumerate(want):
+        _check(ds[i], left, right, disp, valid)
+        assert ds[i].noc is None
+
+
+def test_folder_same_names_and_a_mask(tmp_path: Path) -> None:
+    (left, right, disp, valid), = _folder(tmp_path, 1, names=("{k}", "{k}"))
+    mask = np.zeros((H, W), np.uint8)
+    mask[:, : W // 2] = 255
+    save_image(tmp_path / "mask" / "p0_mask.png", np.stack([mask] * 3, -1))
+    s = open_dataset("folder", tmp_path)[0]
+    _check(s, left, right, disp, valid & (mask > 0))
+
+
+def test_folder_errors_name_the_file_and_the_fix(tmp_path: Path) -> None:
+    _folder(tmp_path)
+    (tmp_path / "disp" / "p1.pfm").unlink()
+    with pytest.raises(DatasetError, match=r"no ground truth in .*disp for 1 pair\(s\): p1; add disp/<key>"):
+        open_dataset("folder", tmp_path)
+    write_pfm(tmp_path / "disp" / "p1.pfm", np.ones((H, W + 1), np.float32))
+    with pytest.raises(DatasetError, match=r"pair 'p1': its files differ in size .*p1.pfm 32x49"):
+        open_dataset("folder", tmp_path)
+    for bad, what in ((np.nan, "NaN or negative"), (-1.0, "NaN or negative"), (0.0, "no pixel has ground truth")):
+        write_pfm(tmp_path / "disp" / "p1.pfm", np.full((H, W), bad, np.float32))
+        with pytest.raises(DatasetError, match=what):
+            open_dataset("folder", tmp_path)
+    write_pfm(tmp_path / "disp" / "p1.pfm", np.ones((H, W), np.float32))
+    save_image(tmp_path / "left" / "p3_left.png", _views()[0])
+    with pytest.raises(DatasetError, match=r"1 image\(s\) without a partner: .*p3_left.png: no right image"):
+        open_dataset("folder", tmp_path)
+    (tmp_path / "left" / "p3_left.png").unlink()
+    assert len(open_dataset("folder", tmp_path)) == 3

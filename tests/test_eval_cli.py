@@ -71,6 +71,11 @@ def test_eval_cli_synthetic_with_sgbm(tmp_path: Path) -> None:
     (["--dataset", "kitti2015"], "--dataset kitti2015 needs --root PATH"),
     (["--dataset", "kitti2015", "--root", ".", "--pairs", "3"], "--size and --pairs apply only to --dataset synthetic"),
     (["--dataset", "synthetic", "--size", "64by128"], "invalid size '64by128'"),
+    ([], "give --data NAME:PATH"),
+    (["--data", "kitti:/tmp"], "unknown dataset 'kitti'"),
+    (["--data", "folder:/nonexistent-dir"], "is not a directory"),
+    (["--data", "folder:.", "--dataset", "folder"], "drop --dataset / --root"),
+    (["--data", "folder:."], "no folder stereo pairs found"),
 ])
 def test_eval_cli_argument_errors(args: list[str], message: str) -> None:
     res = CliRunner().invoke(main, ["eval", *args])

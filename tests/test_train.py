@@ -285,3 +285,44 @@ def test_prefetch_raises_what_the_renderer_raised_instead_of_hanging():
     assert next(it) == [1]
     with pytest.raises(ValueError, match="corrupt pair 7"):
         next(it)
+
+
+def test_folder_data_fine_tunes_on_three_pairs_and_evaluates_on_them(tmp_path: Path, init_ckpt: Path):
+    """A user's own three pairs (left/, right/, disp/): train validates on the held-out one and says so,
+    logs steps/s and an ETA from the first step, and eval reports on the same folder."""
+    import json
+
+    from litematch_sdk.io import write_pfm
+
+    data = tmp_path / "mine"
+    for i in range(3):
+        s = render_pair(100 + i, 64, 96)
+        save_image(data / "left" / f"p{i}_left.png", s.left)
+        save_image(data / "right" / f"p{i}_right.png", s.right)
+        (data / "disp").mkdir(exist_ok=True)
+        write_pfm(data / "disp" / f"p{i}.pfm", np.where(s.valid, s.disp, np.inf))
+    out = tmp_path / "run"
+    r = CliRunner().invoke(main, ["train", "--stage", "3", "--init", str(init_ckpt), "--data", f"folder:{data}",
+                                  "--steps", "2", "--batch", "1", "--crop", "64x96", "--val-every", "2",
+                                  "--log-every", "1", "--threads", "1", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert f"validation: 1 pair(s) of folder:{data} (held out of --data's 3" in r.output and "p2" in r.output
+    steps = [line for line in r.output.splitlines() if line.startswith("step ")]
+    assert len(steps) == 2 and all("steps/s ETA " in line for line in steps)
+    meta = read_checkpoint(out / "last.pt").meta
+    assert meta["steps"] == 2 and set(meta["val"]) == {"epe", "d1"}
+    assert meta["train_config"]["data"] == f"folder:{data}" and meta["train_config"]["val_data"] is None
+
+    report = tmp_path / "eval.json"
+    r = CliRunner().invoke(main, ["eval", "--data", f"folder:{data}", "--model", str(out / "last.pt"),
+                                  "--backend", "torch", "--json", str(report)])
+    assert r.exit_code == 0, r.output
+    result = json.loads(report.read_text())
+    assert result["dataset"] == "folder" and result["pairs"] == 3
+    assert [im["name"] for im in result["results"]["model"]["images"]] == ["p0", "p1", "p2"]
+
+    (data / "disp" / "p1.pfm").unlink()                     # checked before any model loads
+    r = CliRunner().invoke(main, ["train", "--stage", "1", "--data", f"folder:{data}", "--out", str(out)])
+    assert r.exit_code == 1 and "--data: no ground truth" in r.output and "p1" in r.output
+    r = CliRunner().invoke(main, ["train", "--stage", "1", "--data", "folder", "--out", str(out)])
+    assert r.exit_code == 1 and "give 'synthetic' or NAME:PATH" in r.output

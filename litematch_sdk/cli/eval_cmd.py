@@ -4,6 +4,7 @@ from __future__ import annotations
 import shlex
 import warnings
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import click
@@ -13,7 +14,7 @@ from ..evaluation.metrics import DEFAULT_AGGREGATE
 from ..runtime.options import PredictOptions
 from .common import SizeParam, backend_option, check_output_file, format_table, precision_option, write_json
 
-DATASETS = ("synthetic", "sceneflow", "kitti2012", "kitti2015", "middlebury", "eth3d", "drivingstereo")
+DATASETS = ("synthetic", "folder", "sceneflow", "kitti2012", "kitti2015", "middlebury", "eth3d", "drivingstereo")
 SYNTHETIC_DEFAULTS = {"size": (256, 512), "pairs": 16}
 TABLE_COLUMNS = (("EPE", "epe"), ("D1 %", "d1"), ("Bad-1 %", "bad1"), ("Bad-2 %", "bad2"), ("Bad-3 %", "bad3"))
 
@@ -86,8 +87,28 @@ def _tables(reports: dict[str, EvalReport]) -> str:
     return "\n\n".join(out)
 
 
+def _dataset_and_root(data: str | None, dataset: str | None, root: str | None) -> tuple[str, str | None]:
+    """--data NAME:PATH (as `litematch train` takes it) or --dataset NAME --root PATH."""
+    if data is None:
+        if dataset is None:
+            raise click.UsageError("give --data NAME:PATH (e.g. folder:my_pairs, or synthetic) or --dataset NAME "
+                                   "[--root PATH]")
+        return dataset, root
+    if dataset is not None or root is not None:
+        raise click.UsageError("--data NAME:PATH names the dataset and its folder: drop --dataset / --root")
+    name, _, path = data.partition(":")
+    if name not in DATASETS:
+        raise click.UsageError(f"--data {data!r}: unknown dataset {name!r}; choose one of {', '.join(DATASETS)}")
+    if path and not Path(path).is_dir():
+        raise click.UsageError(f"--data {data!r}: {path} is not a directory")
+    return name, path or None
+
+
 @click.command("eval")
-@click.option("--dataset", type=click.Choice(DATASETS), required=True)
+@click.option("--data", default=None, metavar="NAME:PATH",
+              help="The dataset and its folder, as `litematch train --data` takes them: folder:PATH (your own "
+                   "left/ right/ disp/ pairs, docs/training.md), kitti2015:PATH, ..., or synthetic.")
+@click.option("--dataset", type=click.Choice(DATASETS), default=None, help="The dataset (with --root).")
 @click.option("--root", type=click.Path(exists=True, file_okay=False), default=None, help="Dataset directory.")
 @click.option("--model", default="base", show_default=True, help="Manifest name, .pt checkpoint or .onnx graph.")
 @backend_option()
@@ -108,11 +129,13 @@ def _tables(reports: dict[str, EvalReport]) -> str:
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None,
               help="Write per-image and aggregate metrics as JSON.")
 @click.pass_context
-def command(ctx: click.Context, dataset: str, root: str | None, model: str, backend: str, precision: str,
-            iters: int | None, limit: int | None, size: tuple[int, int] | None, pairs: int | None, scale: float | None,
-            local_search: bool, baseline: str | None, random_weights: bool, json_out: str | None) -> None:
+def command(ctx: click.Context, data: str | None, dataset: str | None, root: str | None, model: str, backend: str,
+            precision: str, iters: int | None, limit: int | None, size: tuple[int, int] | None, pairs: int | None,
+            scale: float | None, local_search: bool, baseline: str | None, random_weights: bool,
+            json_out: str | None) -> None:
     """Evaluate a LiteMatch model (and optionally SGBM) on a dataset: EPE, D1, Bad-X and ms/pair."""
     check_output_file(json_out, "--json")
+    dataset, root = _dataset_and_root(data, dataset, root)
     samples = _samples(dataset, root, size, pairs)
     matcher = _matcher(model, backend, precision, iters, random_weights)
     options = PredictOptions(scale=scale, local_search=local_search)

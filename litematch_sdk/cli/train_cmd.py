@@ -46,6 +46,19 @@ def _check_resume(path: str | None) -> None:
                                    "the trainer_state.pt that `litematch train` writes next to last.pt")
 
 
+def _check_data(data: str, val_data: str | None) -> None:
+    """Open --data and --val-data datasets up front (every file of a folder checked), before a model loads."""
+    from ..training.training_data import open_training_data
+
+    for option, spec in (("--data", data), ("--val-data", val_data)):
+        if spec is None or spec == "synthetic":
+            continue
+        try:
+            open_training_data(spec)
+        except ValueError as e:
+            raise click.ClickException(f"{option}: {e}") from None
+
+
 @click.command("train")
 @click.option("--stage", type=click.IntRange(1, 4), required=True,
               help="1: encoders + cost volume; 2: refinement (stage 1 frozen); 3: joint fine-tune of a trained "
@@ -53,7 +66,11 @@ def _check_resume(path: str | None) -> None:
                    "full-resolution stage alone (ours; every other parameter frozen).")
 @click.option("--variant", type=click.Choice(config.VARIANTS), default="base", show_default=True)
 @click.option("--data", default="synthetic", show_default=True,
-              help="'synthetic' (procedural pairs) or NAME:PATH, e.g. sceneflow:/data/SceneFlow.")
+              help="'synthetic' (procedural pairs) or NAME:PATH: folder:PATH (your own left/ right/ disp/ pairs), "
+                   "sceneflow, kitti2012, kitti2015, middlebury, eth3d, drivingstereo (docs/training.md).")
+@click.option("--val-data", default=None,
+              help="What validation scores: 'synthetic' or NAME:PATH. [default: a held-out tenth (at least one pair) "
+                   "of a --data dataset, the procedural held-out set for --data synthetic]")
 @click.option("--textures", type=click.Path(exists=True, file_okay=False), default=None,
               help="Folder of photographs: some synthetic surfaces get patches of them "
                    "(never use images you evaluate on).")
@@ -90,6 +107,8 @@ def _check_resume(path: str | None) -> None:
 @click.option("--device", default="cpu", show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--val-every", type=click.IntRange(1), default=250, show_default=True)
+@click.option("--log-every", type=click.IntRange(1), default=20, show_default=True,
+              help="Steps between progress lines (loss, steps/s, ETA); the first step is always logged.")
 @click.option("--threads", type=click.IntRange(1), default=None)
 @click.option("--minutes", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Wall-clock budget: the LR schedule runs on elapsed time and training stops when it is spent.")
@@ -109,9 +128,9 @@ def _check_resume(path: str | None) -> None:
 @click.option("--workers", type=click.IntRange(0), default=0, show_default=True,
               help="Processes rendering synthetic pairs ahead of the trainer (for a GPU); 0: one thread of this "
                    "process.")
-def command(stage, variant, data, textures, scenes, steps, batch, crop, lr, out_dir, init, resume, iters, e_corr,
-            fullres, dense_c2, replay, device, seed, val_every, threads, minutes, precision, ddp_timeout, readout,
-            cvc_target, workers):
+def command(stage, variant, data, val_data, textures, scenes, steps, batch, crop, lr, out_dir, init, resume, iters,
+            e_corr, fullres, dense_c2, replay, device, seed, val_every, log_every, threads, minutes, precision,
+            ddp_timeout, readout, cvc_target, workers):
     """Train LiteMatch on procedural data or a dataset you point at.
 
     \b
@@ -120,6 +139,7 @@ def command(stage, variant, data, textures, scenes, steps, batch, crop, lr, out_
     litematch train --stage 2 --variant ir --iters 4 --init runs/base/last.pt --out runs/ir
     litematch train --stage 3 --variant base --init runs/base/last.pt --lr 1e-4 --out runs/joint
     litematch train --stage 4 --init runs/base/last.pt --fullres local --lr 1e-3 --out runs/fullres
+    litematch train --stage 3 --init base --data folder:my_pairs --lr 2e-5 --steps 200 --out runs/mine
     torchrun --nproc-per-node 4 -m litematch_sdk.cli train --stage 1 --batch 8 --device cuda --out runs/stage1
     """
     from ..training.train import TrainConfig, train
@@ -131,10 +151,11 @@ def command(stage, variant, data, textures, scenes, steps, batch, crop, lr, out_
         if not torch.cuda.is_available():
             raise click.ClickException("--device cuda asked for, but torch sees no CUDA device; use --device cpu")
     _check_resume(resume)
+    _check_data(data, val_data)
     if steps is None:
         steps = 10 ** 12 if minutes else 1000      # a wall-clock budget alone decides when to stop
-    cfg = TrainConfig(stage=stage, variant=variant, data=data, textures=textures, scenes=scenes, steps=steps,
-                      batch=batch,
+    cfg = TrainConfig(stage=stage, variant=variant, data=data, val_data=val_data, log_every=log_every,
+                      textures=textures, scenes=scenes, steps=steps, batch=batch,
                       crop=_crop(crop), lr=lr, out=out_dir, init=init, resume=resume, device=device, seed=seed,
                       iters=iters, e_corr=e_corr, fullres=fullres, dense_c2=dense_c2, replay=replay,
                       val_every=val_every, ckpt_every=val_every, threads=threads, minutes=minutes,

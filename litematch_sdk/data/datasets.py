@@ -13,9 +13,12 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
+from PIL import Image
 
 from ..camera.formats import parse_calib
-from ..io import load_image, read_disparity, read_kitti_disparity
+from ..io import load_image, read_disparity, read_kitti_disparity, read_pfm
+from ..io.pairing import PairingError, dir_pairs
+from ..io.stems import stem_key
 from .sample import StereoSample
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
@@ -210,8 +213,103 @@ class DrivingStereo(StereoDataset):
         return pairs
 
 
+#: Ground-truth extensions of a folder dataset: float disparity (inf = none) or KITTI 16-bit PNG (/256, 0 = none).
+GT_EXTENSIONS = (".pfm", ".npy", ".png")
+
+
+def _raw_gt(path: Path) -> np.ndarray:
+    """A ground-truth file's values as stored (KITTI PNGs divided by 256, 0 kept as 0)."""
+    if path.suffix.lower() == ".png":
+        return read_kitti_disparity(path)[0]
+    if path.suffix.lower() == ".pfm":
+        return read_pfm(path)
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise DatasetError(f"{path}: cannot read it as a numpy array ({e})") from None
+
+
+def _keyed_files(folder: Path, extensions: tuple[str, ...], marker: str) -> dict[str, Path]:
+    """The files of `folder` by pairing key (``p0.pfm`` and ``p0_disp.pfm`` are both ``p0``)."""
+    found: dict[str, Path] = {}
+    for f in sorted(folder.iterdir()):
+        if f.is_file() and f.suffix.lower() in extensions:
+            key = stem_key(f, folder, (marker,)).replace("/", "_").strip("._") or f.stem
+            if key in found:
+                raise DatasetError(f"{found[key]} and {f} both give the pair {key!r} its {marker}; keep one")
+            found[key] = f
+    return found
+
+
+class Folder(StereoDataset):
+    """Your own rectified pairs: ``left/`` and ``right/`` paired by stem as batch inference pairs
+    them, ground truth in ``disp/`` and an optional validity mask in ``mask/``, all checked when
+    the folder is opened (every file present, sizes equal, values finite or +inf and >= 0)."""
+
+    name = "folder"
+    layout = ("<root>/left/<key>.png|jpg|..., <root>/right/<key>.png|jpg|... (p0_left.png + p0_right.png, or the "
+              "same name in both), <root>/disp/<key>.pfm|.npy|.png (float px, inf or 0 = no ground truth; .png = "
+              "KITTI 16-bit, value/256), optional <root>/mask/<key>.png (non-zero = use the pixel)")
+
+    def _discover(self, root: Path) -> list[PairFiles]:
+        for sub in ("left", "right", "disp"):
+            if not (root / sub).is_dir():
+                raise DatasetError(f"no {self.name} stereo pairs found under {root}: it has no {sub}/ folder; "
+                                   f"expected layout: {self.layout}")
+        try:
+            pairs, unmatched = dir_pairs(root / "left", root / "right")
+        except PairingError as e:
+            raise DatasetError(f"{e}; expected layout: {self.layout}") from None
+        if unmatched:
+            raise DatasetError(f"{len(unmatched)} image(s) without a partner: {'; '.join(unmatched[:3])}")
+        gts = _keyed_files(root / "disp", GT_EXTENSIONS, "disp")
+        masks = _keyed_files(root / "mask", (".png",), "mask") if (root / "mask").is_dir() else {}
+        missing = [p.name for p in pairs if p.name not in gts]
+        if missing:
+            raise DatasetError(f"no ground truth in {root / 'disp'} for {len(missing)} pair(s): "
+                               f"{', '.join(missing[:5])}; add disp/<key>{{{','.join(GT_EXTENSIONS)}}} for each")
+        files = [PairFiles(p.left, p.right, gts[p.name], masks.get(p.name), p.name) for p in pairs]
+        for f in files:
+            _check_pair(f)
+        return files
+
+    def _read_noc(self, path: Path) -> np.ndarray:
+        return load_image(path)[:, :, 0] > 0
+
+    def __getitem__(self, i: int) -> StereoSample:
+        sample = super().__getitem__(i)
+        if sample.noc is None:              # the mask marks the pixels to use: it narrows `valid`
+            return sample
+        return StereoSample(left=sample.left, right=sample.right, disp=np.where(sample.noc, sample.disp, 0),
+                            valid=sample.noc, noc=None, name=sample.name)
+
+
+def _check_pair(f: PairFiles) -> None:
+    """Refuse a folder pair whose files disagree in size or whose ground truth is not a disparity."""
+    sizes = {}
+    for path in (f.left, f.right) + ((f.noc,) if f.noc else ()):
+        try:
+            with Image.open(path) as img:
+                sizes[path] = (img.height, img.width)
+        except (OSError, ValueError, SyntaxError) as e:
+            raise DatasetError(f"{path}: not an image this reader decodes ({e})") from None
+    gt = _raw_gt(f.disp)
+    if gt.ndim != 2:
+        raise DatasetError(f"{f.disp} holds an array of shape {gt.shape}; ground truth must be HxW disparity")
+    sizes[f.disp] = gt.shape
+    if len(set(sizes.values())) > 1:
+        raise DatasetError(f"pair {f.name!r}: its files differ in size (HxW): "
+                           + ", ".join(f"{p.name} {h}x{w}" for p, (h, w) in sizes.items()))
+    bad = np.isnan(gt) | (gt < 0)
+    if bad.any():
+        raise DatasetError(f"{f.disp}: {int(bad.sum())} pixels are NaN or negative; store disparity in pixels >= 0 "
+                           "(inf or 0 where there is no ground truth)")
+    if not (np.isfinite(gt) & (gt > 0)).any():
+        raise DatasetError(f"{f.disp}: no pixel has ground truth (all 0 or inf)")
+
+
 DATASETS: dict[str, type[StereoDataset]] = {
-    cls.name: cls for cls in (SceneFlow, Kitti2012, Kitti2015, Middlebury, ETH3D, DrivingStereo)
+    cls.name: cls for cls in (SceneFlow, Kitti2012, Kitti2015, Middlebury, ETH3D, DrivingStereo, Folder)
 }
 
 

@@ -16,9 +16,9 @@ from ..core.hardware import cpu_name
 #: The keys every provenance record has (the manifest schema requires them).
 KEYS = ("data", "steps", "hardware", "command")
 #: TrainConfig fields that `litematch train` exposes, in the order its command line lists them.
-CLI_FIELDS = ("stage", "variant", "iters", "data", "textures", "scenes", "init", "resume", "steps", "minutes", "batch",
-              "crop", "lr", "device", "seed", "val_every", "threads", "precision", "readout", "cvc_target",
-              "workers", "out")
+CLI_FIELDS = ("stage", "variant", "iters", "data", "val_data", "textures", "scenes", "init", "resume", "steps",
+              "minutes", "batch", "crop", "lr", "device", "seed", "val_every", "log_every", "threads", "precision",
+              "readout", "cvc_target", "workers", "out")
 
 
 def train_command(train_config: dict[str, Any]) -> str:

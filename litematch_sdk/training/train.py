@@ -29,12 +29,13 @@ from ..core.precision import ALIASES as PRECISION_ALIASES
 from ..data import provenance
 from ..data.sample import StereoSample
 from ..data.scenes import SceneSpec
-from ..data.synthetic import heldout_set, render_pair
+from ..data.synthetic import render_pair
 from ..data.textures import TexturePool
 from ..model import STAGE1_MODULES, LiteMatch, build_model
 from ..model.fullres_refinement import CONFIDENT_WITHIN_PX
 from .losses import fullres_loss, stage1_loss, stage2_loss
 from .train_ddp import DEFAULT_TIMEOUT_S, Job, joined
+from .training_data import held_out, open_training_data, progress_line, validation_set
 from .trunk_pool import TrunkPool, stage_outputs
 
 
@@ -63,6 +64,8 @@ class TrainConfig:
     val_every: int = 250
     ckpt_every: int = 250
     val_pairs: int = 8
+    val_data: str | None = None      # "synthetic" or NAME:PATH; None: a held-out split of a dataset, procedural pairs
+    log_every: int = 20              # steps between progress lines (steps/s, ETA)
     threads: int | None = None
     minutes: float | None = None     # wall-clock budget; the schedule then runs on elapsed time
     precision: str = "auto"          # bf16 | f32 (fp32) | auto (bf16 where the device runs it natively)
@@ -240,10 +243,9 @@ def dataset_batches(cfg: TrainConfig, start: int, share: range | None = None) ->
     if str(SceneSpec.parse(cfg.scenes)) != "planar":
         raise ValueError("--scenes applies to --data synthetic only; drop it for a real dataset")
     from ..data.augment import Augmenter
-    from ..data.datasets import open_dataset
 
-    name, _, root = cfg.data.partition(":")
-    ds = open_dataset(name, root)
+    ds = open_training_data(cfg.data)
+    keep = held_out(len(ds), cfg.val_data, cfg.val_pairs)[0]
     # every rank draws the same global index stream and keeps its share (a distributed sampler);
     # augmentation draws its own stream per rank (rank 0's is the one-process stream)
     aug = Augmenter(crop=cfg.crop, seed=[cfg.seed + start, share.start] if share.start else cfg.seed + start)
@@ -251,8 +253,8 @@ def dataset_batches(cfg: TrainConfig, start: int, share: range | None = None) ->
 
     def gen() -> Iterator[list[StereoSample]]:
         while True:
-            picks = rng.integers(0, len(ds), cfg.batch)
-            yield [aug(ds[int(picks[i])]) for i in share]
+            picks = rng.integers(0, len(keep), cfg.batch)
+            yield [aug(ds[keep[int(picks[i])]]) for i in share]
     return gen()
 
 
@@ -381,6 +383,7 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
             return (elapsed_before + wall) / (60 * cfg.minutes)
         return step / cfg.steps
 
+    first, logged, start_done = step, step, progress()
     while step < cfg.steps and progress() < 1:
         for group in opt.param_groups:
             group["lr"] = cfg.lr * one_cycle(progress())
@@ -409,17 +412,20 @@ def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
             wall = job.agree(time.time() - t0)
         value = job.mean(loss)                   # the global-batch loss
         ema = value if ema is None else 0.95 * ema + 0.05 * value
-        if step % 20 == 0:
-            split = " ".join(f"{k} {v / 20:.3f}" for k, v in phase.items())
-            log(f"step {step} loss {ema:.4f} lr {opt.param_groups[0]['lr']:.2e} "
-                f"progress {100 * progress():.1f}% {time.strftime('%H:%M:%S')} s/step: {split}")
+        if step % cfg.log_every == 0 or step == first + 1:
+            done, ran = progress(), time.time() - t0
+            rate = (step - first) / max(ran, 1e-9)
+            log(progress_line(step, ema, opt.param_groups[0]["lr"], done, rate,
+                              ran * (1 - done) / (done - start_done) if done > start_done else float("inf"),
+                              phase, step - logged))
             phase.clear()
+            logged = step
         last = step == cfg.steps or progress() >= 1
         if job.main and (step % cfg.ckpt_every == 0 or last):
             meta = {"stage": cfg.stage, "steps": step, "train_config": asdict(cfg),
                     "provenance": {**prov, "steps": step}}
             if step % cfg.val_every == 0 or last:
-                val = val or heldout_set(cfg.val_pairs, *cfg.crop)
+                val = val or validation_set(cfg.data, cfg.val_data, cfg.val_pairs, cfg.crop, log)
                 meta["val"] = validate(model, val, cfg.stage, device)
                 log(f"val step {step}: EPE {meta['val']['epe']:.3f} px, D1 {100 * meta['val']['d1']:.2f}%")
             save_checkpoint(out / "last.pt", model, meta=meta)
