@@ -13,9 +13,12 @@ Formats read (detected from the content):
 - KITTI ``calib_cam_to_cam.txt``: the rectified pair from ``P_rect_xx``/``S_rect_xx``
   (cameras 02 and 03 by default), baseline = (P_a[0,3] - P_b[0,3]) / f as KITTI's devkit.
 - Middlebury / ETH3D ``calib.txt`` (rectified; ``baseline`` in mm, ``doffs`` = cx1 - cx0).
+- A rectified-rig file (YAML/JSON: ``fx``, ``baseline``, optional ``cx``/``cy``/``doffs``/size/``unit``),
+  stereodemo's JSON, and the OAK-D DepthAI calibration JSON (`litematch_sdk.camera.rig_files`).
 """
 from __future__ import annotations
 
+import json
 import os
 import re
 from pathlib import Path
@@ -26,10 +29,12 @@ import numpy as np
 
 from ..io import atomic_path
 from .rig import READERS, CalibrationError, Rectification, StereoRig
+from .rig_files import is_depthai, is_rectified_rig, read_depthai, read_rectified
 
 PathLike = str | os.PathLike
 FORMATS = ("OpenCV YAML/XML (cv2.FileStorage: K1 D1 K2 D2 R T), ROS camera_info YAML (left + right), "
-           "Kalibr camchain.yaml, KITTI calib_cam_to_cam.txt, Middlebury/ETH3D calib.txt")
+           "Kalibr camchain.yaml, KITTI calib_cam_to_cam.txt, Middlebury/ETH3D calib.txt, a rectified-rig "
+           "YAML/JSON (fx, baseline[, cx, cy, doffs, width, height, unit]), stereodemo JSON, OAK-D DepthAI JSON")
 _OPENCV_KEYS = {"K1": ("K1", "M1", "cameraMatrix1"), "D1": ("D1", "dist1", "distCoeffs1"),
                 "K2": ("K2", "M2", "cameraMatrix2"), "D2": ("D2", "dist2", "distCoeffs2"),
                 "R": ("R",), "T": ("T",)}
@@ -70,6 +75,8 @@ def read_rig(path: PathLike, path2: PathLike | None = None, *, cameras: tuple[st
             rig_kw = _read_kalibr(paths[0], first, cameras or KALIBR_DEFAULT_CAMERAS)
         elif fmt == "kitti":
             rig_kw = _read_kitti(paths[0], cameras or KITTI_DEFAULT_CAMERAS)
+        elif fmt in ("rectified", "depthai"):
+            rig_kw = (read_rectified if fmt == "rectified" else read_depthai)(paths[0], first)
         else:
             rig_kw = _read_middlebury(paths[0])
         if unit is not None:
@@ -90,6 +97,14 @@ def _detect(path: Path) -> tuple[str, Any]:
     except (UnicodeDecodeError, OSError) as e:
         raise CalibrationError(f"cannot read {path} as text ({e}); litematch reads {FORMATS}") from None
     head = text.lstrip()[:200]
+    if path.suffix.lower() == ".json":
+        try:
+            doc = json.loads(text)
+        except (ValueError, RecursionError):
+            doc = None                             # OpenCV's reader says what is wrong with it
+        for fmt, test in (("depthai", is_depthai), ("rectified", is_rectified_rig)):
+            if test(doc):
+                return fmt, doc
     if path.suffix.lower() in (".xml", ".json") or head.startswith(("%YAML", "<?xml")) or "!!opencv-matrix" in text:
         return "opencv", None
     if re.search(r"^P_rect_\w+:", text, re.M):
@@ -104,6 +119,8 @@ def _detect(path: Path) -> tuple[str, Any]:
             return "kalibr", doc
         if any(k in doc for k in _OPENCV_KEYS["K1"]):
             return "opencv", None
+        if is_rectified_rig(doc):
+            return "rectified", doc
     raise CalibrationError(f"{path}: unknown calibration format; litematch reads {FORMATS}")
 
 
