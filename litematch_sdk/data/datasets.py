@@ -16,7 +16,7 @@ import numpy as np
 from PIL import Image
 
 from ..camera.formats import parse_calib
-from ..io import load_image, read_disparity, read_kitti_disparity, read_pfm
+from ..io import load_image, read_disparity, read_kitti_disparity, read_npy, read_pfm
 from ..io.pairing import PairingError, dir_pairs
 from ..io.stems import stem_key
 from .sample import StereoSample
@@ -221,12 +221,7 @@ def _raw_gt(path: Path) -> np.ndarray:
     """A ground-truth file's values as stored (KITTI PNGs divided by 256, 0 kept as 0)."""
     if path.suffix.lower() == ".png":
         return read_kitti_disparity(path)[0]
-    if path.suffix.lower() == ".pfm":
-        return read_pfm(path)
-    try:
-        return np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as e:
-        raise DatasetError(f"{path}: cannot read it as a numpy array ({e})") from None
+    return read_pfm(path) if path.suffix.lower() == ".pfm" else read_npy(path)
 
 
 def _keyed_files(folder: Path, extensions: tuple[str, ...], marker: str) -> dict[str, Path]:

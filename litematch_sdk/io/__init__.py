@@ -298,6 +298,17 @@ def _disparity_ext(path: PathLike) -> str:
     return ext
 
 
+def read_npy(path: PathLike) -> np.ndarray:
+    """The array of a .npy file (no pickles); any damage to it is an ImageError."""
+    p = _existing_file(path)
+    try:
+        return np.load(p, allow_pickle=False)
+    # numpy's header parser raises what its tokenizer and literal_eval raise (EOFError, SyntaxError,
+    # tokenize.TokenError, ValueError, ...) on a damaged file: every one is a file that cannot be read
+    except Exception as e:          # noqa: BLE001
+        raise ImageError(f"cannot read {p} as a numpy array ({type(e).__name__}: {str(e)[:120]})") from None
+
+
 def read_disparity(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     """Read a .pfm, .png (KITTI 16-bit) or .npy disparity map as (disp, valid).
 
@@ -307,13 +318,7 @@ def read_disparity(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     ext = _disparity_ext(path)
     if ext == ".png":
         return read_kitti_disparity(path)
-    if ext == ".pfm":
-        raw = read_pfm(path)
-    else:
-        try:
-            raw = np.load(_existing_file(path), allow_pickle=False)
-        except (OSError, ValueError) as e:
-            raise ImageError(f"cannot read {path} as a numpy array: {e}") from e
+    raw = read_pfm(path) if ext == ".pfm" else read_npy(path)
     if raw.ndim != 2:
         raise ImageError(f"{path} holds an array of shape {raw.shape}; a disparity map must be HxW")
     d, ok = _as_disparity(raw, None)

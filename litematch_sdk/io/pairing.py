@@ -83,13 +83,19 @@ def glob_pairs(left_glob: str, right_glob: str) -> tuple[list[Pair], list[str]]:
 
 
 def _manifest_rows(path: Path) -> list[tuple[int, dict]]:
-    text = path.read_text(encoding="utf-8")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise PairingError(f"{path} is not UTF-8 text (byte {e.start}); save the manifest as UTF-8") from None
     if path.suffix.lower() == ".csv":
         reader = csv.DictReader(text.splitlines())
-        if not reader.fieldnames or not {"left", "right"} <= set(reader.fieldnames):
-            raise PairingError(f"{path}: the first line must be a header naming the columns left,right "
-                               f"(and optionally name); got {reader.fieldnames}")
-        return [(reader.line_num, row) for row in reader]
+        try:
+            if not reader.fieldnames or not {"left", "right"} <= set(reader.fieldnames):
+                raise PairingError(f"{path}: the first line must be a header naming the columns left,right "
+                                   f"(and optionally name); got {reader.fieldnames}")
+            return [(reader.line_num, row) for row in reader]
+        except csv.Error as e:
+            raise PairingError(f"{path} line {reader.line_num} is not CSV ({e})") from None
     rows = []
     for number, line in enumerate(text.splitlines(), 1):
         if not line.strip():
