@@ -20,8 +20,8 @@ def loads(monkeypatch: pytest.MonkeyPatch, *values: tuple[float, float, float]) 
 
 
 def test_bench_cli_torch_rows(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """On a loaded machine --allow-load measures, says so loudly, and the JSON records the load at start
-    and end, the CPU model, its speed flags and the threads."""
+    """On a loaded machine bench measures, says so loudly (stderr and the report), and the JSON records
+    the load at start and end with the warning, the CPU model, its speed flags and the threads."""
     from litematch_sdk.core import hardware
 
     loads(monkeypatch, (1.5, 1.0, 0.8), (1.7, 1.1, 0.9))
@@ -31,17 +31,19 @@ def test_bench_cli_torch_rows(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -
     out = tmp_path / "bench.json"
     try:
         res = CliRunner().invoke(main, ["bench", "--size", "64x128", "--warmup", "0", "--runs", "2", "--backend",
-                                        "torch", "--threads", "1", "--json", str(out), "--allow-load"])
+                                        "torch", "--threads", "1", "--json", str(out)])
     finally:
         hardware.cpu_flags.cache_clear()
     assert res.exit_code == 0, res.output
     assert "random init" in res.output and "x floor" in res.output
-    assert "WARNING: the 1-minute load average is 1.50, above 0.5" in res.stderr and "--allow-load" in res.stderr
+    assert "WARNING: the 1-minute load average is 1.50, above 0.5" in res.stderr and "--strict" in res.stderr
+    assert "WARNING: measured under load: the 1-minute load average is 1.50" in res.stdout
     assert "Test CPU 9000 (amx_bf16 amx_tile avx2 avx512_vnni avx512f avx_vnni)" in res.stdout
     assert "load average 1.50 -> 1.70 from start to end" in res.stdout
     (row,) = json.loads(out.read_text())
     machine = row["machine"]
     assert (machine["loadavg_start"], machine["loadavg_end"]) == ([1.5, 1.0, 0.8], [1.7, 1.1, 0.9])
+    assert machine["load_warning"].startswith("the 1-minute load average is 1.50, above 0.5")
     assert machine["cpu"] == "Test CPU 9000" and machine["threads"] == 1
     assert machine["cpu_flags"] == ["amx_bf16", "amx_tile", "avx2", "avx512_vnni", "avx512f", "avx_vnni"]
     assert set(ROW_KEYS) <= set(row)
@@ -67,21 +69,25 @@ def test_parse_size() -> None:
         parse_size("0x5")
 
 
-def test_bench_refuses_to_start_on_a_busy_machine(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_bench_strict_refuses_to_start_on_a_busy_machine(monkeypatch: pytest.MonkeyPatch) -> None:
     loads(monkeypatch, (0.51, 0.2, 0.1))
-    res = CliRunner().invoke(main, ["bench", "--backend", "torch", "--size", "64x128"])
+    res = CliRunner().invoke(main, ["bench", "--backend", "torch", "--size", "64x128", "--strict"])
     assert res.exit_code == 1 and "Traceback" not in res.output
-    assert "the 1-minute load average is 0.51, above 0.5" in res.output and "pass --allow-load" in res.output
+    assert "the 1-minute load average is 0.51, above 0.5" in res.output and "drop --strict" in res.output
     assert "matmul floor" not in res.output and "measuring" not in res.output      # nothing was measured
+    res = CliRunner().invoke(main, ["bench", "--backend", "torch", "--size", "64x128", "--strict", "--allow-load"])
+    assert res.exit_code == 2 and "contradict" in res.output
 
 
 def test_a_quiet_machine_passes_and_an_unknown_load_is_warned_about(monkeypatch: pytest.MonkeyPatch) -> None:
     from litematch_sdk.evaluation.bench import check_quiet
 
     said: list[str] = []
-    for load in ((0.5, 3.0, 3.0), (0.0, 0.0, 0.0), None):       # the 5 and 15-minute averages do not count
+    for load in ((0.5, 3.0, 3.0), (0.0, 0.0, 0.0)):       # the 5 and 15-minute averages do not count
         loads(monkeypatch, load)
-        assert check_quiet(False, said.append) == load
+        assert check_quiet(True, said.append) == (load, None)
+    loads(monkeypatch, None)
+    assert check_quiet(True, said.append)[0] is None                # unknown: warned about, even under --strict
     assert said == ["WARNING: this OS reports no load average; make sure nothing else runs during the benchmark"]
 
 

@@ -62,7 +62,7 @@ def test_the_estimate_bounds_a_measured_bench_peak() -> None:
     from litematch_sdk.evaluation.bench import BenchConfig, run_bench
 
     row, = run_bench(BenchConfig(variant="base", backends=("torch",), sizes=((128, 256),), warmup=0, runs=1,
-                                 threads=1, allow_load=True))                  # memory, not latency
+                                 threads=1))                  # memory, not latency: a loaded machine is fine
     measured = row["peak_mem_mb"] - row["setup_rss_mb"]
     assert 0 < measured <= network_mb((128, 256)) <= 3 * measured + 50, (measured, network_mb((128, 256)))
 

@@ -43,6 +43,8 @@ def _report(rows: list[dict[str, Any]]) -> str:
             lines.append(f"{r['backend']} {r['precision']} at {r['size']}: {', '.join(ratios)} (speed, same run)")
     exponents = {f"{r['backend']} {r['precision']}": r["latency_exponent"] for r in rows if "latency_exponent" in r}
     lines += [f"{b}: latency ~ pixels^{k:.2f} (least squares in log-log)" for b, k in exponents.items()]
+    if machine["load_warning"]:
+        lines.append(f"WARNING: measured under load: {machine['load_warning']}")
     return "\n".join(lines)
 
 
@@ -63,24 +65,32 @@ def _report(rows: list[dict[str, Any]]) -> str:
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None, help="Write the rows as JSON.")
 @click.option("--baseline", type=click.Choice(["sgbm"]), default=None, help="Also time OpenCV StereoSGBM.")
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Latency vs pixels plot (PNG).")
-@click.option("--allow-load", is_flag=True, help=f"Measure even when the 1-minute load average is above {QUIET_LOAD} "
-              "(the numbers are then slower than the machine's and are marked by the load in the JSON).")
+@click.option("--strict", is_flag=True, help=f"Refuse to start when the 1-minute load average is above {QUIET_LOAD} "
+              "(without it a loaded machine is measured with a warning, and each row records the load).")
+@click.option("--allow-load", is_flag=True, hidden=True,
+              help="Measuring on a loaded machine is the default now; accepted, with a note, for older scripts.")
 def command(variant: str, iters: int | None, backend: str, size: tuple[int, int] | None,
             sizes: tuple[tuple[int, int], ...] | None, precision: str, warmup: int, runs: int, threads: int | None,
-            device: str, json_out: str | None, baseline: str | None, plot: str | None, allow_load: bool) -> None:
+            device: str, json_out: str | None, baseline: str | None, plot: str | None, strict: bool,
+            allow_load: bool) -> None:
     """Time the network (random weights) per backend: median/p90 latency, FPS, peak memory, GMAC/s
-    and the ratio to this machine's matmul compute floor. Refuses to start on a busy machine
-    (1-minute load average above 0.5) unless --allow-load."""
+    and the ratio to this machine's matmul compute floor. On a busy machine (1-minute load average
+    above 0.5) it measures with a loud warning and records the load; --strict refuses instead."""
     if size is not None and sizes is not None:
         raise click.ClickException("pass either --size or --sizes, not both")
     if plot is not None:
         _require_matplotlib()
+    if allow_load:
+        if strict:
+            raise click.UsageError("--allow-load and --strict contradict each other; drop --allow-load")
+        click.echo("note: --allow-load is the default now (a loaded machine is measured with a warning); drop it",
+                   err=True)
     check_output_file(json_out, "--json")
     check_output_file(plot, "--plot")
     cfg = BenchConfig(variant=variant, iters=iters, backends=registry.names() if backend == "all" else (backend,),
                       sizes=sizes or (size or DEFAULT_SIZE,), warmup=warmup, runs=runs, threads=threads,
                       device=device, baseline_sgbm=baseline == "sgbm", precision=precision,
-                      allow_load=allow_load)
+                      strict=strict)
     try:
         rows = run_bench(cfg, log=lambda msg: click.echo(msg, err=True))
     except BenchError as e:

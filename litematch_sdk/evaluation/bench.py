@@ -19,10 +19,11 @@ Method, so each number can be read without the code:
   device (matmul, convolution and attention ops; MACs = FLOPs / 2).
 - The compute floor is this machine's measured float32 matmul throughput with the same thread
   count (`matmul_gmac_per_s`); ``floor_ms = MACs / throughput``, ``ratio_to_floor = median / floor``.
-- Other processes slow every number down (5-10x under training), so a run refuses to start when the
-  1-minute load average is above `QUIET_LOAD` (``allow_load`` measures anyway, with a warning).
-  Each row's ``machine`` records the load averages at start and end, the CPU model, its speed
-  flags (AVX2, AVX-512*, AMX*, AVX-VNNI) and the thread count.
+- Other processes slow every number down (5-10x under training), so a run on a machine whose
+  1-minute load average is above `QUIET_LOAD` measures with a loud warning, recorded in each row's
+  ``machine["load_warning"]`` (``strict`` refuses to start instead). Each row's ``machine`` records
+  the load averages at start and end, the CPU model, its speed flags (AVX2, AVX-512*, AMX*,
+  AVX-VNNI) and the thread count.
 """
 from __future__ import annotations
 
@@ -85,20 +86,20 @@ def check_network_size(size: Size) -> None:
 
 # --------------------------------------------------------------------------- machine facts
 
-def check_quiet(allow_load: bool, log: Callable[[str], None] = lambda _: None) -> tuple[float, ...] | None:
-    """The load averages now; a BenchError above `QUIET_LOAD` unless `allow_load` (then a loud warning)."""
+def check_quiet(strict: bool, log: Callable[[str], None] = lambda _: None
+                ) -> tuple[tuple[float, ...] | None, str | None]:
+    """The load averages now and what is wrong with measuring at them (None on a quiet machine): a
+    loud warning, or with `strict` a BenchError above `QUIET_LOAD`."""
     load = load_average()
     said = load_problem(load)
     if said is None:
-        return load
-    if load is None:
-        log(f"WARNING: {said}")
-    elif not allow_load:
-        raise BenchError(f"{said}. Wait for a quiet machine (pause training, other benchmarks), or pass "
-                         "--allow-load to measure anyway (the JSON records the load)")
-    else:
-        log(f"WARNING: {said}; measuring anyway (--allow-load)")
-    return load
+        return load, None
+    if load is not None and strict:
+        raise BenchError(f"{said}. Wait for a quiet machine (pause training, other benchmarks), or drop --strict "
+                         "to measure anyway (each row then records the load and this warning)")
+    log(f"WARNING: {said}" + ("" if load is None else "; measuring anyway, each row records the load "
+                                                    "(--strict refuses to start instead)"))
+    return load, said
 
 
 def check_device(device: str, backends: Sequence[str]) -> None:
@@ -273,7 +274,7 @@ class BenchConfig:
     device: str = "cpu"
     baseline_sgbm: bool = False
     precision: str = "auto"
-    allow_load: bool = False
+    strict: bool = False             # refuse to start on a loaded machine instead of measuring with a warning
 
 
 def _check_config(cfg: BenchConfig) -> None:
@@ -389,9 +390,9 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = lambda _: None) -> 
     import torch
 
     _check_config(cfg)
-    load = check_quiet(cfg.allow_load, log)
+    load, warning = check_quiet(cfg.strict, log)
     threads = cfg.threads or torch.get_num_threads()
-    machine = machine_info(cfg.device, threads, load)
+    machine = {**machine_info(cfg.device, threads, load), "load_warning": warning}
     gmac_per_s = matmul_gmac_per_s(threads, cfg.device)
     log(f"matmul floor: {gmac_per_s:.1f} GMAC/s ({MATMUL_N}x{MATMUL_N} float32, {threads} threads, {cfg.device})")
     rows_wanted = targets(cfg, log) + ([(SGBM, None)] if cfg.baseline_sgbm else [])

@@ -8,7 +8,7 @@ from typing import Any
 
 from ..core.hardware import cpu_name, speed_flags
 
-#: The highest 1-minute load average at which a benchmark starts without ``allow_load``.
+#: The highest 1-minute load average at which a benchmark measures without a warning (``strict``: at all).
 QUIET_LOAD = 0.5
 
 
