@@ -16,9 +16,9 @@ from ..core.hardware import cpu_name
 #: The keys every provenance record has (the manifest schema requires them).
 KEYS = ("data", "steps", "hardware", "command")
 #: TrainConfig fields that `litematch train` exposes, in the order its command line lists them.
-CLI_FIELDS = ("stage", "variant", "iters", "data", "textures", "scenes", "init", "resume", "steps", "minutes", "batch",
-              "crop", "lr", "device", "seed", "val_every", "threads", "precision", "readout", "cvc_target",
-              "workers", "schedule", "out")
+CLI_FIELDS = ("stage", "variant", "iters", "data", "val_data", "textures", "scenes", "init", "resume", "steps",
+              "minutes", "batch", "crop", "lr", "device", "seed", "val_every", "log_every", "threads", "precision",
+              "readout", "cvc_target", "workers", "schedule", "fullres", "dense_c2", "replay", "out")
 
 
 def train_command(train_config: dict[str, Any]) -> str:
@@ -26,7 +26,7 @@ def train_command(train_config: dict[str, Any]) -> str:
     parts = ["litematch", "train"]
     for key in CLI_FIELDS:
         value = train_config.get(key)
-        if value is None or (key, value) in (("scenes", "planar"), ("schedule", "ours")):
+        if value is None or (key, value) in (("scenes", "planar"), ("schedule", "ours"), ("dense_c2", 0.0), ("replay", 1)):
             continue
         if key == "crop":
             value = "x".join(map(str, value))
