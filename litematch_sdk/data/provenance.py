@@ -21,12 +21,16 @@ CLI_FIELDS = ("stage", "variant", "iters", "data", "val_data", "textures", "scen
               "readout", "cvc_target", "workers", "schedule", "fullres", "dense_c2", "replay", "out")
 
 
+#: Values the recorded command leaves out: each is its option's default.
+DEFAULTS_LEFT_OUT = (("scenes", "planar"), ("schedule", "ours"), ("dense_c2", 0.0), ("replay", 1))
+
+
 def train_command(train_config: dict[str, Any]) -> str:
     """The `litematch train` invocation that reproduces a run with this TrainConfig (as a dict)."""
     parts = ["litematch", "train"]
     for key in CLI_FIELDS:
         value = train_config.get(key)
-        if value is None or (key, value) in (("scenes", "planar"), ("schedule", "ours"), ("dense_c2", 0.0), ("replay", 1)):
+        if value is None or (key, value) in DEFAULTS_LEFT_OUT:
             continue
         if key == "crop":
             value = "x".join(map(str, value))
