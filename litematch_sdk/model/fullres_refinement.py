@@ -5,9 +5,13 @@ The paper's network matches at 1/4 resolution and reaches full resolution by con
 coarse volume (foreground fattening). This stage looks at the pixels: shallow features of both
 views at full resolution, a local cost slice of 2R+1 cosine correlations at D + k (k = -R..R)
 around the upsampled disparity D, and the left features, D and the model's confidence guide a
-small dilated CNN. Out come logits over the 2R+1 offsets, whose soft-argmax is a residual in
-[-R, R] (dense gradient, exactly 0 at initialisation: the stage starts as the identity), and a
-confidence logit trained to say whether the refined pixel is within 3 px of the truth.
+small dilated CNN. Out come logits over the 2R+1 offsets, plus the cost slice itself times a
+learned gain, whose soft-argmax is a residual in [-R, R] (dense gradient, exactly 0 at
+initialisation: the stage starts as the identity), and a confidence logit trained to say whether
+the refined pixel is within 3 px of the truth. The gain is the direct path to the matching
+evidence: with it at 0 the head alone must discover the cost through four zero-started layers,
+which 200 steps did not do (the residual stayed at 0.002 px); through the gain, the first steps
+already move each pixel toward its best local match, and the head learns where to override it.
 
 Every op is a convolution, an element-wise op or a gather along W (GatherElements), so both
 exported graphs stay plain ONNX.
@@ -24,6 +28,9 @@ from ..core.config import NORM_MEAN, NORM_STD, LiteMatchConfig
 CONFIDENT_WITHIN_PX = 3.0
 #: D is given to the head divided by this (its input stays near unit scale over 0..192 px).
 DISP_SCALE = 64.0
+#: The cost slice's gain is learned in these units: Adam moves a parameter by ~LR a step, and a
+#: cosine cost in [-1, 1] needs a gain near 10-30 to make a sharp soft-argmax.
+GAIN_UNIT = 32.0
 
 
 def shifted_columns(feat: torch.Tensor, column: torch.Tensor) -> torch.Tensor:
@@ -64,6 +71,7 @@ class FullResolutionRefinement(nn.Module):
         self.out = nn.Conv2d(hidden, n + 1, 3, 1, 1)
         nn.init.zeros_(self.out.weight)                 # uniform offsets -> residual 0: the identity at init
         nn.init.zeros_(self.out.bias)
+        self.gain = nn.Parameter(torch.zeros(()))      # x GAIN_UNIT: the cost slice's weight in the logits
         offsets = torch.arange(-self.radius, self.radius + 1, dtype=torch.float32).view(1, -1, 1, 1)
         self.register_buffer("offsets", offsets, persistent=False)
 
@@ -78,5 +86,6 @@ class FullResolutionRefinement(nn.Module):
         x = self.head(torch.cat([cost, f_l, disp.detach() / DISP_SCALE, conf], dim=1))
         out = self.out(x)
         n = 2 * self.radius + 1
-        residual = (out[:, :n].softmax(dim=1) * self.offsets.to(out.dtype)).sum(1, keepdim=True)
+        logits = out[:, :n] + (self.gain * GAIN_UNIT) * cost.to(out.dtype)
+        residual = (logits.softmax(dim=1) * self.offsets.to(out.dtype)).sum(1, keepdim=True)
         return disp + residual, out[:, n:]
