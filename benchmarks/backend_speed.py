@@ -38,8 +38,8 @@ FIRST_RUN = ("import sys, time; t0 = time.perf_counter(); import numpy as np; "
 def export_random(path: Path) -> None:
     import torch
 
+    from litematch_sdk.exporting.export import export_onnx
     from litematch_sdk.model import build_model
-    from litematch_sdk.runtime.export import export_onnx
 
     torch.manual_seed(0)
     export_onnx(build_model("base").eval(), path, dynamic=True, verify=False)

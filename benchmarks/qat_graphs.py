@@ -17,7 +17,7 @@ from onnx import numpy_helper
 
 from litematch_sdk.backends.openvino_backend import OpenVinoBackend
 from litematch_sdk.backends.ort_backend import OrtBackend
-from litematch_sdk.runtime.export import export_onnx
+from litematch_sdk.exporting.export import export_onnx
 from litematch_sdk.runtime.matcher import StereoMatcher
 from litematch_sdk.training import qat
 

@@ -59,10 +59,10 @@ def export_once(tmp_path_factory: pytest.TempPathFactory) -> Callable[..., Any]:
     monkeypatches this in (see test_light_install.py) runs the same code path on the same graph."""
     import inspect
 
-    from litematch_sdk.runtime import export
+    from litematch_sdk.exporting import export
 
     real = export.export_onnx
-    assert real.__module__ == "litematch_sdk.runtime.export", "export_once must wrap the real exporter"
+    assert real.__module__ == "litematch_sdk.exporting.export", "export_once must wrap the real exporter"
     signature = inspect.signature(real)
     store = tmp_path_factory.mktemp("exported")
     done: dict[tuple, Any] = {}

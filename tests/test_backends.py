@@ -24,8 +24,8 @@ from litematch_sdk.backends import BackendError
 from litematch_sdk.backends.ort_backend import CPU, ProviderFallbackWarning, provider_names
 from litematch_sdk.backends.torch_backend import TorchBackend
 from litematch_sdk.core.config import LiteMatchConfig
+from litematch_sdk.exporting.cache import onnx_cache_dir, onnx_cache_key
 from litematch_sdk.model import build_model
-from litematch_sdk.runtime.matcher import onnx_cache_dir, onnx_cache_key
 from litematch_sdk.weights import sha256_file
 
 pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),
@@ -145,7 +145,7 @@ def fake_export(monkeypatch: pytest.MonkeyPatch) -> list[dict]:
         echo_graph(Path(path), weights_sha256=kw["weights_sha256"], random_init=kw["random_init"],
                    variant=model.cfg.variant, iters=kw["iters"])
 
-    monkeypatch.setattr("litematch_sdk.runtime.export.export_onnx", export)
+    monkeypatch.setattr("litematch_sdk.exporting.export.export_onnx", export)
     return calls
 
 
@@ -194,7 +194,7 @@ def test_failed_export_falls_back_to_torch_in_auto_only(tiny_ckpt: Path, monkeyp
     def broken(*_: Any, **__: Any) -> None:
         raise RuntimeError("exporter exploded")
 
-    monkeypatch.setattr("litematch_sdk.runtime.export.export_onnx", broken)
+    monkeypatch.setattr("litematch_sdk.exporting.export.export_onnx", broken)
     with pytest.warns(UserWarning, match="exporter exploded.*using the torch backend"):
         m = StereoMatcher(tiny_ckpt)
     assert m.info["backend"] == "torch" and list(onnx_cache_dir().glob("*")) == []

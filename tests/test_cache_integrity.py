@@ -21,15 +21,11 @@ from litematch_sdk import StereoMatcher, __version__
 from litematch_sdk.backends import BackendError, GraphLoadError
 from litematch_sdk.backends.openvino_backend import OpenVinoBackend
 from litematch_sdk.core.onnx_meta import read_metadata
-from litematch_sdk.runtime.cache import (
+from litematch_sdk.exporting.cache import graph_identity, onnx_cache_dir, onnx_cache_key, record_path, write_record
+from litematch_sdk.io.cache import (
     BLOB_RECORD,
     CacheWarning,
-    graph_identity,
-    onnx_cache_dir,
-    onnx_cache_key,
-    record_path,
     sha256_of,
-    write_record,
 )
 from litematch_sdk.weights import sha256_file
 
@@ -47,7 +43,7 @@ def exports(monkeypatch: pytest.MonkeyPatch) -> list[Path]:
         echo_graph(Path(path), weights_sha256=kw["weights_sha256"], random_init=kw["random_init"],
                    variant=model.cfg.variant, iters=kw["iters"])
 
-    monkeypatch.setattr("litematch_sdk.runtime.export.export_onnx", export)
+    monkeypatch.setattr("litematch_sdk.exporting.export.export_onnx", export)
     return calls
 
 
@@ -153,7 +149,7 @@ def test_when_the_re_export_fails_auto_falls_back_to_torch(tiny_ckpt: Path, cach
     def broken(*_: Any, **__: Any) -> None:
         raise RuntimeError("exporter exploded")
 
-    monkeypatch.setattr("litematch_sdk.runtime.export.export_onnx", broken)
+    monkeypatch.setattr("litematch_sdk.exporting.export.export_onnx", broken)
     with pytest.warns(UserWarning) as caught:
         m = StereoMatcher(tiny_ckpt)
     assert m.info["backend"] == "torch" and not path.exists() and not record_path(path).exists()
@@ -206,8 +202,8 @@ def test_identity_names_this_sdk_version() -> None:
 SPECIAL_FILES = r"""
 import os, sys
 from pathlib import Path
-from litematch_sdk.runtime.cache import (BLOB_RECORD, blobs_problem, graph_identity, graph_problem, record_path,
-                                         sha256_of)
+from litematch_sdk.exporting.cache import graph_identity, graph_problem, record_path
+from litematch_sdk.io.cache import BLOB_RECORD, blobs_problem, sha256_of
 
 root = Path(sys.argv[1])
 identity = graph_identity("ab" * 32, "base", None)

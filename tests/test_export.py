@@ -33,8 +33,7 @@ from litematch_sdk.core.onnx_meta import (
     missing_keys,
     read_metadata,
 )
-from litematch_sdk.model import build_model
-from litematch_sdk.runtime.export import (
+from litematch_sdk.exporting.export import (
     FP32_MAX_ABS_TOL,
     ExportError,
     Parity,
@@ -45,6 +44,7 @@ from litematch_sdk.runtime.export import (
     to_fp16,
     verify_graph,
 )
+from litematch_sdk.model import build_model
 from litematch_sdk.weights import sha256_file
 
 EXPORT_SIZE, OTHER_SIZE = (64, 128), (96, 160)
@@ -307,7 +307,7 @@ def test_cli_exports_random_weights_loudly(base, tmp_path, monkeypatch):
         Path(path).write_bytes(report.path.read_bytes())
         return dataclasses.replace(report, path=Path(path))
 
-    monkeypatch.setattr("litematch_sdk.runtime.export.export_onnx", fake_export)
+    monkeypatch.setattr("litematch_sdk.exporting.export.export_onnx", fake_export)
     monkeypatch.chdir(tmp_path)
     result = CliRunner().invoke(main, ["export", "--variant", "ir", "--iters", "3", "--random-weights",
                                        "--precision", "fp16"])
@@ -340,7 +340,7 @@ def test_a_second_export_of_a_checkpoint_reuses_the_verified_cached_graph(base, 
     def no_export(model, path, **kw):
         raise AssertionError("the cached graph must be reused, not exported again")
 
-    monkeypatch.setattr("litematch_sdk.runtime.export.export_onnx", first_export)
+    monkeypatch.setattr("litematch_sdk.exporting.export.export_onnx", first_export)
     res = CliRunner().invoke(main, ["export", "--weights", str(tiny_ckpt), "-o", str(tmp_path / "a.onnx")])
     assert res.exit_code == 0, res.output
     assert re.search(r"exporting the base graph: about \d+ (seconds|minutes) \(estimated from the model's size",
@@ -348,7 +348,7 @@ def test_a_second_export_of_a_checkpoint_reuses_the_verified_cached_graph(base, 
     cached = list((isolated_home / "onnx").glob("*.onnx"))
     assert len(cached) == 1 and cached[0].read_bytes() == report.path.read_bytes()
 
-    monkeypatch.setattr("litematch_sdk.runtime.export.export_onnx", no_export)
+    monkeypatch.setattr("litematch_sdk.exporting.export.export_onnx", no_export)
     res = CliRunner().invoke(main, ["export", "--weights", str(tiny_ckpt), "-o", str(tmp_path / "b.onnx")])
     assert res.exit_code == 0, res.output
     assert (tmp_path / "b.onnx").read_bytes() == (tmp_path / "a.onnx").read_bytes()
@@ -360,7 +360,7 @@ def test_a_second_export_of_a_checkpoint_reuses_the_verified_cached_graph(base, 
 
 
 def test_the_expected_export_time_is_said_for_the_shipped_models():
-    from litematch_sdk.runtime.export_cache import expected_export_s, export_notice
+    from litematch_sdk.exporting.cache import expected_export_s, export_notice
 
     ir = build_model("ir")
     notice = export_notice(ir, 4)

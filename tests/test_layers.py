@@ -1,6 +1,7 @@
-"""The package's layers (docs/design.md): no import cycle between modules and no import from a lower
-layer up to a higher one, read from the source with `ast` (imports under ``if TYPE_CHECKING:`` are
-annotations, not imports, and are left out)."""
+"""The package's layers (docs/design.md): no import cycle between modules or between folders, no import
+from a lower layer up to a higher one, and inside layer 4 none up its stack of folders, read from the
+source with `ast`. Lazy imports (inside functions) count; imports under ``if TYPE_CHECKING:`` are
+annotations, not imports, and are left out."""
 from __future__ import annotations
 
 import ast
@@ -13,10 +14,13 @@ LAYERS = [
     {"io"},
     {"geometry", "camera"},
     {"model", "data"},
-    {"runtime", "backends", "weights"},
+    {"exporting", "weights", "backends", "runtime"},
     {"training", "evaluation"},
     {"cli", "serve", "distributed", "video"},
 ]
+#: Layer 4's folders bottom to top: each imports only its own folder and the ones before it.
+STACK = ["exporting", "weights", "backends", "runtime"]
+STACK_LAYER = 4
 #: At most this many modules sit at the package top (beside the layer subpackages).
 TOP_MODULES = 8
 MAX_LINES = 450
@@ -79,24 +83,22 @@ def layer(name: str) -> int:
 GRAPH = {m: imports(m) for m in MODULES}
 
 
-def test_no_module_imports_a_higher_layer() -> None:
-    upward = [f"{m} ({layer(m)}) imports {t} ({layer(t)})" for m, ts in GRAPH.items() for t in ts
-              if layer(t) > layer(m)]
-    assert not upward
+def folder(name: str) -> str:
+    """The folder (subpackage, or top module) a module belongs to: ``litematch_sdk.runtime.matcher`` -> runtime."""
+    parts = name.split(".")
+    return parts[1] if len(parts) > 1 else parts[0]
 
 
-def test_no_import_cycles() -> None:
-    """Tarjan's strongly connected components of the module graph: every one is a single module.
-    A package's ``__init__`` importing its own submodules (re-exports) is not a cycle back."""
-    graph = {m: {t for t in ts if not m.startswith(t + ".")} for m, ts in GRAPH.items()}
-    index, low, stack, on, cycles, counter = {}, {}, [], set(), [], [0]
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Tarjan's strongly connected components of `graph` with more than one node."""
+    index, low, stack, on, found, counter = {}, {}, [], set(), [], [0]
 
     def visit(v: str) -> None:
         index[v] = low[v] = counter[0]
         counter[0] += 1
         stack.append(v)
         on.add(v)
-        for w in graph[v]:
+        for w in sorted(graph[v]):
             if w not in index:
                 visit(w)
                 low[v] = min(low[v], low[w])
@@ -111,12 +113,59 @@ def test_no_import_cycles() -> None:
                 if w == v:
                     break
             if len(comp) > 1:
-                cycles.append(sorted(comp))
+                found.append(sorted(comp))
 
     for v in sorted(graph):
         if v not in index:
             visit(v)
-    assert not cycles
+    return found
+
+
+def folder_graph(graph: dict[str, set[str]]) -> dict[str, set[str]]:
+    """Which folder imports which other folder (module A importing module B links their folders)."""
+    out: dict[str, set[str]] = {}
+    for m, ts in graph.items():
+        out.setdefault(folder(m), set()).update(folder(t) for t in ts if folder(t) != folder(m))
+    return out
+
+
+def test_no_module_imports_a_higher_layer() -> None:
+    upward = [f"{m} ({layer(m)}) imports {t} ({layer(t)})" for m, ts in GRAPH.items() for t in ts
+              if layer(t) > layer(m)]
+    assert not upward
+
+
+def test_no_import_cycles() -> None:
+    """Every strongly connected component of the module graph is a single module. A package's
+    ``__init__`` importing its own submodules (re-exports) is not a cycle back."""
+    graph = {m: {t for t in ts if not m.startswith(t + ".")} for m, ts in GRAPH.items()}
+    assert not cycles(graph)
+
+
+def test_no_folder_level_cycles() -> None:
+    """No two folders import each other, directly or round a longer loop (a knot the module graph
+    misses when each module imports only one way)."""
+    assert not cycles(folder_graph(GRAPH))
+
+
+def test_layer_four_is_a_stack() -> None:
+    """exporting <- weights <- backends <- runtime: no module imports a folder above its own."""
+    assert set(STACK) == LAYERS[STACK_LAYER]
+    upward = [f"{m} imports {t}" for m, ts in GRAPH.items() for t in ts
+              if folder(m) in STACK and folder(t) in STACK and STACK.index(folder(t)) > STACK.index(folder(m))]
+    assert not upward
+
+
+def test_the_checks_see_a_knot() -> None:
+    """The counting itself: a two-folder loop made of one-way module imports is found, and an import
+    inside a function (opening's weights import) counts."""
+    knot = {"litematch_sdk.weights.a": {"litematch_sdk.runtime.b"}, "litematch_sdk.runtime.b": set(),
+            "litematch_sdk.runtime.c": {"litematch_sdk.weights.d"}, "litematch_sdk.weights.d": set()}
+    assert cycles(knot) == []
+    assert cycles(folder_graph(knot)) == [["runtime", "weights"]]
+    opening = ast.parse(MODULES["litematch_sdk.runtime.opening"].read_text())
+    assert not any(isinstance(n, ast.ImportFrom) and n.module == "weights" for n in opening.body)
+    assert "litematch_sdk.weights" in imports("litematch_sdk.runtime.opening")
 
 
 def test_the_top_is_short_and_files_are_small() -> None:
@@ -127,12 +176,12 @@ def test_the_top_is_short_and_files_are_small() -> None:
     assert not long
 
 
-def test_old_flat_names_still_import_the_same_modules() -> None:
+def test_the_old_flat_names_are_gone() -> None:
+    """No release carried the flat layout (``litematch_sdk.config``): its names do not import."""
     import importlib
 
-    import litematch_sdk
+    import pytest
 
-    for layer_name, names in litematch_sdk.MOVED.items():
-        for n in names:
-            assert importlib.import_module(f"litematch_sdk.{n}") is importlib.import_module(
-                f"litematch_sdk.{layer_name}.{n}")
+    for old in ("config", "matcher", "cache", "export"):
+        with pytest.raises(ModuleNotFoundError):
+            importlib.import_module(f"litematch_sdk.{old}")

@@ -23,11 +23,11 @@ import pytest
 from click.testing import CliRunner
 
 from litematch_sdk import StereoMatcher
+from litematch_sdk.backends.registry import auto_backend
 from litematch_sdk.cli import main
 from litematch_sdk.core.onnx_meta import read_metadata
+from litematch_sdk.exporting.export import FP16_MEAN_ABS_TOL, FP32_MAX_ABS_TOL
 from litematch_sdk.io import load_image
-from litematch_sdk.runtime.export import FP16_MEAN_ABS_TOL, FP32_MAX_ABS_TOL
-from litematch_sdk.runtime.matcher import auto_backend
 from litematch_sdk.weights import (
     ChecksumError,
     WeightsError,
@@ -57,7 +57,7 @@ def release(tmp_path_factory: pytest.TempPathFactory, tiny_ckpt: Path, export_on
     (ns.manifest / "files").mkdir(parents=True)
     with pytest.MonkeyPatch.context() as mp:
         _point_at(mp, ns)
-        mp.setattr("litematch_sdk.runtime.export.export_onnx", export_once)
+        mp.setattr("litematch_sdk.exporting.export.export_onnx", export_once)
         ns.ckpt = Path(shutil.copyfile(tiny_ckpt, ns.manifest / "files" / "tiny.pt"))
         ns.model = load_model(ns.ckpt)[0]
         add_entry(ns.ckpt, name="tiny", variant="base", aliases=("tinybase",), manifest_dir=ns.manifest)
@@ -155,7 +155,7 @@ def test_the_recorded_command_repeats_the_export_of_add_graph(copy: SimpleNamesp
                                                              monkeypatch: pytest.MonkeyPatch) -> None:
     """`litematch export` with the recorded command calls the exporter exactly as add_graph did (the
     dynamo export is deterministic, so the graph is the same up to its export date)."""
-    import litematch_sdk.runtime.export as export
+    import litematch_sdk.exporting.export as export
 
     defaults = {k: p.default for k, p in inspect.signature(export.export_onnx).parameters.items()}
     calls = []
@@ -237,7 +237,7 @@ for kwargs in ({{"model": "tiny", "backend": "torch"}}, {{"model": "tiny", "rand
         StereoMatcher(**kwargs)
     except MissingExtraError as e:
         errors.append(str(e))
-for module in ("litematch_sdk.runtime.export", "litematch_sdk.weights.checkpoint",
+for module in ("litematch_sdk.exporting.export", "litematch_sdk.weights.checkpoint",
                "litematch_sdk.backends.torch_backend"):
     try:
         __import__(module)

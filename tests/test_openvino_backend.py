@@ -26,8 +26,8 @@ from litematch_sdk.backends.openvino_backend import (
     native_bf16,
     resolve_precision,
 )
+from litematch_sdk.backends.registry import auto_backend
 from litematch_sdk.core.precision import BF16_MEASURED, CONTRACT_MEAN_PX, precision_note
-from litematch_sdk.runtime.matcher import auto_backend
 
 pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),
               pytest.mark.usefixtures("isolated_home")]

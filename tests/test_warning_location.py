@@ -15,7 +15,8 @@ import pytest
 from helpers import echo_graph, rgb
 from litematch_sdk import StereoMatcher
 from litematch_sdk.backends.ort_backend import ProviderFallbackWarning
-from litematch_sdk.runtime.cache import CacheWarning, graph_identity, onnx_cache_dir, onnx_cache_key, write_record
+from litematch_sdk.exporting.cache import graph_identity, onnx_cache_dir, onnx_cache_key, write_record
+from litematch_sdk.io.cache import CacheWarning
 from litematch_sdk.runtime.disparity_range import DisparityRangeWarning
 from litematch_sdk.weights import sha256_file
 
@@ -71,7 +72,7 @@ def test_export_fallback_points_at_the_constructor(tiny_ckpt: Path, monkeypatch:
     def broken(*_: Any, **__: Any) -> None:
         raise RuntimeError("exporter exploded")
 
-    monkeypatch.setattr("litematch_sdk.runtime.export.export_onnx", broken)
+    monkeypatch.setattr("litematch_sdk.exporting.export.export_onnx", broken)
     at_caller(*caught(lambda: StereoMatcher(tiny_ckpt), UserWarning))
 
 
@@ -88,6 +89,6 @@ def test_a_discarded_cache_points_at_the_constructor(tiny_ckpt: Path, monkeypatc
     identity = graph_identity(sha, "base", None)
     echo_graph(path, weights_sha256=identity["weights_sha256"])
     write_record(path, {**identity, "weights_sha256": "cd" * 32})
-    monkeypatch.setattr("litematch_sdk.runtime.export.export_onnx", lambda model, p, **kw: echo_graph(
+    monkeypatch.setattr("litematch_sdk.exporting.export.export_onnx", lambda model, p, **kw: echo_graph(
         Path(p), weights_sha256=kw["weights_sha256"], random_init=kw["random_init"], variant="base", iters=None))
     at_caller(*caught(lambda: StereoMatcher(tiny_ckpt, backend="onnxruntime"), CacheWarning))

@@ -11,8 +11,8 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from ..core.config import Size
 from ..core.precision import PRECISIONS, canonical
-from ..runtime.preprocess import Size
 
 if TYPE_CHECKING:
     from .openvino_backend import OpenVinoBackend
@@ -80,5 +80,5 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["PRECISIONS", "Backend", "BackendError", "GraphLoadError", "OpenVinoBackend", "OrtBackend", "Size",
+__all__ = ["PRECISIONS", "Backend", "BackendError", "GraphLoadError", "OpenVinoBackend", "OrtBackend",
            "TorchBackend", "check_precision"]

@@ -10,7 +10,7 @@ costs. A forced ``"bf16"`` on a CPU without native bf16 compiles f32 with a `Pre
 on every CPU class: the hint is set to f32 explicitly, because OpenVINO would otherwise accept bf16 on
 some CPUs (Skylake-SP) and emulate it, several times slower than f32, without a word. The precision
 reported (``describe()``, and so every result's metadata) is the one read back from the compiled
-model. Compiled blobs are cached under ``<home>/openvino/<graph sha256>/`` (`litematch_sdk.runtime.cache`),
+model. Compiled blobs are cached under ``<home>/openvino/<graph sha256>/`` (`litematch_sdk.io.cache`),
 verified before each use, so a second process starts fast. Each thread gets its own infer request, so
 one backend serves many threads. Imports neither torch nor (until a backend is built) openvino.
 """
@@ -132,7 +132,7 @@ class OpenVinoBackend:
         if threads is not None:
             config["INFERENCE_NUM_THREADS"] = int(threads)
         if cache_dir is True:
-            from ..runtime.cache import openvino_cache_dir, sha256_of
+            from ..io.cache import openvino_cache_dir, sha256_of
 
             cache_dir = openvino_cache_dir(sha256_of(self.path))
         self.cache_dir = cache_dir or None
@@ -202,7 +202,7 @@ def _compile(core: Any, model: Any, config: dict[str, Any], cache: Path | None, 
     """Compile `model`, through the verified blob cache `cache` when given."""
     if cache is None:
         return _compile_once(core, model, config, path)
-    from ..runtime.cache import blobs_problem, discard, record_blobs, warn_discarded
+    from ..io.cache import blobs_problem, discard, record_blobs, warn_discarded
 
     why = blobs_problem(cache)
     if why is not None:

@@ -51,7 +51,7 @@ def _check_options(variant: str | None, iters: int | None, weights: str | None, 
     if batch is not None and dynamic_batch:
         raise click.UsageError("--batch fixes the batch size; it cannot be combined with --dynamic-batch")
     if height is not None or width is not None:
-        from ..runtime.export import DEFAULT_EXAMPLE_SIZE, check_size
+        from ..exporting.export import DEFAULT_EXAMPLE_SIZE, check_size
 
         try:
             check_size(height or DEFAULT_EXAMPLE_SIZE[0], width or DEFAULT_EXAMPLE_SIZE[1], dynamic=not static)
@@ -95,7 +95,7 @@ def _openvino_check(report: Any, precision: str) -> str:
     from ..backends import BackendError
     from ..backends.openvino_backend import OpenVinoBackend
     from ..backends.ort_backend import OrtBackend
-    from ..runtime.export import DEFAULT_EXAMPLE_SIZE, fixture_pair
+    from ..exporting.export import DEFAULT_EXAMPLE_SIZE, fixture_pair
 
     meta = report.metadata
     size = DEFAULT_EXAMPLE_SIZE if meta["dynamic"] else (meta["height"], meta["width"])
@@ -160,8 +160,8 @@ def command(variant: str | None, iters: int | None, weights: str | None, random_
     path = output or default_output(info.variant, info.iters, fp16, None if dynamic else (height, width))
     source = "random weights" if info.random_init else f"weights {info.name}"
     click.echo(f"exporting {info.variant} ({source}) to {path} ...")
-    from ..runtime import export_cache
-    from ..runtime.export import ExportError, export_onnx
+    from ..exporting import cache as export_cache
+    from ..exporting.export import ExportError, export_onnx
 
     # the graph the matcher caches (trained weights, f32, dynamic, the default trace size, batch 1):
     # reused when it verifies, else exported into the cache once (verified) and copied out

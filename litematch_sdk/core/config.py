@@ -15,6 +15,8 @@ INPUT_RANGE = (0.0, 255.0)
 INPUT_COLOR_ORDER = "RGB"
 NORM_MEAN = 127.5
 NORM_STD = 127.5
+#: An image or network size, (height, width) in pixels.
+Size = tuple[int, int]
 #: H and W given to the network must be multiples of this (1/16 scale of the decoder, x2 margin).
 PAD_MULTIPLE = 32
 #: Smallest padded side the network accepts.

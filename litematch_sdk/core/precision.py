@@ -6,9 +6,10 @@ accepts the aliases fp32 / float32, fp16 / float16 and bfloat16, and everything 
 field ``precision`` keeps the file format's own "fp32" / "fp16" (`litematch_sdk.core.onnx_meta`);
 `canonical` reads it.
 
-What "auto" means is each runtime's own choice, resolved where the runtime is (`RESOLVERS` names
-them): the fastest precision that keeps the accuracy contract (`CONTRACT_MEAN_PX`). For inference that
-is f32 in every runtime: torch and OpenVINO compute in f32, onnxruntime in its graph's precision.
+What "auto" means is each runtime's own choice, resolved where the runtime is (torch's and
+onnxruntime's backend classes, `litematch_sdk.backends.openvino_backend.resolve_precision`, and for
+training `litematch_sdk.training.train.resolve_precision`): the fastest precision that keeps the
+accuracy contract (`CONTRACT_MEAN_PX`). For inference that is f32 in every runtime: torch and OpenVINO compute in f32, onnxruntime in its graph's precision.
 bf16 is opt-in (``precision="bf16"``): on the shipped weights it misses the contract (`BF16_MEASURED`),
 so it is never chosen for the caller. Training's "auto" is bf16 where the device runs it natively (else
 f32): a training step has no disparity contract, and bf16 halves its time.
@@ -20,13 +21,6 @@ AUTO = "auto"
 PRECISIONS = (AUTO, "bf16", "f16", "f32")
 #: Other spellings accepted on the way in.
 ALIASES = {"fp32": "f32", "float32": "f32", "fp16": "f16", "float16": "f16", "half": "f16", "bfloat16": "bf16"}
-#: Where each runtime resolves "auto" (module:function), for readers of this module.
-RESOLVERS = {
-    "torch": "litematch_sdk.backends.torch_backend:TorchBackend (auto = f32)",
-    "onnxruntime": "litematch_sdk.backends.ort_backend:OrtBackend (auto = the graph's precision)",
-    "openvino": "litematch_sdk.backends.openvino_backend:resolve_precision",
-    "train": "litematch_sdk.training.train:resolve_precision",
-}
 #: The accuracy contract of a reduced precision against f32 on the same backend (issue 12, tests/test_precision.py):
 #: mean |delta d| at most this many pixels.
 CONTRACT_MEAN_PX = 0.02

@@ -348,7 +348,7 @@ def _artifacts(cfg: BenchConfig, workdir: Path, log: Callable[[str], None]) -> d
         torch.save(model.state_dict(), paths["torch"])
     graph_backends = registry.graph_backends()
     if set(graph_backends) & set(cfg.backends):
-        from ..runtime.export import ExportError, export_onnx
+        from ..exporting.export import ExportError, export_onnx
 
         graph = str(workdir / "model.onnx")
         paths.update(dict.fromkeys(graph_backends, graph))

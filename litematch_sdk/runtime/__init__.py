@@ -1,3 +1,2 @@
 """Running the network: `StereoMatcher` (matcher), its result, options and backend opening, input
-planning, the memory estimate, output screening, validity filters, pictures, the caches and the ONNX
-export."""
+planning, the memory estimate, output screening, validity filters and pictures."""

@@ -28,10 +28,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..backends import Backend, registry
-from ..backends.registry import auto_backend  # noqa: F401  (public here since the first release)
 from ..core.caller import warn
 from ..io.stereo_input import load_pair, peek_size
-from .cache import onnx_cache_dir, onnx_cache_key  # noqa: F401  (public here since the first release)
 from .disparity_range import DisparityRangeWarning, check_range, disparity_limit, fitting_scale
 from .local_search import local_search
 from .memory import MemoryLimitError, check_memory
@@ -39,7 +37,7 @@ from .opening import OpenRequest, PathLike, open_backend
 from .options import PredictOptions
 from .output_checks import screen_outputs
 from .preprocess import Plan, from_network, make_plan, to_network
-from .result import CONFIDENCE_RANGE, RAW_SUFFIXES, SAVE_KINDS, ImageSource, StereoResult  # noqa: F401
+from .result import ImageSource, StereoResult
 from .validity import ValidityOptions
 from .views import CHECK_BELOW, CHECK_SIDE, SwappedViewsWarning, swap_check, swap_warning
 

@@ -2,7 +2,7 @@
 its weights facts out.
 
 The graph is the ``.onnx`` given, or the one exported once from trained weights into
-``<home>/onnx/<key>.onnx`` (``<home>`` as in `litematch_sdk.runtime.cache.home_dir`: ``$LITEMATCH_HOME``,
+``<home>/onnx/<key>.onnx`` (``<home>`` as in `litematch_sdk.io.cache.home_dir`: ``$LITEMATCH_HOME``,
 else ``~/.cache/litematch``), used only after it proves it belongs to the checkpoint. Random-init
 weights (never cached) run on torch unless a graph runtime is asked for. A manifest name whose entry
 lists an exported graph (`litematch_sdk.weights.graph`, shipped for the released checkpoints) runs
@@ -93,8 +93,8 @@ def _weights_facts(info: Any) -> Facts:
 
 
 def _export_random(net: Any, workdir: Path, info: Any) -> Path:
-    from .export import export_onnx
-    from .export_cache import say_notice
+    from ..exporting.cache import say_notice
+    from ..exporting.export import export_onnx
 
     path = workdir / "random_init.onnx"
     say_notice(net, info.iters)
@@ -107,7 +107,7 @@ def _graph_of(net: Any, info: Any, workdir: Path) -> Path:
     """The exported graph of `net`: verified from the cache for trained weights, in `workdir` for random ones."""
     if info.random_init:
         return _export_random(net, workdir, info)
-    from .export_cache import cached_graph
+    from ..exporting.cache import cached_graph
 
     return cached_graph(net, weights_sha256=info.sha256, variant=info.variant, iters=info.iters)
 
@@ -191,7 +191,8 @@ def _open_exported(kind: str, graph: Path, net: Any, info: Any, workdir: Path, r
     except GraphLoadError as e:
         if info.random_init:
             raise
-        from .cache import discard, record_path, warn_discarded
+        from ..exporting.cache import record_path
+        from ..io.cache import discard, warn_discarded
 
         warn_discarded("ONNX graph", graph, str(e), "exporting the checkpoint again")
         discard(graph, record_path(graph))

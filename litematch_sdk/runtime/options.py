@@ -45,10 +45,6 @@ class PredictOptions:
     swap: bool = False
     local_search: bool = False
 
-    def predict_kw(self) -> dict[str, Any]:
-        """The keyword arguments of `StereoMatcher.predict` these options stand for."""
-        return {k: getattr(self, k) for k in PREDICT_FIELDS}
-
     @property
     def depth_range(self) -> tuple[float | None, float | None]:
         return self.min_depth, self.max_depth

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-Size = tuple[int, int]          # (height, width)
+from ..core.config import Size
+
 #: The longest network side a resize may ask for: far above any memory limit, below float overflow
 #: (scale=1e308 made the sides infinite and `round` raise OverflowError).
 MAX_NET_SIDE = 1 << 20

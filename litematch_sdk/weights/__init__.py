@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..runtime.cache import ENV_HOME
+from ..io.cache import ENV_HOME
 from .fetch import ENV_OFFLINE, download, offline, resolve, resolve_entry, verify_file
 from .files import FORMAT, ChecksumError, UnsafeCheckpointError, WeightsError, sha256_file
 from .graph import add_graph, check_graph_metadata, fetch_graph, graph_entry, graph_file

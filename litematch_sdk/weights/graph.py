@@ -124,11 +124,11 @@ def add_graph(name: str, *, manifest_dir: PathLike | None = None, fp16: bool = F
     The graph is ``<manifest_dir>/files/<entry name>.onnx`` (shipped with the package when that is
     ``weights_manifest/``), or for the user manifest ``<home>/weights/<entry name>.onnx``. The export
     is dynamic in H and W and verified against torch (at `size`, default
-    `litematch_sdk.runtime.export.DEFAULT_EXAMPLE_SIZE`), exactly as ``litematch export --weights NAME``
+    `litematch_sdk.exporting.export.DEFAULT_EXAMPLE_SIZE`), exactly as ``litematch export --weights NAME``
     with the same options, whose command line is recorded. `fp16` stores an fp16 graph
     (float32 I/O). An existing graph is replaced only with `replace`.
     """
-    from ..runtime.export import ExportError, export_onnx
+    from ..exporting.export import ExportError, export_onnx
     from .load import load_model
 
     directory = Path(manifest_dir) if manifest_dir is not None else user_manifest_dir()

@@ -21,7 +21,7 @@ from ..core.config import LiteMatchConfig
 from ..data.provenance import KEYS as PROVENANCE_KEYS
 from ..data.provenance import of_meta
 from ..io import atomic_write
-from ..runtime.cache import home_dir
+from ..io.cache import home_dir
 from .files import FORMAT, PathLike, WeightsError, sha256_file
 
 PACKAGE = "litematch_sdk.weights_manifest"

@@ -1,9 +1,7 @@
-"""The SDK's home directory and the caches in it, each trusted only after it is verified.
+"""The SDK's home directory, reading its cache files safely, and OpenVINO's compiled-blob cache.
 
-- ``<home>/onnx/<key>.onnx``: the graph `litematch_sdk.runtime.export_cache.cached_graph` exported from trained
-  weights, with ``<key>.json`` beside it recording the file's sha256 and whose weights it holds
-  (weights sha256, variant, iters, SDK version). A cached graph is used only when that record
-  matches the file and both the record and the graph's own metadata name the checkpoint.
+- ``<home>/onnx/``: exported graphs of trained weights (`litematch_sdk.exporting.cache`, which
+  uses the reading and recording helpers here).
 - ``<home>/openvino/<graph sha256>/``: OpenVINO's compiled blobs of one graph, with
   ``record.json`` listing the sha256 of every blob written there.
 
@@ -21,13 +19,10 @@ import stat
 from pathlib import Path
 from typing import Any
 
-from .. import __version__
 from ..core.caller import warn
-from ..io import atomic_write
+from . import atomic_write
 
 ENV_HOME = "LITEMATCH_HOME"
-#: What a cached graph must say about itself: in its metadata and in its record.
-IDENTITY_KEYS = ("weights_sha256", "variant", "iters", "sdk_version", "random_init")
 BLOB_RECORD = "record.json"
 #: The largest record read: ours are a few hundred bytes.
 RECORD_MAX_BYTES = 1 << 20
@@ -87,7 +82,7 @@ def discard(*paths: Path) -> None:
             p.unlink(missing_ok=True)
 
 
-def _read_json(path: Path) -> Any:
+def read_json(path: Path) -> Any:
     """The JSON in regular file `path` (at most RECORD_MAX_BYTES), else None."""
     try:
         with open_regular(path) as f:
@@ -99,67 +94,9 @@ def _read_json(path: Path) -> Any:
         return None
 
 
-def _write_json(path: Path, data: Any) -> None:
+def write_json(path: Path, data: Any) -> None:
     text = json.dumps(data, indent=2, sort_keys=True) + "\n"
     atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
-
-
-# --------------------------------------------------------------------------- exported graphs
-
-def onnx_cache_dir() -> Path:
-    """Where exported graphs of trained weights are cached: ``<home>/onnx``."""
-    return home_dir() / "onnx"
-
-
-def onnx_cache_key(weights_sha256: str, variant: str, iters: int | None) -> str:
-    """sha256 of weights sha256 + variant + iters + SDK version."""
-    return hashlib.sha256(f"{weights_sha256}|{variant}|{iters}|{__version__}".encode()).hexdigest()
-
-
-def graph_identity(weights_sha256: str, variant: str, iters: int | None) -> dict[str, Any]:
-    """What the cached graph of these trained weights must say about itself."""
-    return {"weights_sha256": weights_sha256, "variant": variant, "iters": iters, "sdk_version": __version__,
-            "random_init": False}
-
-
-def record_path(graph: Path) -> Path:
-    return graph.with_suffix(".json")
-
-
-def write_record(graph: Path, identity: dict[str, Any]) -> None:
-    """Record `graph`'s sha256 and `identity` beside it (call right after exporting it)."""
-    _write_json(record_path(graph), {"sha256": sha256_of(graph), **identity})
-
-
-def _mismatch(source: dict[str, Any], identity: dict[str, Any]) -> str | None:
-    keys = [k for k in IDENTITY_KEYS if source.get(k) != identity[k]]
-    return ", ".join(f"{k}={source.get(k)!r} (the checkpoint's: {identity[k]!r})" for k in keys) or None
-
-
-def graph_problem(graph: Path, identity: dict[str, Any]) -> str | None:
-    """Why the cached `graph` cannot be trusted to be the export of `identity`'s weights, or None."""
-    from ..core.onnx_meta import read_metadata
-
-    record = _read_json(record_path(graph))
-    if not isinstance(record, dict) or not isinstance(record.get("sha256"), str):
-        return f"its integrity record {record_path(graph).name} is missing or unreadable"
-    if not graph.is_file():
-        return "the graph file is missing or not a regular file"
-    try:
-        digest = sha256_of(graph)
-    except OSError as e:
-        return f"it cannot be read ({e})"
-    if digest != record["sha256"]:
-        return "its sha256 differs from the one recorded at export: the file is corrupt or was replaced"
-    wrong = _mismatch(record, identity)
-    if wrong:
-        return f"its record names other weights: {wrong}"
-    try:
-        meta = read_metadata(graph)
-    except Exception as e:        # onnx's DecodeError and friends: the file is not a readable graph
-        return f"it cannot be read as ONNX ({type(e).__name__})"
-    wrong = _mismatch(meta, identity)
-    return None if wrong is None else f"its metadata names other weights: {wrong}"
 
 
 # --------------------------------------------------------------------------- OpenVINO compiled blobs
@@ -188,7 +125,7 @@ def blobs_problem(folder: Path) -> str | None:
         return None
     if any(p.is_dir() for p in folder.iterdir()):
         return "it holds a directory OpenVINO never writes there"
-    record = _read_json(folder / BLOB_RECORD)
+    record = read_json(folder / BLOB_RECORD)
     if not isinstance(record, dict):
         return f"its record {BLOB_RECORD} is missing or unreadable"
     found = _blobs(folder)
@@ -202,8 +139,8 @@ def record_blobs(folder: Path) -> None:
     """Record the sha256 of every blob in `folder` (after OpenVINO compiled into it)."""
     if folder.is_dir():
         found = _blobs(folder)
-        if found != _read_json(folder / BLOB_RECORD):
-            _write_json(folder / BLOB_RECORD, found)
+        if found != read_json(folder / BLOB_RECORD):
+            write_json(folder / BLOB_RECORD, found)
 
 
 def warn_discarded(what: str, path: Path, why: str, then: str) -> None:

@@ -1,5 +1,10 @@
-"""The graphs of trained weights, exported once into ``<home>/onnx`` and reused after they verify
-(`litematch_sdk.runtime.cache`), and how long an export is expected to take.
+"""The graphs of trained weights, exported once into ``<home>/onnx`` and reused after they verify,
+and how long an export is expected to take.
+
+``<home>/onnx/<key>.onnx`` (``<home>`` as in `litematch_sdk.io.cache.home_dir`) is the graph
+`cached_graph` exported, with ``<key>.json`` beside it recording the file's sha256 and whose weights
+it holds (weights sha256, variant, iters, SDK version). A cached graph is used only when that record
+matches the file and both the record and the graph's own metadata name the checkpoint.
 
 The expected time, said on stderr before an export that takes more than a few seconds, is a
 simple fit to exports timed on the project's 2-core CPU (`EXPORT_SECONDS`): tracing and
@@ -13,14 +18,17 @@ A faster or quieter CPU takes less; a loaded one more.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import shutil
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from .. import __version__
 from ..core.onnx_meta import DEFAULT_OPSET, op_histogram, read_metadata
 from ..io import atomic_path
+from ..io.cache import discard, home_dir, read_json, sha256_of, warn_discarded, write_json
 from . import export  # export.export_onnx looked up at each call (tests replace it)
 from .export import DEFAULT_EXAMPLE_SIZE, ExportReport, Log, Parity
 
@@ -38,7 +46,67 @@ VERIFY_SHARE = 0.12
 EXPORT_SECONDS = (("base", None, 3.41, 106.2, 18.3), ("ir", 1, 9.59, 156.4, 16.6), ("ir", 4, 9.59, 323.1, 45.7))
 #: Below this, nothing is said before an export.
 NOTICE_ABOVE_S = 5.0
+#: What a cached graph must say about itself: in its metadata and in its record.
+IDENTITY_KEYS = ("weights_sha256", "variant", "iters", "sdk_version", "random_init")
 
+
+# --------------------------------------------------------------------------- the cache's records
+
+def onnx_cache_dir() -> Path:
+    """Where exported graphs of trained weights are cached: ``<home>/onnx``."""
+    return home_dir() / "onnx"
+
+
+def onnx_cache_key(weights_sha256: str, variant: str, iters: int | None) -> str:
+    """sha256 of weights sha256 + variant + iters + SDK version."""
+    return hashlib.sha256(f"{weights_sha256}|{variant}|{iters}|{__version__}".encode()).hexdigest()
+
+
+def graph_identity(weights_sha256: str, variant: str, iters: int | None) -> dict[str, Any]:
+    """What the cached graph of these trained weights must say about itself."""
+    return {"weights_sha256": weights_sha256, "variant": variant, "iters": iters, "sdk_version": __version__,
+            "random_init": False}
+
+
+def record_path(graph: Path) -> Path:
+    return graph.with_suffix(".json")
+
+
+def write_record(graph: Path, identity: dict[str, Any]) -> None:
+    """Record `graph`'s sha256 and `identity` beside it (call right after exporting it)."""
+    write_json(record_path(graph), {"sha256": sha256_of(graph), **identity})
+
+
+def _mismatch(source: dict[str, Any], identity: dict[str, Any]) -> str | None:
+    keys = [k for k in IDENTITY_KEYS if source.get(k) != identity[k]]
+    return ", ".join(f"{k}={source.get(k)!r} (the checkpoint's: {identity[k]!r})" for k in keys) or None
+
+
+def graph_problem(graph: Path, identity: dict[str, Any]) -> str | None:
+    """Why the cached `graph` cannot be trusted to be the export of `identity`'s weights, or None."""
+    record = read_json(record_path(graph))
+    if not isinstance(record, dict) or not isinstance(record.get("sha256"), str):
+        return f"its integrity record {record_path(graph).name} is missing or unreadable"
+    if not graph.is_file():
+        return "the graph file is missing or not a regular file"
+    try:
+        digest = sha256_of(graph)
+    except OSError as e:
+        return f"it cannot be read ({e})"
+    if digest != record["sha256"]:
+        return "its sha256 differs from the one recorded at export: the file is corrupt or was replaced"
+    wrong = _mismatch(record, identity)
+    if wrong:
+        return f"its record names other weights: {wrong}"
+    try:
+        meta = read_metadata(graph)
+    except Exception as e:        # onnx's DecodeError and friends: the file is not a readable graph
+        return f"it cannot be read as ONNX ({type(e).__name__})"
+    wrong = _mismatch(meta, identity)
+    return None if wrong is None else f"its metadata names other weights: {wrong}"
+
+
+# --------------------------------------------------------------------------- export time
 
 def expected_export_s(params: int, iters: int | None, verify: bool = True) -> float:
     """The expected seconds of one export of a model with `params` parameters (`iters` None: base)."""
@@ -77,16 +145,12 @@ def cache_fits(*, random_init: bool, dynamic: bool, height: int | None, width: i
 
 
 def _cache_path(weights_sha256: str, variant: str, iters: int | None) -> tuple[Path, dict[str, Any]]:
-    from .cache import graph_identity, onnx_cache_dir, onnx_cache_key
-
     return (onnx_cache_dir() / f"{onnx_cache_key(weights_sha256, variant, iters)}.onnx",
             graph_identity(weights_sha256, variant, iters))
 
 
 def verified_cached(weights_sha256: str, variant: str, iters: int | None) -> Path | None:
     """The cached graph of these weights when it verifies; one that does not is discarded (CacheWarning)."""
-    from .cache import discard, graph_problem, record_path, warn_discarded
-
     path, identity = _cache_path(weights_sha256, variant, iters)
     if not (path.exists() or record_path(path).exists()):
         return None
@@ -102,8 +166,6 @@ def export_into_cache(model: torch.nn.Module, *, weights_sha256: str, variant: s
                       log: Log | None = None) -> tuple[Path, ExportReport]:
     """Export trained weights' graph into the cache (dynamic, verified; the expected time said on
     stderr first) and record its sha256, identity and parity beside it."""
-    from .cache import write_record
-
     path, identity = _cache_path(weights_sha256, variant, iters)
     path.parent.mkdir(parents=True, exist_ok=True)
     say_notice(model, iters)
@@ -116,7 +178,7 @@ def export_into_cache(model: torch.nn.Module, *, weights_sha256: str, variant: s
 
 def cached_graph(model: torch.nn.Module, *, weights_sha256: str, variant: str, iters: int | None,
                  log: Log | None = None) -> Path:
-    """The exported graph of trained weights from ``<home>/onnx`` (see `litematch_sdk.runtime.cache`).
+    """The exported graph of trained weights from ``<home>/onnx`` .
 
     A cached graph is used only when it proves it is this checkpoint's export (its record's
     sha256 matches the file; record and graph metadata name these weights, variant, iters and
@@ -137,8 +199,6 @@ def copy_report(cached: Path, dest: Path) -> ExportReport:
     """Copy the verified `cached` graph to `dest` (atomically) and describe it as `export_onnx` would;
     its parity is the one recorded when it was exported (empty for a record without it)."""
     import onnx
-
-    from .cache import record_path
 
     copy_graph(cached, dest)
     proto = onnx.load(str(dest), load_external_data=False)
