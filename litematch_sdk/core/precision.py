@@ -9,7 +9,8 @@ field ``precision`` keeps the file format's own "fp32" / "fp16" (`litematch_sdk.
 What "auto" means is each runtime's own choice, resolved where the runtime is (torch's and
 onnxruntime's backend classes, `litematch_sdk.backends.openvino_backend.resolve_precision`, and for
 training `litematch_sdk.training.train.resolve_precision`): the fastest precision that keeps the
-accuracy contract (`CONTRACT_MEAN_PX`). For inference that is f32 in every runtime: torch and OpenVINO compute in f32, onnxruntime in its graph's precision.
+accuracy contract (`CONTRACT_MEAN_PX`). For inference that is f32 in every runtime: torch and OpenVINO
+compute in f32, onnxruntime in its graph's precision.
 bf16 is opt-in (``precision="bf16"``): on the shipped weights it misses the contract (`BF16_MEASURED`),
 so it is never chosen for the caller. Training's "auto" is bf16 where the device runs it natively (else
 f32): a training step has no disparity contract, and bf16 halves its time.
