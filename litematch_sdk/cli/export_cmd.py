@@ -68,22 +68,31 @@ def _load(variant: str | None, iters: int | None, weights: str | None, random_we
         raise click.ClickException(str(e)) from None
 
 
+def _origin(report: Any) -> tuple[str, str]:
+    """The summary's "export time" and "parity" lines for a graph copied instead of exported."""
+    if report.shipped is not None:
+        return (f"none: a copy of the shipped graph of {report.shipped} ({report.reused}), its size, sha256 and "
+                "metadata checked against the manifest entry",
+                "checked when the graph was registered (`litematch weights add-graph`)")
+    return f"none: a copy of the verified cached export {report.reused}", "checked when it was exported into the cache"
+
+
 def _summary(report: Any) -> list[str]:
     meta = report.metadata
     shape = "dynamic H, W (multiples of 32)" if meta["dynamic"] else f"static {meta['height']}x{meta['width']}"
     batch = "dynamic batch" if meta["batch"] is None else f"batch {meta['batch']}"
+    took, checked = _origin(report) if report.reused is not None else (
+        f"{report.seconds:.1f} s" + ("" if report.verify_seconds is None
+                                     else f" (+ {report.verify_seconds:.1f} s verification)"),
+        "not verified (--no-verify)")
     lines = [f"wrote {report.path}",
              f"  size         {report.size_bytes / 1e6:.1f} MB",
-             f"  export time  {report.seconds:.1f} s"
-             + ("" if report.verify_seconds is None else f" (+ {report.verify_seconds:.1f} s verification)")
-             if report.reused is None else f"  export time  none: a copy of the verified cached export {report.reused}",
+             f"  export time  {took}",
              f"  graph        {report.node_count} nodes, opset {meta['opset']}, {meta['precision']}, {shape}, {batch}"
              + ("" if meta["iters"] is None else f", {meta['iters']} IR iterations"),
              f"  top ops      {', '.join(f'{op} {n}' for op, n in list(report.op_histogram.items())[:8])}"]
-    when = " (checked when it was exported into the cache)" if report.reused else ""
-    lines += [f"  parity       {p}{when}" for p in report.parity] or [
-        "  parity       checked when it was exported into the cache" if report.reused
-        else "  parity       not verified (--no-verify)"]
+    when = f" ({checked})" if report.reused is not None else ""
+    lines += [f"  parity       {p}{when}" for p in report.parity] or [f"  parity       {checked}"]
     lines += ["run it:", f"  litematch infer left.png right.png --model {report.path} -o disp.png"]
     return lines
 
@@ -141,51 +150,101 @@ def command(variant: str | None, iters: int | None, weights: str | None, random_
             dynamic_batch: bool, fp16: bool, verify: bool, backend: str, precision: str) -> None:
     """Export LiteMatch to a single-file ONNX graph (no DFT op, metadata included), verified by default.
 
+    A released checkpoint named with the default options (e.g. ``--variant ir --iters 4``) gets a copy
+    of the verified graph its manifest entry ships, in seconds; other weights or options are traced.
     Needs torch (pip install "litematch-sdk[torch]").
     """
     require("torch", "`litematch export`")
     _check_options(variant, iters, weights, random_weights, not dynamic, height, width, batch, dynamic_batch)
-    if fp16:                        # the old flag: an fp16 graph, whatever the backend compiles it in
-        if precision not in ("auto", "f16"):
-            raise click.UsageError(f"--fp16 and --precision {precision} disagree; use --precision f16 alone")
-        click.echo("--fp16 is deprecated: use --precision f16", err=True)
-    elif backend == "onnxruntime":
-        if precision == "bf16":
-            raise click.UsageError("--precision bf16 applies to --backend openvino; onnxruntime runs an f32 or f16 "
-                                   "graph (--precision f16 for a half-precision graph)")
-        fp16 = precision == "f16"
+    fp16 = _graph_fp16(fp16, backend, precision)
     if random_weights:
         click.secho(RANDOM_WARNING, fg="red", bold=True, err=True)
-    model, info = _load(variant, iters, weights, random_weights)
-    path = output or default_output(info.variant, info.iters, fp16, None if dynamic else (height, width))
-    source = "random weights" if info.random_init else f"weights {info.name}"
-    click.echo(f"exporting {info.variant} ({source}) to {path} ...")
     from ..exporting import cache as export_cache
-    from ..exporting.export import ExportError, export_onnx
 
-    # the graph the matcher caches (trained weights, f32, dynamic, the default trace size, batch 1):
-    # reused when it verifies, else exported into the cache once (verified) and copied out
-    fits = export_cache.cache_fits(random_init=info.random_init, dynamic=dynamic, height=height, width=width,
+    fits = export_cache.cache_fits(random_init=random_weights, dynamic=dynamic, height=height, width=width,
                                    batch=batch, dynamic_batch=dynamic_batch, fp16=fp16, opset=opset)
-    try:
-        cached = export_cache.verified_cached(info.sha256, info.variant, info.iters) if fits else None
-        if cached is not None:
-            report = export_cache.copy_report(cached, path)
-        elif fits and verify:
-            cached, fresh = export_cache.export_into_cache(model, weights_sha256=info.sha256, variant=info.variant,
-                                                           iters=info.iters)
-            export_cache.copy_graph(cached, path)
-            report = dataclasses.replace(fresh, path=path)
-        else:
-            export_cache.say_notice(model, info.iters, verify)
-            report = export_onnx(model, path, opset=opset, dynamic=dynamic, height=height, width=width,
-                                 batch=batch or 1, dynamic_batch=dynamic_batch, fp16=fp16, verify=verify,
-                                 weights_sha256=info.sha256, iters=info.iters, random_init=info.random_init)
-    except (ValueError, OSError, ExportError) as e:
-        raise click.ClickException(str(e)) from None
+    entry = _shipped_entry(variant, iters, weights) if fits else None
+    if entry is not None:
+        path = output or default_output(entry["variant"], entry["graph"]["iters"], False, None)
+        report = _copy_shipped(entry, path)
+    else:
+        model, info = _load(variant, iters, weights, random_weights)
+        path = output or default_output(info.variant, info.iters, fp16, None if dynamic else (height, width))
+        source = "random weights" if info.random_init else f"weights {info.name}"
+        click.echo(f"exporting {info.variant} ({source}) to {path} ...")
+        report = _export(model, info, path, fits=fits and not info.random_init, verify=verify,
+                         options=dict(opset=opset, dynamic=dynamic, height=height, width=width, batch=batch or 1,
+                                      dynamic_batch=dynamic_batch, fp16=fp16))
     for line in _summary(report):
         click.echo(line)
     if backend == "openvino":
         click.echo(_openvino_check(report, precision))
     if random_weights:
         click.secho(RANDOM_WARNING, fg="red", bold=True, err=True)
+
+
+def _graph_fp16(fp16: bool, backend: str, precision: str) -> bool:
+    """Whether the graph is stored in fp16, from --precision (and the deprecated --fp16)."""
+    if fp16:                        # the old flag: an fp16 graph, whatever the backend compiles it in
+        if precision not in ("auto", "f16"):
+            raise click.UsageError(f"--fp16 and --precision {precision} disagree; use --precision f16 alone")
+        click.echo("--fp16 is deprecated: use --precision f16", err=True)
+        return True
+    if backend != "onnxruntime":
+        return False
+    if precision == "bf16":
+        raise click.UsageError("--precision bf16 applies to --backend openvino; onnxruntime runs an f32 or f16 "
+                               "graph (--precision f16 for a half-precision graph)")
+    return precision == "f16"
+
+
+def _shipped_entry(variant: str | None, iters: int | None, weights: str | None) -> dict[str, Any] | None:
+    """The manifest entry whose shipped f32 graph is the export asked for (the caller checked the options
+    are the defaults it was exported with): a manifest name, not a path, of that variant and iterations."""
+    from ..weights import graph_entry
+
+    try:
+        entry = graph_entry(weights or variant)
+    except (ValueError, OSError):   # an unknown name: loading the weights says so
+        return None
+    if entry is None or entry["graph"]["precision"] != "fp32" or variant not in (None, entry["variant"]):
+        return None
+    return entry if iters in (None, entry["graph"]["iters"]) else None
+
+
+def _copy_shipped(entry: dict[str, Any], path: Path) -> Any:
+    """Copy `entry`'s shipped graph to `path`, checked against the entry first (size, sha256, metadata)."""
+    from ..core.onnx_meta import read_metadata
+    from ..exporting import cache as export_cache
+    from ..weights import check_graph_metadata, fetch_graph
+
+    click.echo(f"copying the shipped, verified graph of {entry['name']} to {path} (the weights and options match "
+               "it; other options, or a checkpoint path, trace a new one) ...")
+    try:
+        graph = fetch_graph(entry)
+        check_graph_metadata(read_metadata(graph), entry, graph)
+        return export_cache.copy_report(graph, path, shipped=entry["name"])
+    except (ValueError, OSError) as e:
+        raise click.ClickException(str(e)) from None
+
+
+def _export(model: Any, info: Any, path: Path, *, fits: bool, verify: bool, options: dict[str, Any]) -> Any:
+    """Trace `model` to `path`; the graph the matcher caches (trained weights, f32, dynamic, the default
+    trace size, batch 1) is reused when it verifies, else exported into the cache once and copied out."""
+    from ..exporting import cache as export_cache
+    from ..exporting.export import ExportError, export_onnx
+
+    try:
+        cached = export_cache.verified_cached(info.sha256, info.variant, info.iters) if fits else None
+        if cached is not None:
+            return export_cache.copy_report(cached, path)
+        if fits and verify:
+            cached, fresh = export_cache.export_into_cache(model, weights_sha256=info.sha256, variant=info.variant,
+                                                           iters=info.iters)
+            export_cache.copy_graph(cached, path)
+            return dataclasses.replace(fresh, path=path)
+        export_cache.say_notice(model, info.iters, verify)
+        return export_onnx(model, path, verify=verify, weights_sha256=info.sha256, iters=info.iters,
+                           random_init=info.random_init, **options)
+    except (ValueError, OSError, ExportError) as e:
+        raise click.ClickException(str(e)) from None

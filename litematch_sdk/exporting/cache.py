@@ -195,9 +195,10 @@ def copy_graph(cached: Path, dest: Path) -> None:
         shutil.copyfile(cached, tmp)
 
 
-def copy_report(cached: Path, dest: Path) -> ExportReport:
+def copy_report(cached: Path, dest: Path, *, shipped: str | None = None) -> ExportReport:
     """Copy the verified `cached` graph to `dest` (atomically) and describe it as `export_onnx` would;
-    its parity is the one recorded when it was exported (empty for a record without it)."""
+    its parity is the one recorded when it was exported (empty for a graph without a record, such as
+    the one manifest entry `shipped` ships)."""
     import onnx
 
     copy_graph(cached, dest)
@@ -209,4 +210,4 @@ def copy_report(cached: Path, dest: Path) -> ExportReport:
         parity = ()
     return ExportReport(path=dest, size_bytes=dest.stat().st_size, seconds=0.0, verify_seconds=None,
                         node_count=len(proto.graph.node), op_histogram=op_histogram(proto), parity=parity,
-                        metadata=read_metadata(proto), reused=cached)
+                        metadata=read_metadata(proto), reused=cached, shipped=shipped)

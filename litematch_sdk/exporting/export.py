@@ -80,7 +80,8 @@ class Parity:
 @dataclass(frozen=True)
 class ExportReport:
     """What `export_onnx` wrote: `seconds` is the export itself, `verify_seconds` the checks (None if off).
-    `reused` is the verified cached graph copied instead of exporting (`export_cache.copy_report`)."""
+    `reused` is the verified graph copied instead of exporting (`cache.copy_report`): the cached export,
+    or the graph a manifest entry ships when `shipped` names that entry."""
 
     path: Path
     size_bytes: int
@@ -91,6 +92,7 @@ class ExportReport:
     parity: tuple[Parity, ...]
     metadata: dict[str, Any]
     reused: Path | None = None
+    shipped: str | None = None
 
 
 class _InferGraph(torch.nn.Module):
