@@ -53,7 +53,7 @@ def _weights_digest(model: torch.nn.Module) -> str:
 
 @pytest.fixture(scope="session")
 def export_once(tmp_path_factory: pytest.TempPathFactory) -> Callable[..., Any]:
-    """`litematch_sdk.export.export_onnx`, run once per session for each distinct export: a call with the
+    """`litematch_sdk.exporting.export.export_onnx`, run once per session for each distinct export: a call with the
     same config, weights and arguments (all of them but `log`) as an earlier one gets a copy of that
     graph and its report. One dynamo export takes about a minute on a 2-core machine; a test that
     monkeypatches this in (see test_light_install.py) runs the same code path on the same graph."""

@@ -12,8 +12,9 @@ import pytest
 import torch
 from PIL import Image
 
-from litematch_sdk import StereoMatcher, StereoResult, config
+from litematch_sdk import StereoMatcher, StereoResult
 from litematch_sdk.backends import Backend, BackendError
+from litematch_sdk.core import config
 from litematch_sdk.io import ImageError, read_disparity, save_image
 from litematch_sdk.runtime.matcher import UNTRAINED_WARNING
 from litematch_sdk.weights import WeightsError, save_checkpoint, sha256_file

@@ -135,7 +135,7 @@ def test_write_together_leaves_the_old_set_when_one_write_fails(tmp_path: Path) 
 
 def test_a_failed_pair_run_keeps_the_previous_outputs(home: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The new --raw is not left behind when the colour map cannot be written (the issue's case)."""
-    from litematch_sdk import outputs
+    from litematch_sdk.runtime import outputs
 
     write_pair(home / "l.png", home / "r.png")
     assert infer("l.png", "r.png", "-o", "d.png", "--raw", "d.npy").exit_code == 0

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from litematch_sdk import config
+from litematch_sdk.core import config
 from litematch_sdk.runtime.preprocess import (
     Plan,
     from_network,

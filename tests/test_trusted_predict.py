@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from litematch_sdk import StereoMatcher, config
+from litematch_sdk import StereoMatcher
 from litematch_sdk.camera import StereoRig
+from litematch_sdk.core import config
 from litematch_sdk.geometry.pointcloud import disparity_to_depth
 
 pytestmark = [pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED"),

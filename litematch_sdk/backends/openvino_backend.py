@@ -36,7 +36,8 @@ DEVICE = "CPU"
 _FIRST_INFER = threading.Lock()
 _numpy_ready = False
 INSTALL = "pip install 'litematch-sdk[openvino]' (or pip install openvino)"
-#: What ``precision="auto"`` compiles, on every CPU: the fastest precision within the accuracy contract.
+#: What ``precision="auto"`` compiles, on every CPU: the fastest precision within the accuracy contract
+#: (the backend table's row says the same: its ``auto_precision``, which the opening plan reads).
 AUTO_PRECISION = "f32"
 
 

@@ -36,6 +36,7 @@ class BackendSpec:
     install: str                   # how to install it
     bench: str                     # its runner in `litematch_sdk.backends.runners`
     summary: str                   # one line for the CLI help
+    auto_precision: str | None = None   # what precision="auto" computes in (None: the graph's own precision)
     takes_providers: bool = False  # onnxruntime's execution providers pick it under "auto"
     bench_reference: bool = False  # `litematch bench` gives every other row's speed against its f32 row
 
@@ -44,7 +45,7 @@ BACKENDS: tuple[BackendSpec, ...] = (
     BackendSpec("openvino", "openvino_backend", "OpenVinoBackend", ("cpu",), ("auto", "bf16", "f16", "f32"),
                 needs_graph=True, probe="openvino",
                 install="pip install 'litematch-sdk[openvino]' (or pip install openvino)",
-                bench="openvino_runner",
+                bench="openvino_runner", auto_precision="f32",
                 summary="the exported graph on Intel's CPU runtime (f32; bf16 opt-in where native)"),
     BackendSpec("onnxruntime", "ort_backend", "OrtBackend", ("cpu", "cuda"), ("auto", "f32"),
                 needs_graph=True, probe="onnxruntime",
@@ -54,6 +55,7 @@ BACKENDS: tuple[BackendSpec, ...] = (
     BackendSpec("torch", "torch_backend", "TorchBackend", ("cpu", "cuda"), ("auto", "bf16", "f16", "f32"),
                 needs_graph=False, probe="torch", install="pip install 'litematch-sdk[torch]'",
                 bench="torch_runner", summary="the PyTorch model (checkpoints, random weights, autocast)",
+                auto_precision="f32",
                 bench_reference=True),
 )
 #: The ``backend=`` value that picks a runtime by the table (`auto_backend`).

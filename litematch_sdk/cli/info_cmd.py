@@ -3,6 +3,7 @@
     litematch info --variant base [--size 384x1248] [--json]   # params, GMACs (torch)
     litematch info export/litematch-base.onnx [--json]         # metadata, I/O, ops (no torch)
     litematch info --calib rig.yaml [--json]                   # the rig's geometry and depth range in metres
+    litematch info --open base [--backend B --device D --precision P --iters N]   # what would run, and why
 """
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from typing import Any
 import click
 
 from ..core.config import MIN_SIDE, PAD_MULTIPLE, VARIANTS
+from .common import USER_ERRORS, backend_option, device_option, precision_option
 
 #: The paper's evaluation size (KITTI, padded), at which GMACs are reported by default.
 DEFAULT_SIZE = "384x1248"
@@ -177,29 +179,51 @@ def _calib_text(info: dict[str, Any]) -> list[str]:
             "  depth files, point clouds and /v1/depth keep this range unless --max-depth / max_depth is given"]
 
 
+def open_plan_info(model: str, backend: str, device: str, iters: int | None, precision: str) -> dict[str, str]:
+    """The plan `StereoMatcher(model, ...)` would carry out (runtime, source, precision, device, why),
+    made without loading weights or a runtime."""
+    from ..backends.planning import OpenRequest, plan
+
+    try:
+        return plan(OpenRequest(model, backend, device, iters=iters, precision=precision)).as_dict()
+    except USER_ERRORS as e:
+        raise click.ClickException(str(e)) from None
+
+
 @click.command("info")
 @click.argument("graph", required=False, type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--variant", type=click.Choice(VARIANTS), default=None, help="Describe this model variant.")
+@click.option("--open", "open_model", default=None, metavar="MODEL",
+              help="Say how MODEL (a name, .pt or .onnx) would be opened with --backend/--device/--precision: "
+                   "the runtime, the source of the network, the precision and why.")
 @click.option("--iters", type=click.IntRange(min=1), default=None, help="IR iterations (ir only).")
 @click.option("--size", default=None, help=f"Input size HxW of the GMACs count. [default: {DEFAULT_SIZE}]")
 @click.option("--calib", multiple=True, type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Describe this calibration (twice for ROS left + right): its geometry and depth range in metres.")
 @click.option("--calib-unit", type=click.Choice(["m", "cm", "mm"]), default=None,
               help="Length unit of the calibration's baseline when the file does not say. [default: m]")
+@backend_option()
+@device_option()
+@precision_option("With --open: the precision asked for.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
-def command(graph: Path | None, variant: str | None, iters: int | None, size: str | None,
-            calib: tuple[Path, ...], calib_unit: str | None, as_json: bool) -> None:
-    """Params and GMACs of --variant, the metadata, I/O and ops of an exported GRAPH (.onnx), or
-    the geometry and measurable depth range of a --calib file."""
+def command(graph: Path | None, variant: str | None, open_model: str | None, iters: int | None, size: str | None,
+            calib: tuple[Path, ...], calib_unit: str | None, backend: str, device: str, precision: str,
+            as_json: bool) -> None:
+    """Params and GMACs of --variant, the metadata, I/O and ops of an exported GRAPH (.onnx), the
+    geometry and measurable depth range of a --calib file, or how --open MODEL would run."""
     if calib:
-        if graph is not None or variant is not None or len(calib) > 2:
+        if graph is not None or variant is not None or open_model is not None or len(calib) > 2:
             raise click.UsageError("--calib describes a calibration (once, or twice for ROS left + right) on its "
-                                   "own; drop GRAPH / --variant")
+                                   "own; drop GRAPH / --variant / --open")
         info = calib_info(calib, calib_unit)
         click.echo(json.dumps(info, indent=2) if as_json else "\n".join(_calib_text(info)))
         return
-    if (graph is None) == (variant is None):
-        raise click.UsageError("give either GRAPH (an .onnx file), --variant base|ir or --calib FILE")
+    if [graph, variant, open_model].count(None) != 2:
+        raise click.UsageError("give one of GRAPH (an .onnx file), --variant base|ir, --calib FILE or --open MODEL")
+    if open_model is not None:
+        info = open_plan_info(open_model, backend, device, iters, precision)
+        click.echo(json.dumps(info, indent=2) if as_json else "\n".join(f"{k + ':':10} {v}" for k, v in info.items()))
+        return
     if graph is not None:
         if iters is not None or size is not None:
             raise click.UsageError("--iters and --size describe a --variant; an exported GRAPH has them fixed")

@@ -28,12 +28,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..backends import Backend, registry
+from ..backends.planning import OpenRequest, PathLike
 from ..core.caller import warn
 from ..io.stereo_input import load_pair, peek_size
 from .disparity_range import DisparityRangeWarning, check_range, disparity_limit, fitting_scale
 from .local_search import local_search
 from .memory import MemoryLimitError, check_memory
-from .opening import OpenRequest, PathLike, open_backend
+from .opening import open_backend
 from .options import PredictOptions
 from .output_checks import screen_outputs
 from .preprocess import Plan, from_network, make_plan, to_network
