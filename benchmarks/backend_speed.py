@@ -26,7 +26,7 @@ import numpy as np
 from litematch_sdk.backends.openvino_backend import OpenVinoBackend, fastest_precision, shared_core
 from litematch_sdk.backends.ort_backend import OrtBackend
 from litematch_sdk.data.synthetic import render_pair
-from litematch_sdk.evaluation.bench import parse_size
+from litematch_sdk.evaluation.latency import parse_size
 
 FIRST_RUN = ("import sys, time; t0 = time.perf_counter(); import numpy as np; "
              "from pathlib import Path; from litematch_sdk.backends.openvino_backend import OpenVinoBackend; "

@@ -40,7 +40,7 @@ from litematch_sdk.backends.ort_backend import OrtBackend
 from litematch_sdk.data.datasets import open_dataset
 from litematch_sdk.data.sample import StereoSample
 from litematch_sdk.data.synthetic import HELDOUT_SEED_BASE, render_pair
-from litematch_sdk.evaluation.bench import parse_size
+from litematch_sdk.evaluation.latency import parse_size
 from litematch_sdk.evaluation.metrics import error_counts
 from litematch_sdk.io import load_image, read_disparity
 from litematch_sdk.runtime.matcher import StereoMatcher

@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 
 from litematch_sdk.data.synthetic import heldout_set
-from litematch_sdk.evaluation.bench import parse_size
+from litematch_sdk.evaluation.latency import parse_size
 from litematch_sdk.weights import load_model
 
 

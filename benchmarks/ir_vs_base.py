@@ -17,7 +17,7 @@ import numpy as np
 
 from litematch_sdk.backends.torch_backend import TorchBackend
 from litematch_sdk.data.synthetic import render_pair
-from litematch_sdk.evaluation.bench import parse_size
+from litematch_sdk.evaluation.latency import parse_size
 from litematch_sdk.model import build_model
 
 

@@ -35,7 +35,7 @@ from litematch_sdk.backends.torch_backend import TorchBackend
 from litematch_sdk.data.datasets import open_dataset
 from litematch_sdk.data.synthetic import HELDOUT_SEED_BASE, heldout_set, render_pair
 from litematch_sdk.data.textures import TexturePool
-from litematch_sdk.evaluation.bench import parse_size
+from litematch_sdk.evaluation.latency import parse_size
 from litematch_sdk.evaluation.metrics import error_counts
 from litematch_sdk.runtime.matcher import StereoMatcher
 from litematch_sdk.training import qat

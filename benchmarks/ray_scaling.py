@@ -1,4 +1,4 @@
-"""Throughput of `litematch_sdk.distributed.infer_pairs` with 1, 2, ... workers, in one Ray session.
+"""Throughput of `litematch_sdk.ray_inference.infer_pairs` with 1, 2, ... workers, in one Ray session.
 
     pip install -e ".[ray]"
     python benchmarks/ray_scaling.py --pairs 12 --size 128x256 --workers 1,2       # the figures in docs/distributed.md
@@ -20,9 +20,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from litematch_sdk.distributed import BatchSpec, MatcherSpec, import_ray, infer_pairs
 from litematch_sdk.io.pairing import Pair
 from litematch_sdk.model import build_model
+from litematch_sdk.ray_inference import BatchSpec, MatcherSpec, import_ray, infer_pairs
 from litematch_sdk.weights import save_checkpoint
 
 

@@ -38,8 +38,8 @@ import numpy as np
 
 from litematch_sdk.core.hardware import cpu_name, load_average, speed_flags
 from litematch_sdk.data.synthetic import heldout_set
-from litematch_sdk.evaluation.bench import QUIET_LOAD, parse_size
 from litematch_sdk.evaluation.evaluate import evaluate
+from litematch_sdk.evaluation.latency import QUIET_LOAD, parse_size
 
 SGBM = "OpenCV SGBM"
 FIELDS = ("dataset", "method", "model", "backend", "precision", "scale", "pairs", "size", "latency_ms", "epe",

@@ -2,7 +2,7 @@
 
 The package is cut in layers (docs/design.md): core, io, geometry (+ camera), model and data,
 exporting, weights, backends and runtime, training and evaluation, and the front ends (cli, serve,
-distributed, video).
+ray_inference, video).
 """
 from __future__ import annotations
 

@@ -17,7 +17,7 @@ from helpers import echo_graph
 from litematch_sdk import StereoMatcher
 from litematch_sdk.backends import BackendError, registry
 from litematch_sdk.cli import main
-from litematch_sdk.evaluation import bench
+from litematch_sdk.evaluation import latency as bench
 
 PACKAGE = Path(__file__).resolve().parents[1] / "litematch_sdk"
 

@@ -9,13 +9,13 @@ import torch
 from click.testing import CliRunner
 
 from litematch_sdk.cli import main
-from litematch_sdk.evaluation.bench import ROW_KEYS, latency_exponent, parse_size
+from litematch_sdk.evaluation.latency import ROW_KEYS, latency_exponent, parse_size
 
 
 def loads(monkeypatch: pytest.MonkeyPatch, *values: tuple[float, float, float]) -> None:
     """The load averages `litematch bench` reads, one after the other (the last one stays)."""
     said = list(values)
-    monkeypatch.setattr("litematch_sdk.evaluation.bench.load_average", lambda: said.pop(0) if len(said) > 1
+    monkeypatch.setattr("litematch_sdk.evaluation.latency.load_average", lambda: said.pop(0) if len(said) > 1
                         else said[0])
 
 
@@ -80,7 +80,7 @@ def test_bench_strict_refuses_to_start_on_a_busy_machine(monkeypatch: pytest.Mon
 
 
 def test_a_quiet_machine_passes_and_an_unknown_load_is_warned_about(monkeypatch: pytest.MonkeyPatch) -> None:
-    from litematch_sdk.evaluation.bench import check_quiet
+    from litematch_sdk.evaluation.latency import check_quiet
 
     said: list[str] = []
     for load in ((0.5, 3.0, 3.0), (0.0, 0.0, 0.0)):       # the 5 and 15-minute averages do not count
@@ -117,7 +117,7 @@ def test_bench_plot_without_matplotlib_names_the_install(monkeypatch: pytest.Mon
 # --------------------------------------------------------------------------- OpenVINO rows and precision (issue 12)
 
 def test_all_backends_give_openvino_rows_in_bf16_and_f32(monkeypatch: pytest.MonkeyPatch) -> None:
-    from litematch_sdk.evaluation.bench import BACKENDS, BenchConfig, BenchError, targets
+    from litematch_sdk.evaluation.latency import BACKENDS, BenchConfig, BenchError, targets
 
     monkeypatch.setattr("litematch_sdk.backends.openvino_backend.native_bf16", lambda core: True)
     assert targets(BenchConfig(backends=BACKENDS)) == [("torch", "f32"), ("onnxruntime", "f32"),
@@ -143,7 +143,7 @@ def test_all_backends_give_openvino_rows_in_bf16_and_f32(monkeypatch: pytest.Mon
 
 
 def test_an_openvino_measurement_times_the_graph(tiny_graph: Path) -> None:
-    from litematch_sdk.evaluation.bench import Measurement, measure
+    from litematch_sdk.evaluation.latency import Measurement, measure
 
     out = measure(Measurement("openvino", "f32", "base", None, (64, 128), 1, 2, 1, "cpu", str(tiny_graph)))
     assert len(out["times_ms"]) == 2 and min(out["times_ms"]) > 0 and out["setup_ms"] > 0
@@ -151,7 +151,7 @@ def test_an_openvino_measurement_times_the_graph(tiny_graph: Path) -> None:
 
 
 def test_speed_ratios_compare_with_the_f32_rows_of_the_same_size() -> None:
-    from litematch_sdk.evaluation.bench import add_speed_ratios
+    from litematch_sdk.evaluation.latency import add_speed_ratios
 
     rows = [{"backend": b, "precision": p, "size": s, "median_ms": ms} for b, p, s, ms in (
         ("torch", "f32", "64x128", 300.0), ("onnxruntime", "f32", "64x128", 200.0),

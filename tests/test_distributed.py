@@ -25,7 +25,10 @@ from click.testing import CliRunner
 from litematch_sdk import StereoMatcher
 from litematch_sdk.camera import StereoRig
 from litematch_sdk.cli import main
-from litematch_sdk.distributed import (
+from litematch_sdk.io import read_disparity
+from litematch_sdk.io.pairing import Pair
+from litematch_sdk.model import build_model
+from litematch_sdk.ray_inference import (
     BatchSpec,
     DistributedError,
     MatcherSpec,
@@ -34,9 +37,6 @@ from litematch_sdk.distributed import (
     infer_pairs,
     plan_pairs,
 )
-from litematch_sdk.io import read_disparity
-from litematch_sdk.io.pairing import Pair
-from litematch_sdk.model import build_model
 from litematch_sdk.runtime.options import PredictOptions
 from litematch_sdk.weights import save_checkpoint, sha256_file
 
@@ -165,7 +165,7 @@ def test_rerun_does_only_the_missing_pairs(first_run: tuple, data: dict, tmp_pat
     new = lines(results)[len(kept):]
     assert sorted(r["name"] for r in new) == ["c", "d"] and {r["status"] for r in new} == {"ok"}
 
-    monkeypatch.setattr("litematch_sdk.distributed.job.import_ray", lambda: pytest.fail("Ray started for no work"))
+    monkeypatch.setattr("litematch_sdk.ray_inference.job.import_ray", lambda: pytest.fail("Ray started for no work"))
     again = infer_pairs(data["pairs"], batch, spec(data), workers=2)
     assert (again.ok, again.skipped, len(lines(results))) == (0, 4, len(kept) + 2)
 
@@ -295,7 +295,7 @@ def test_a_rerun_with_other_options_redoes_the_pairs(data: dict, tmp_path: Path,
                         "options": kw.get("options")})
             summary.ok += 1
 
-    monkeypatch.setattr("litematch_sdk.distributed.job._run", fake_run)
+    monkeypatch.setattr("litematch_sdk.ray_inference.job._run", fake_run)
     out = tmp_path / "out"
     turbo = BatchSpec(out, raw=".npy")
     bone = BatchSpec(out, raw=".npy", options=PredictOptions(style=Style(cmap="bone")))
@@ -313,8 +313,8 @@ def test_a_rerun_with_other_options_redoes_the_pairs(data: dict, tmp_path: Path,
 LISTENERS = r"""
 import glob, os, socket, struct, sys, warnings
 warnings.simplefilter("error")                              # a RayExposedWarning fails the run
-from litematch_sdk.distributed.job import RAY_LOOPBACK_ENV, _connect, _loopback_ray
-from litematch_sdk.distributed import import_ray
+from litematch_sdk.ray_inference.job import RAY_LOOPBACK_ENV, _connect, _loopback_ray
+from litematch_sdk.ray_inference import import_ray
 
 with _loopback_ray("local"):
     ray = import_ray()
@@ -378,7 +378,7 @@ def test_a_local_instance_listens_on_loopback_only(tmp_path: Path) -> None:
 def test_a_local_instance_off_loopback_warns(monkeypatch: pytest.MonkeyPatch) -> None:
     from types import SimpleNamespace
 
-    from litematch_sdk.distributed.job import RAY_LOOPBACK_ENV, RayExposedWarning, _connect, _loopback_ray
+    from litematch_sdk.ray_inference.job import RAY_LOOPBACK_ENV, RayExposedWarning, _connect, _loopback_ray
 
     def fake(ip: str) -> SimpleNamespace:
         return SimpleNamespace(is_initialized=lambda: False, init=lambda address: None,

@@ -15,7 +15,7 @@ from litematch_sdk.runtime.options import PREDICT_FIELDS, PredictOptions
 
 PACKAGE = Path(__file__).resolve().parents[1] / "litematch_sdk"
 FRONT_ENDS = [*sorted((PACKAGE / "cli").glob("*.py")), PACKAGE / "video.py", *sorted((PACKAGE / "serve").glob("*.py")),
-              *sorted((PACKAGE / "distributed").glob("*.py")), PACKAGE / "evaluation" / "evaluate.py"]
+              *sorted((PACKAGE / "ray_inference").glob("*.py")), PACKAGE / "evaluation" / "evaluate.py"]
 
 
 def calls(path: Path) -> list[ast.Call]:

@@ -16,7 +16,7 @@ LAYERS = [
     {"model", "data"},
     {"exporting", "weights", "backends", "runtime"},
     {"training", "evaluation"},
-    {"cli", "serve", "distributed", "video"},
+    {"cli", "serve", "ray_inference", "video"},
 ]
 #: Layer 4's folders bottom to top: each imports only its own folder and the ones before it.
 STACK = ["exporting", "weights", "backends", "runtime"]

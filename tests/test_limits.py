@@ -16,7 +16,7 @@ from litematch_sdk import StereoMatcher
 from litematch_sdk.cli import main
 from litematch_sdk.core.config import MAX_IR_ITERS, LiteMatchConfig, variant_config
 from litematch_sdk.runtime.memory import LIMIT_ENV, MemoryLimitError, network_mb
-from litematch_sdk.runtime.output_checks import NonFiniteOutputError
+from litematch_sdk.runtime.screening import NonFiniteOutputError
 from litematch_sdk.weights import WeightsError, load_model, save_checkpoint
 
 pytestmark = pytest.mark.filterwarnings("ignore:LiteMatch is running with UNTRAINED")
@@ -59,7 +59,7 @@ def image(h: int, w: int) -> np.ndarray:
 def test_the_estimate_bounds_a_measured_bench_peak() -> None:
     """`litematch bench`'s peak (RSS over one run minus RSS after setup) at 128x256 lies under the
     estimate, and the estimate is not wildly above it."""
-    from litematch_sdk.evaluation.bench import BenchConfig, run_bench
+    from litematch_sdk.evaluation.latency import BenchConfig, run_bench
 
     row, = run_bench(BenchConfig(variant="base", backends=("torch",), sizes=((128, 256),), warmup=0, runs=1,
                                  threads=1))                  # memory, not latency: a loaded machine is fine

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from litematch_sdk.core.config import LiteMatchConfig, variant_config
-from litematch_sdk.evaluation.bench import count_macs
+from litematch_sdk.evaluation.latency import count_macs
 from litematch_sdk.model import STAGE1_MODULES, build_model
 from litematch_sdk.model.budget import (
     COMPONENT_TOLERANCE,

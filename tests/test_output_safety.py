@@ -12,8 +12,8 @@ from click.testing import CliRunner, Result
 
 from helpers import write_pair
 from litematch_sdk.cli import main
-from litematch_sdk.io.output_plan import OutputError, check_targets, check_writable, write_together
 from litematch_sdk.io.stems import LEFT_MARKERS, RIGHT_MARKERS, glob_root, match_stems, stem_key
+from litematch_sdk.io.targets import OutputError, check_targets, check_writable, write_together
 
 ROOT = os.geteuid() == 0 if hasattr(os, "geteuid") else False
 
@@ -135,7 +135,7 @@ def test_write_together_leaves_the_old_set_when_one_write_fails(tmp_path: Path) 
 
 def test_a_failed_pair_run_keeps_the_previous_outputs(home: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The new --raw is not left behind when the colour map cannot be written (the issue's case)."""
-    from litematch_sdk.runtime import outputs
+    from litematch_sdk.runtime import result_files as outputs
 
     write_pair(home / "l.png", home / "r.png")
     assert infer("l.png", "r.png", "-o", "d.png", "--raw", "d.npy").exit_code == 0

@@ -22,7 +22,7 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="th
 #: SIGTERM, so only SIGKILL ends them) and one unrelated child; prints their pids, then waits.
 FAKE_DRIVER = r"""
 import subprocess, sys, time
-from litematch_sdk.distributed.reaper import start_reaper, stop_reaper
+from litematch_sdk.ray_inference.reaper import start_reaper, stop_reaper
 ours = subprocess.Popen(["sh", "-c", "trap '' TERM; sleep 300 & wait", "session_fake_1"])
 other = subprocess.Popen(["sleep", "300"])
 reaper = start_reaper("session_fake_1")
@@ -36,7 +36,7 @@ time.sleep(300)
 
 RAY_DRIVER = r"""
 import time
-from litematch_sdk.distributed.job import _ray_session
+from litematch_sdk.ray_inference.job import _ray_session
 with _ray_session("local") as ray:
     print(ray.get_runtime_context().get_session_name(), flush=True)
     time.sleep(300)

@@ -26,7 +26,7 @@ from ..core.caller import warn
 from ..core.hardware import env_threads
 from ..core.precision import precision_note
 from . import PRECISIONS, BackendError, GraphLoadError, check_precision
-from .graph import first_line, graph_facts, run_error
+from .graph_facts import first_line, graph_facts, run_error
 
 DEVICE = "CPU"
 #: OpenVINO's binding initialises pybind11's numpy API once per process, on the first call that

@@ -14,7 +14,7 @@ import numpy as np
 from ..core.caller import warn
 from ..core.hardware import env_threads
 from . import GRAPH_PRECISIONS, BackendError, GraphLoadError, check_precision
-from .graph import first_line, graph_facts, run_error
+from .graph_facts import first_line, graph_facts, run_error
 
 CPU = "CPUExecutionProvider"
 #: Short provider names accepted wherever providers are given; full names pass through.

@@ -1,6 +1,6 @@
 """`litematch bench`'s runners, one per row of the backend table (`registry.BackendSpec.bench`).
 
-A runner takes a `litematch_sdk.evaluation.bench.Measurement` (backend, precision, variant, iters, threads,
+A runner takes a `litematch_sdk.evaluation.latency.Measurement` (backend, precision, variant, iters, threads,
 device and the artifact: a state dict for torch, the exported graph otherwise) and the (1,3,H,W)
 pair, and returns the call that is timed: the serving path's backend, as `StereoMatcher` runs it.
 """

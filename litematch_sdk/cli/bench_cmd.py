@@ -8,7 +8,7 @@ from typing import Any
 import click
 
 from ..backends import registry
-from ..evaluation.bench import QUIET_LOAD, WEIGHTS_NOTE, BenchConfig, BenchError, format_size, plot_latency, run_bench
+from ..evaluation.latency import QUIET_LOAD, WEIGHTS_NOTE, BenchConfig, BenchError, format_size, plot_latency, run_bench
 from .common import SizeParam, check_output_file, device_option, format_table, precision_option, write_json
 
 DEFAULT_SIZE = (384, 1248)

@@ -71,8 +71,8 @@ def messages_to_stderr() -> Iterator[None]:
 
 def check_outputs(targets: list[tuple[Path, str]], inputs: list[Path], out_dir: Path | None = None) -> None:
     """Refuse, before the model runs, outputs that collide, replace an input (or, for a batch in
-    `out_dir`, an image in an input folder) or cannot be written (`litematch_sdk.io.output_plan`)."""
-    from ..io.output_plan import check_output_dir, check_targets
+    `out_dir`, an image in an input folder) or cannot be written (`litematch_sdk.io.targets`)."""
+    from ..io.targets import check_output_dir, check_targets
 
     try:
         if out_dir is not None:
@@ -101,7 +101,7 @@ class SizeParam(click.ParamType):
         if isinstance(value, tuple):
             return value
         try:
-            from ..evaluation.bench import parse_size
+            from ..evaluation.latency import parse_size
 
             return tuple(parse_size(v) for v in value.split(",")) if self.many else parse_size(value)
         except ValueError as e:
@@ -122,7 +122,7 @@ def format_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
 
 def check_output_file(path: str | None, option: str) -> None:
     """Refuse an output file that cannot be written, before the work that fills it."""
-    from ..io.output_plan import check_writable
+    from ..io.targets import check_writable
 
     if path is not None:
         try:

@@ -13,9 +13,9 @@ from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
 from ..io.pairing import Pair, check_names, dir_pairs, glob_pairs, read_manifest
 from ..runtime.matcher import MatcherSpec, StereoMatcher
 from ..runtime.options import PredictOptions
-from ..runtime.outputs import batch_suffix, batch_targets, write_outputs
+from ..runtime.result_files import batch_suffix, batch_targets, write_outputs
 from .common import USER_ERRORS, check_outputs, labelled, messages_to_stderr
-from .infer_metric import MetricOutputs
+from .depth_outputs import MetricOutputs
 
 
 def _batch_suffix(value: str | None, allowed: Any, option: str) -> str | None:
@@ -77,7 +77,7 @@ def run_batch(mode: str, output: Path, raw: str | None, confidence: str | None, 
                                                       (f"the output of {p.left}",) * 5)],
                   [f for p in pairs for f in (p.left, p.right)], output)
     if ray is not None:
-        from ..distributed import BatchSpec
+        from ..ray_inference import BatchSpec
         from .infer_ray import run_on_ray
 
         batch = BatchSpec(output, *suffixes[:2], depth=suffixes[2], ply=suffixes[3], options=options)

@@ -2,13 +2,13 @@
 
 The command is the flags and the dispatch; each mode runs in its own module: one pair
 (`infer_pair`), a batch here or on Ray (`infer_batch`, `infer_ray`), video and cameras
-(`infer_video`); the camera options are `infer_metric`'s and the shared helpers `common`'s.
+(`infer_video`); the camera options are `depth_outputs`'s and the shared helpers `common`'s.
 
 One pair:  ``litematch infer LEFT RIGHT -o OUT.png [--raw OUT.pfm] [--confidence CONF.png]``
 Batch:     ``litematch infer --left-dir L --right-dir R -o OUTDIR`` (pairs share a stem),
            ``litematch infer --left-glob 'l/*.png' --right-glob 'r/*.png' -o OUTDIR`` (by stem) or
            ``litematch infer --manifest pairs.csv -o OUTDIR`` (columns left,right[,name]; or JSONL).
-Cluster:   any batch with ``--ray local|auto|ADDRESS --workers N`` runs on Ray (`litematch_sdk.distributed`),
+Cluster:   any batch with ``--ray local|auto|ADDRESS --workers N`` runs on Ray (`litematch_sdk.ray_inference`),
            every option included, writing the same files.
 
 In batch mode each pair writes ``OUTDIR/<name>.png`` (coloured disparity; the name is the pair's key,
@@ -16,7 +16,7 @@ In batch mode each pair writes ``OUTDIR/<name>.png`` (coloured disparity; the na
 ``--raw`` / ``--confidence`` take only an extension (e.g. ``--raw .pfm``) and write
 ``<name>_disp.<ext>`` / ``<name>_conf.<ext>``. A failing pair is reported and skipped, and so is an
 image without a partner (pairing by stem: `litematch_sdk.io.stems`); the exit code is then 1. Every
-output is checked before the model runs (`litematch_sdk.io.output_plan`).
+output is checked before the model runs (`litematch_sdk.io.targets`).
 """
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ from ..runtime.matcher import MatcherSpec
 from ..runtime.options import PredictOptions
 from ..runtime.viz import COLORMAPS, Style
 from .common import USER_ERRORS, backend_option, device_option, messages_to_stderr, precision_option
-from .infer_metric import MetricOutputs, metric_options
+from .depth_outputs import MetricOutputs, metric_options
 
 
 def _mode(left: Path | None, right: Path | None, dirs: tuple[Any, Any], globs: tuple[Any, Any],

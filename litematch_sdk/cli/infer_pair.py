@@ -10,9 +10,9 @@ from ..geometry.depth_limits import depth_note, kept_range
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
 from ..runtime.matcher import MatcherSpec
 from ..runtime.options import PredictOptions
-from ..runtime.outputs import Targets, write_outputs
+from ..runtime.result_files import Targets, write_outputs
 from .common import USER_ERRORS, check_outputs, labelled, messages_to_stderr
-from .infer_metric import MetricOutputs
+from .depth_outputs import MetricOutputs
 
 
 def _check_suffix(path: Path, allowed: Any, option: str) -> None:

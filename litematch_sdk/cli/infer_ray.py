@@ -7,8 +7,8 @@ from typing import Any
 
 import click
 
-from ..distributed import BatchSpec, DistributedError, MatcherSpec, RayExposedWarning, RayMissingError, infer_pairs
 from ..io.pairing import Pair
+from ..ray_inference import BatchSpec, DistributedError, MatcherSpec, RayExposedWarning, RayMissingError, infer_pairs
 
 
 def run_on_ray(pairs: list[Pair], unpaired: list[str], batch: BatchSpec, *, address: str, workers: int,

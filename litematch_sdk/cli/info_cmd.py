@@ -43,7 +43,7 @@ def model_info(variant: str, iters: int | None, size: tuple[int, int]) -> dict[s
     at one iteration (what Table 3 counts) and per further iteration."""
     import torch
 
-    from ..evaluation.bench import count_macs
+    from ..evaluation.latency import count_macs
     from ..model import build_model
     from ..model.budget import PAPER_GMACS, PAPER_TOTALS, component_table
 

@@ -36,9 +36,9 @@ from .local_search import local_search
 from .memory import MemoryLimitError, check_memory
 from .opening import open_backend
 from .options import PredictOptions
-from .output_checks import screen_outputs
 from .preprocess import Plan, from_network, make_plan, to_network
 from .result import ImageSource, StereoResult
+from .screening import screen_outputs
 from .validity import ValidityOptions
 from .views import CHECK_BELOW, CHECK_SIDE, SwappedViewsWarning, swap_check, swap_warning
 
@@ -172,7 +172,7 @@ class StereoMatcher:
         of their values (else decided once for the pair, see `stereo_input.load_pair`). A size
         whose estimated memory does not fit is refused first (`memory.MemoryLimitError`).
         Disparities that are not finite or not in [0, width) are marked invalid and counted in
-        the metadata (`output_checks.screen_outputs`). `local_search` refines the disparity at the
+        the metadata (`screening.screen_outputs`). `local_search` refines the disparity at the
         input's resolution against a census cost within +-4 px where its minimum is distinct
         (`runtime.local_search`; reported in ``metadata["local_search"]``). `options` (a `PredictOptions`) gives all of
         these at once, as the CLI, video, Ray and serve do; it does not mix with the keywords.

@@ -29,7 +29,7 @@ from ..core.caller import warn
 from ..geometry.pointcloud import DEPTH_EXTENSIONS
 from ..io import DISPARITY_EXTENSIONS, SAVE_FORMATS
 from ..io.pairing import Pair, check_names, dir_pairs, read_manifest
-from ..runtime.outputs import batch_suffix
+from ..runtime.result_files import batch_suffix
 from .ray_import import import_ray
 from .reaper import start_reaper, stop_reaper
 from .results import ResultsLog, last_options, last_status, normalise

@@ -85,7 +85,7 @@ class MetricOutputs:
     """The camera options of one `litematch infer` run, checked, with the rig read once.
 
     `depth` is a path (one pair) or an extension (batch, ``.npy``); `ply` a path, or ``.ply`` in a
-    batch. Both are written with the pair's other files (`litematch_sdk.runtime.outputs.write_outputs`).
+    batch. Both are written with the pair's other files (`litematch_sdk.runtime.result_files.write_outputs`).
     """
 
     rig: StereoRig | None = None

@@ -20,7 +20,7 @@ import numpy as np
 from ..geometry.depth_limits import kept_range
 from ..runtime.matcher import MatcherSpec
 from ..runtime.options import PredictOptions
-from ..runtime.outputs import Targets, batch_targets, write_outputs
+from ..runtime.result_files import Targets, batch_targets, write_outputs
 
 #: The columns of a result row, in the order of a results.jsonl line.
 RESULT_COLUMNS = ("name", "left", "right", "status", "error", "latency_ms", "model_ms", "backend",

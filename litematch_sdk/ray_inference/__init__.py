@@ -1,6 +1,6 @@
 """Batch inference over a Ray cluster with Ray Data: resumable, fault-tolerant (``pip install 'litematch-sdk[ray]'``).
 
-    from litematch_sdk.distributed import BatchSpec, MatcherSpec, infer_pairs
+    from litematch_sdk.ray_inference import BatchSpec, MatcherSpec, infer_pairs
     summary = infer_pairs("pairs.csv", BatchSpec("out", raw=".pfm"), MatcherSpec("base"), workers=8)
 
 Each Ray actor holds one loaded `StereoMatcher` and writes the files `litematch infer` writes,

@@ -10,7 +10,7 @@ Method, so each number can be read without the code:
   (OpenVINO: compiling, without a blob cache).
 - The input is one rendered synthetic pair (`render_pair(0, H, W)`); H and W must be multiples
   of 32 because the network itself is timed (no padding or resizing).
-- Each (backend, size) is measured in a fresh ``python -m litematch_sdk.evaluation.bench`` process, so
+- Each (backend, size) is measured in a fresh ``python -m litematch_sdk.evaluation.latency`` process, so
   memory peaks are per measurement. After setup (imports, model or session, input) the kernel's
   peak-RSS mark is reset (``/proc/self/clear_refs``), `warmup` untimed and `runs` timed calls
   follow, and ``peak_mem_mb`` is the process's VmHWM over those calls: resident runtime, weights
@@ -46,8 +46,8 @@ from ..backends import registry
 from ..backends.registry import bench_runner
 from ..core.config import PAD_MULTIPLE
 from ..core.hardware import load_average
-from .bench_machine import QUIET_LOAD, load_problem, machine_info  # noqa: F401
-from .bench_report import SGBM, add_latency_exponents, add_speed_ratios, latency_exponent, plot_latency  # noqa: F401
+from .latency_machine import QUIET_LOAD, load_problem, machine_info  # noqa: F401
+from .latency_report import SGBM, add_latency_exponents, add_speed_ratios, latency_exponent, plot_latency  # noqa: F401
 
 #: The backends timed, from the backend table (`litematch_sdk.backends.registry`).
 BACKENDS = registry.names()

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from ..geometry.pointcloud import write_depth
 from ..io import save_image
-from ..io.output_plan import write_together
+from ..io.targets import write_together
 from .result import StereoResult
 from .viz import Style, png_text
 
@@ -63,7 +63,7 @@ def write_outputs(result: StereoResult, left: Path, targets: Targets, style: Sty
                   depth_range: DepthRange = (None, None)) -> list[Path]:
     """Render everything first (the picture `style` asks for; a panel shows the result's own left
     view when it carries one, the rectified one with a rig, else `left`), then write the files
-    together (`output_plan.write_together`: temporaries renamed only once all were written), a PNG
+    together (`targets.write_together`: temporaries renamed only once all were written), a PNG
     with its colour range in a text chunk; returns the paths. Depth (in the rig's unit, see
     `pointcloud.write_depth`), the point cloud and the panel's depth tile keep the depths inside
     `depth_range`."""
