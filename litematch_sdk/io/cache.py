@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ..core.caller import warn
-from . import atomic_write
+from .atomic import atomic_write
 
 ENV_HOME = "LITEMATCH_HOME"
 BLOB_RECORD = "record.json"

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 from PIL import Image
 
-from . import ImageError, ValueRange, check_range, guess_range, read_array, to_rgb255
+from .images import ImageError, ValueRange, check_range, guess_range, read_array, to_rgb255
 
 ImagePair = tuple[np.ndarray, np.ndarray]
 Size = tuple[int, int]          # (height, width)

@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from . import temp_path
+from .atomic import temp_path
 from .pairing import IMAGE_SUFFIXES
 
 
