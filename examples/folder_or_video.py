@@ -7,7 +7,7 @@
 Each video frame is split in the middle into left | right halves (an odd last column is
 dropped); frames are decoded on a thread (`litematch_sdk.video`). --out writes OUT/<name>.png per
 pair (frames: frame_000000.png, ...); --out-video writes one video (10 fps for folders). Both may
-be given. `litematch infer --video` does the video case with colour bars, cameras and Ctrl-C.
+be given. `litematch video` (and `litematch camera`) does the video case with colour bars, cameras and Ctrl-C.
 """
 from __future__ import annotations
 

@@ -63,7 +63,11 @@ def read_video(path: Path) -> list[np.ndarray]:
 
 
 def infer(*args: str) -> Result:
-    return CliRunner().invoke(main, ["infer", *args])
+    return cli("infer", *args)
+
+
+def cli(*args: str) -> Result:
+    return CliRunner().invoke(main, list(args))
 
 
 def patch_predict(monkeypatch: pytest.MonkeyPatch, before: Callable[[int], object]) -> list[int]:
@@ -93,7 +97,7 @@ def test_two_videos_frame_k_is_predict_on_frame_k(ckpt: Path, home: Path) -> Non
     pairs = scene()
     write_video(home / "l.mkv", [l for l, _ in pairs])
     write_video(home / "r.mkv", [r for _, r in pairs])
-    res = infer("--video", "l.mkv", "r.mkv", "-o", "out.mkv", "--raw-dir", "raw", "--model", str(ckpt),
+    res = cli("video", "l.mkv", "r.mkv", "-o", "out.mkv", "--raw-dir", "raw", "--model", str(ckpt),
                 "--backend", "torch")
     assert res.exit_code == 0, res.output
     assert f"wrote {FRAMES} frames to out.mkv" in res.stdout and "frames/s" in res.stdout
@@ -114,7 +118,7 @@ def test_two_videos_frame_k_is_predict_on_frame_k(ckpt: Path, home: Path) -> Non
 def test_side_by_side_every_second_frame_with_panel(ckpt: Path, home: Path) -> None:
     pairs = scene()
     write_video(home / "sbs.mp4", [np.concatenate([l, r], axis=1) for l, r in pairs])
-    res = infer("--video", "sbs.mp4", "--sbs", "-o", "out.mp4", "--every", "2", "--raw-dir", "raw", "--panel",
+    res = cli("video", "sbs.mp4", "--sbs", "-o", "out.mp4", "--every", "2", "--raw-dir", "raw", "--panel",
                 "--model", str(ckpt), "--backend", "torch")
     assert res.exit_code == 0, res.output
     cap = cv2.VideoCapture("out.mp4")
@@ -146,7 +150,7 @@ def test_ctrl_c_finishes_the_frame_and_closes_the_video(ckpt: Path, home: Path, 
     write_video(home / "l.mkv", [l for l, _ in pairs])
     write_video(home / "r.mkv", [r for _, r in pairs])
     calls = patch_predict(monkeypatch, lambda n: n == 3 and signal.raise_signal(signal.SIGINT))  # during frame 2
-    res = infer("--video", "l.mkv", "r.mkv", "-o", "out.mkv", "--raw-dir", "raw", "--model", str(ckpt),
+    res = cli("video", "l.mkv", "r.mkv", "-o", "out.mkv", "--raw-dir", "raw", "--model", str(ckpt),
                 "--backend", "torch")
     assert res.exit_code == 130, res.output
     assert "stopped by Ctrl-C after 3 frames" in res.stderr and "wrote 3 frames to out.mkv" in res.stdout
@@ -161,7 +165,7 @@ def test_an_error_mid_clip_leaves_no_output(ckpt: Path, home: Path, monkeypatch:
     write_video(home / "l.mkv", [l for l, _ in pairs])
     write_video(home / "r.mkv", [r for _, r in pairs])
     patch_predict(monkeypatch, lambda n: n == 4 and fail("frame exploded"))
-    res = infer("--video", "l.mkv", "r.mkv", "-o", "out.mkv", "--model", str(ckpt), "--backend", "torch")
+    res = cli("video", "l.mkv", "r.mkv", "-o", "out.mkv", "--model", str(ckpt), "--backend", "torch")
     assert res.exit_code == 1 and "frame exploded" in res.stderr
     assert sorted(p.name for p in home.iterdir()) == ["l.mkv", "r.mkv"]
 
@@ -173,7 +177,7 @@ def test_cameras_are_grabbed_together_and_drop_stale_frames(ckpt: Path, home: Pa
              1: write_video(home / "cam1.mkv", [r for _, r in pairs])}
     real = cv2.VideoCapture
     monkeypatch.setattr(cv2, "VideoCapture", lambda spec: real(str(files[spec]) if isinstance(spec, int) else spec))
-    res = infer("--camera", "0", "1", "-o", "live.mkv", "--raw-dir", "raw", "--model", str(ckpt),
+    res = cli("camera", "0", "1", "-o", "live.mkv", "--raw-dir", "raw", "--model", str(ckpt),
                 "--backend", "torch")
     assert res.exit_code == 0, res.output
     indices = sorted(int(p.stem.split("_")[1]) for p in (home / "raw").iterdir())
@@ -185,7 +189,7 @@ def test_cameras_are_grabbed_together_and_drop_stale_frames(ckpt: Path, home: Pa
         want = matcher.predict(*pairs[k])                   # lossless: the decoded frame is the written one
         np.testing.assert_array_equal(d[valid], want.disparity[want.valid])
     files[2] = write_video(home / "cam2.mkv", [np.concatenate(p, axis=1) for p in pairs])     # one SBS camera
-    res = infer("--camera", "2", "--sbs", "-o", "sbs.mkv", "--raw-dir", "raw2", "--model", str(ckpt),
+    res = cli("camera", "2", "--sbs", "-o", "sbs.mkv", "--raw-dir", "raw2", "--model", str(ckpt),
                 "--backend", "torch")
     assert res.exit_code == 0, res.output
     k = min(int(p.stem.split("_")[1]) for p in (home / "raw2").iterdir())
@@ -208,19 +212,23 @@ def test_decoding_runs_on_its_own_thread(home: Path) -> None:
 
 
 @pytest.mark.parametrize("args, code, message", [
-    (["--video", "nope.mp4", "r.mkv", "-o", "o.mp4"], 1, "cannot open the left video nope.mp4: file not found"),
-    (["--video", "l.mkv", "r.mkv", "-o", "o.gif"], 1, "unknown extension '.gif'; use one of .mp4, .avi, .mkv"),
-    (["--video", "l.mkv", "r.mkv", "-o", "l.mkv"], 1, "-o l.mkv is an input video"),
-    (["--video", "l.mkv", "-o", "o.mkv"], 2, "--video takes LEFT RIGHT, or one side-by-side source with --sbs"),
-    (["--video", "l.mkv", "r.mkv", "--sbs", "-o", "o.mkv"], 2, "one side-by-side source with --sbs"),
-    (["--camera", "a", "b", "-o", "o.mkv"], 2, "--camera takes OpenCV capture indices"),
-    (["--camera", "7", "8", "-o", "o.mkv"], 1, "cannot open camera 7"),
-    (["l.png", "r.png", "-o", "o.png", "--every", "2"], 2, "--sbs, --every and --raw-dir apply to --video"),
+    (["video", "nope.mp4", "r.mkv", "-o", "o.mp4"], 1, "cannot open the left video nope.mp4: file not found"),
+    (["video", "l.mkv", "r.mkv", "-o", "o.gif"], 1, "unknown extension '.gif'; use one of .mp4, .avi, .mkv"),
+    (["video", "l.mkv", "r.mkv", "-o", "l.mkv"], 1, "-o l.mkv is an input video"),
+    (["video", "l.mkv", "-o", "o.mkv"], 2, "`litematch video` takes LEFT RIGHT, or one side-by-side source with --sbs"),
+    (["video", "l.mkv", "r.mkv", "--sbs", "-o", "o.mkv"], 2, "one side-by-side source with --sbs"),
+    (["camera", "a", "b", "-o", "o.mkv"], 2, "`litematch camera` takes OpenCV capture indices"),
+    (["camera", "7", "8", "-o", "o.mkv"], 1, "cannot open camera 7"),
+    (["infer", "--video", "l.mkv", "-o", "o.mkv"], 2, "`litematch video` takes LEFT RIGHT"),       # the old flag
+    (["infer", "l.png", "r.png", "-o", "o.png", "--every", "2"], 2,
+     "--sbs, --every and --raw-dir belong to `litematch video` and `litematch camera`"),
+    (["infer", "--video", "l.mkv", "r.mkv", "-o", "o.mkv", "--depth", "d.png"], 2,
+     "--calib, --depth, --ply and the filters apply to image pairs"),
 ])
 def test_video_errors(home: Path, args: list[str], code: int, message: str) -> None:
     write_video(home / "l.mkv", [np.zeros((H, W, 3), np.uint8)] * 2)
     write_video(home / "r.mkv", [np.zeros((H, W, 3), np.uint8)] * 2)
-    res = infer(*args, "--random-weights")
+    res = cli(*args, "--random-weights")
     assert res.exit_code == code and message in res.output, res.output
     assert "Traceback" not in res.output and not list(home.glob("o.*")) and not list(home.glob(".*tmp*"))
 
@@ -244,9 +252,27 @@ def test_warnings_are_cli_lines(home: Path) -> None:
     pairs = scene()
     write_video(home / "l.mkv", [l for l, _ in pairs])
     write_video(home / "r.mkv", [r for _, r in pairs])
-    res = infer("--video", "l.mkv", "r.mkv", "-o", "o.mkv", "--every", "3", "--scale", "0.5", "--random-weights",
+    res = cli("video", "l.mkv", "r.mkv", "-o", "o.mkv", "--every", "3", "--scale", "0.5", "--random-weights",
                 "--backend", "torch")
     assert res.exit_code == 0, res.output
     assert "warning: LiteMatch is running with UNTRAINED random weights" in res.stderr
     assert "matcher.predict(" not in res.stderr                # no Python warning source lines
     assert len(read_video(home / "o.mkv")) == 2
+
+
+def test_the_old_infer_flags_still_run_the_video_command_with_a_deprecation(home: Path, ckpt: Path) -> None:
+    """``litematch infer --video`` (and --sbs, --every, --raw-dir) writes what ``litematch video`` writes,
+    and says to use it; the new command says nothing of the kind."""
+    pairs = scene()
+    write_video(home / "l.mkv", [l for l, _ in pairs])
+    write_video(home / "r.mkv", [r for _, r in pairs])
+    common = ["-o", "{}.mkv", "--every", "2", "--raw-dir", "{}", "--model", str(ckpt), "--backend", "torch"]
+    new = cli("video", "l.mkv", "r.mkv", *[a.format("new") for a in common])
+    old = infer("--video", "l.mkv", "r.mkv", *[a.format("old") for a in common])
+    assert new.exit_code == 0 and old.exit_code == 0, (new.output, old.output)
+    assert "deprecated" in old.stderr and "litematch video LEFT RIGHT -o OUT" in old.stderr
+    assert "deprecated" not in new.stderr
+    new_raw, old_raw = sorted((home / "new").glob("*.npy")), sorted((home / "old").glob("*.npy"))
+    assert [p.name for p in new_raw] == [p.name for p in old_raw] and len(new_raw) == FRAMES // 2
+    for a, b in zip(new_raw, old_raw):
+        np.testing.assert_array_equal(np.load(a), np.load(b))

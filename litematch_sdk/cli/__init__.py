@@ -14,9 +14,11 @@ import click
 from .. import __version__
 from ..core.extras import MissingExtraError, is_missing, missing_extra
 
-#: command name -> module (each exposes a module-level `command`)
+#: command name -> module (its module-level `command`), or "module:attribute" for a second command in it
 SUBCOMMANDS = {
     "infer": "infer_cmd",
+    "video": "video_cmd",
+    "camera": "video_cmd:camera_command",
     "rectify": "rectify_cmd",
     "export": "export_cmd",
     "info": "info_cmd",
@@ -35,7 +37,8 @@ class LazyGroup(click.Group):
     def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
         if name not in SUBCOMMANDS:
             return None
-        return import_module(f"{__name__}.{SUBCOMMANDS[name]}").command
+        module, _, attr = SUBCOMMANDS[name].partition(":")
+        return getattr(import_module(f"{__name__}.{module}"), attr or "command")
 
     def invoke(self, ctx: click.Context) -> object:
         try:

@@ -66,10 +66,10 @@ _OPTIONS = [
 
 
 def metric_options(command: Callable[..., Any]) -> Callable[..., Any]:
-    """Add the camera options to a click command (they arrive as keyword arguments)."""
-    for option in reversed(_OPTIONS):
-        command = option(command)
-    return command
+    """Add the camera options to a click command (they arrive as one dict, ``metric_kw``)."""
+    from .option_groups import folded
+
+    return folded("metric_kw", _OPTIONS, dict)(command)
 
 
 def _extension(value: str, allowed: tuple[str, ...], option: str, batch: bool) -> str:
