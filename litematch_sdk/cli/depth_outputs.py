@@ -30,6 +30,7 @@ import click
 from ..camera import FORMATS, CalibrationError, StereoRig
 from ..geometry.pointcloud import DEPTH_EXTENSIONS, METRES_PER_UNIT
 from ..runtime.options import PredictOptions
+from .option_groups import folded
 
 _OPTIONS = [
     click.option("--calib", multiple=True, type=click.Path(dir_okay=False, path_type=Path),
@@ -67,8 +68,6 @@ _OPTIONS = [
 
 def metric_options(command: Callable[..., Any]) -> Callable[..., Any]:
     """Add the camera options to a click command (they arrive as one dict, ``metric_kw``)."""
-    from .option_groups import folded
-
     return folded("metric_kw", _OPTIONS, dict)(command)
 
 

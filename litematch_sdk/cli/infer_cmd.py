@@ -22,13 +22,15 @@ output is checked before the model runs (`litematch_sdk.io.targets`).
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import click
 
+from ..runtime.viz import Style
 from .depth_outputs import MetricOutputs, metric_options
-from .option_groups import Picture, matcher_options, picture_options, sizing_options
+from .option_groups import matcher_options, picture_options, sizing_options
 
 #: The stream flags `litematch video` / `litematch camera` took over, still read here for one release.
 LEGACY_STREAM = "litematch.legacy_stream"
@@ -47,13 +49,13 @@ def _mode(left: Path | None, right: Path | None, dirs: tuple[Any, Any], globs: t
     return full[0]
 
 
-def _check_picture(picture: Picture, metric_kw: dict[str, Any]) -> None:
+def _check_labels(style: Style, metric_kw: dict[str, Any]) -> None:
     """--fx used by a picture or a metric output, and not with a calibration (which gives it)."""
     metric = any(metric_kw[k] is not None for k in ("depth", "ply", "min_depth", "max_depth", "cx", "cy", "doffs"))
-    if picture.fx is not None and not (picture.colorbar or picture.panel or metric):
+    if style.fx is not None and not (style.colorbar or style.panel or metric):
         raise click.UsageError("--fx/--baseline label the colour bar and the panel's depth, and give --depth and "
                                "--ply of a rectified pair: add --colorbar, --panel, --depth or --ply")
-    if picture.fx is not None and metric_kw["calib"]:
+    if style.fx is not None and metric_kw["calib"]:
         raise click.UsageError("--calib gives the focal length, baseline and principal-point offset of the metres: "
                                "drop --fx/--baseline")
 
@@ -115,24 +117,23 @@ def _run_legacy_stream(left: Path | None, right: Path | None, output: Path, metr
               help="With --ray: CPUs reserved per actor, also its thread count.")
 @metric_options
 def command(left: Path | None, right: Path | None, output: Path, spec: Any, raw: str | None, confidence: str | None,
-            sizing: dict[str, Any], picture: Picture, left_dir: Path | None, right_dir: Path | None,
+            sizing: dict[str, Any], style: Style, left_dir: Path | None, right_dir: Path | None,
             left_glob: str | None, right_glob: str | None, manifest: Path | None, ray_address: str | None,
             workers: int, cpus_per_worker: int, metric_kw: dict[str, Any]) -> None:
     """Predict disparity for LEFT RIGHT, or for a batch of pairs (--left-dir/--right-dir, globs or
     --manifest), on this machine or, with --ray, on a Ray cluster (resumable: done pairs are skipped).
     Videos and cameras: `litematch video`, `litematch camera`."""
-    style = picture.style()
-    _check_picture(picture, metric_kw)
-    if _run_legacy_stream(left, right, output, metric_kw, spec=spec, sizing=sizing, picture=picture):
+    _check_labels(style, metric_kw)
+    if _run_legacy_stream(left, right, output, metric_kw, spec=spec, sizing=sizing, style=style):
         return None
     mode = _mode(left, right, (left_dir, right_dir), (left_glob, right_glob), manifest)
     if ray_address is not None and mode == "pair":
         raise click.UsageError("--ray runs batches: give --left-dir/--right-dir, globs or --manifest")
     if ray_address is not None and spec.threads is not None:
         raise click.UsageError("with --ray each actor runs --cpus-per-worker threads: drop --threads")
-    metric = MetricOutputs.from_options(batch=mode != "pair", fx=picture.fx, baseline=picture.baseline, **metric_kw)
+    metric = MetricOutputs.from_options(batch=mode != "pair", fx=style.fx, baseline=style.baseline, **metric_kw)
     if metric.rig is not None:          # the rig labels metres (with its doffs), --fx/--baseline or --calib
-        style = picture.style(metres=False)
+        style = replace(style, fx=None, baseline=None)
     options = metric.options(**sizing, style=style)
     if mode == "pair":
         from .infer_pair import run_pair

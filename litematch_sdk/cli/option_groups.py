@@ -1,7 +1,7 @@
 """Option groups the predicting commands share (`infer`, `video`, `camera`), each folded into one value.
 
 A group adds its click options to a command and hands the command one argument built from them:
-`matcher_options` a `MatcherSpec` (``spec``), `picture_options` a `Picture` (``picture``),
+`matcher_options` a `MatcherSpec` (``spec``), `picture_options` a checked `Style` (``style``),
 `sizing_options` the network-size keywords of `PredictOptions` (``sizing``). A command then reads as
 what it does, and a flag added to a group reaches every command that has it.
 """
@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import click
@@ -60,33 +59,19 @@ matcher_options = folded("spec", [
 ], _spec)
 
 
-@dataclass(frozen=True)
-class Picture:
-    """The picture options as given: colour map and bounds, colour bar, panel, and a rectified pair's
-    focal length (px) and baseline (m) for labels in metres."""
-
-    cmap: str = "turbo"
-    vmin: float | None = None
-    vmax: float | None = None
-    colorbar: bool = False
-    panel: bool = False
-    fx: float | None = None
-    baseline: float | None = None
-
-    def style(self, *, metres: bool = True) -> Style:
-        """The checked `Style` (without the --fx/--baseline labels when `metres` is False: a rig labels them)."""
-        if self.cmap.lower() not in COLORMAPS:
-            raise click.ClickException(f"unknown colour map {self.cmap!r}; choose one of "
-                                       f"{', '.join(sorted(COLORMAPS))}")
-        if self.vmin is not None and self.vmax is not None and self.vmin >= self.vmax:
-            raise click.UsageError(f"--vmin {self.vmin:g} must be below --vmax {self.vmax:g}")
-        if (self.fx is None) != (self.baseline is None):
-            raise click.UsageError("give --fx and --baseline together (focal length in px, baseline in m)")
-        labels = (self.fx, self.baseline) if metres else (None, None)
-        return Style(self.cmap, self.vmin, self.vmax, self.colorbar, self.panel, *labels)
+def _style(cmap: str, vmin: float | None, vmax: float | None, colorbar: bool, panel: bool, fx: float | None,
+           baseline: float | None) -> Style:
+    """The picture options as a checked `Style`: a known colour map, two different bounds, fx with baseline."""
+    if cmap.lower() not in COLORMAPS:
+        raise click.ClickException(f"unknown colour map {cmap!r}; choose one of {', '.join(sorted(COLORMAPS))}")
+    if vmin is not None and vmax is not None and vmin >= vmax:
+        raise click.UsageError(f"--vmin {vmin:g} must be below --vmax {vmax:g}")
+    if (fx is None) != (baseline is None):
+        raise click.UsageError("give --fx and --baseline together (focal length in px, baseline in m)")
+    return Style(cmap, vmin, vmax, colorbar, panel, fx, baseline)
 
 
-picture_options = folded("picture", [
+picture_options = folded("style", [
     click.option("--cmap", default="turbo", show_default=True, help="Colour map of the disparity image."),
     click.option("--vmin", type=float, default=None,
                  help="Disparity (px) of the first colour. [default: 1st percentile]"),
@@ -102,7 +87,7 @@ picture_options = folded("picture", [
                       "panel in metres, and give --depth / --ply without --calib."),
     click.option("--baseline", type=click.FloatRange(min=0, min_open=True), default=None,
                  help="Camera baseline in metres (with --fx)."),
-], Picture)
+], _style)
 
 
 def _sizing(scale: float | None, max_side: int | None, max_disparity: float | None, swap: bool) -> dict[str, Any]:

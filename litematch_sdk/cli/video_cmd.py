@@ -20,8 +20,9 @@ import click
 
 from ..runtime.matcher import MatcherSpec
 from ..runtime.options import PredictOptions
+from ..runtime.viz import Style
 from .common import USER_ERRORS, messages_to_stderr
-from .option_groups import Picture, matcher_options, picture_options, sizing_options
+from .option_groups import matcher_options, picture_options, sizing_options
 
 #: Exit code of a run that Ctrl-C stopped (128 + SIGINT), after a clean close of the video.
 INTERRUPTED_EXIT = 130
@@ -101,9 +102,9 @@ def _stream_command(name: str, summary: str) -> Callable[[Callable[..., Any]], c
 
 
 def run_stream(left: Path | None, right: Path | None, output: Path, *, camera: bool, sbs: bool, every: int,
-               raw_dir: Path | None, spec: MatcherSpec, sizing: dict[str, Any], picture: Picture) -> None:
+               raw_dir: Path | None, spec: MatcherSpec, sizing: dict[str, Any], style: Style) -> None:
     """`run_video` with the options folded by the groups (messages on stderr)."""
-    options = PredictOptions(**sizing, style=picture.style())
+    options = PredictOptions(**sizing, style=style)
     with messages_to_stderr():
         run_video(left, right, output, camera=camera, sbs=sbs, every=every, raw_dir=raw_dir, options=options,
                   matcher=spec, user_errors=USER_ERRORS)
