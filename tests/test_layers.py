@@ -185,3 +185,40 @@ def test_the_old_flat_names_are_gone() -> None:
     for old in ("config", "matcher", "cache", "export"):
         with pytest.raises(ModuleNotFoundError):
             importlib.import_module(f"litematch_sdk.{old}")
+
+
+#: The longest a function may be, and the most parameters a CLI command may take.
+MAX_FUNCTION_LINES = 60
+MAX_COMMAND_PARAMETERS = 25
+#: Functions still over the limit, each to be cut into its steps (the list may only shrink).
+LONG_PENDING = {"serve/app.py:create_app", "training/train.py:_train"}
+#: Commands still over the limit, each to have its options grouped (the list may only shrink).
+WIDE_PENDING = {"train"}
+
+
+def test_functions_are_short() -> None:
+    long = {f"{p.relative_to(PACKAGE)}:{n.name}" for p in PACKAGE.rglob("*.py")
+            for n in ast.walk(ast.parse(p.read_text())) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))
+            and n.end_lineno - n.lineno + 1 > MAX_FUNCTION_LINES}
+    assert long <= LONG_PENDING, sorted(long - LONG_PENDING)
+
+
+def test_no_command_takes_more_than_25_parameters() -> None:
+    """Counted on the command's function; one taking ``**kwargs`` is counted by its click parameters."""
+    import inspect
+
+    import click
+
+    from litematch_sdk.cli import SUBCOMMANDS, main
+
+    ctx = click.Context(main)
+    wide = {}
+    for name in SUBCOMMANDS:
+        cmd = main.get_command(ctx, name)
+        for sub in cmd.commands.values() if isinstance(cmd, click.Group) else [cmd]:
+            params = inspect.signature(sub.callback).parameters.values()
+            count = (len([p for p in sub.params if not getattr(p, "hidden", False)])
+                     if any(p.kind is p.VAR_KEYWORD for p in params) else len(params))
+            if count > MAX_COMMAND_PARAMETERS:
+                wide[sub.name] = count
+    assert set(wide) <= WIDE_PENDING, wide
