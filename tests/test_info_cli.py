@@ -63,7 +63,7 @@ def test_ir_iterations_add_macs():
 
 
 @pytest.mark.parametrize("args, message", [
-    ([], "give one of GRAPH (an .onnx file), --variant base|ir or --open MODEL"),
+    ([], "give one of GRAPH (an .onnx file), --variant base|ir, --calib FILE or --open MODEL"),
     (["--variant", "base", "--iters", "2"], "--iters applies only to --variant ir"),
     (["--variant", "base", "--size", "100x128"], "H and W must be multiples of 32"),
     (["--variant", "base", "--size", "64by128"], "is not HxW"),
