@@ -28,18 +28,17 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..backends import Backend, registry
-from ..backends.registry import auto_backend  # noqa: F401  (public here since the first release)
+from ..backends.planning import OpenRequest, PathLike
 from ..core.caller import warn
 from ..io.stereo_input import load_pair, peek_size
-from .cache import onnx_cache_dir, onnx_cache_key  # noqa: F401  (public here since the first release)
 from .disparity_range import DisparityRangeWarning, check_range, disparity_limit, fitting_scale
 from .local_search import local_search
 from .memory import MemoryLimitError, check_memory
-from .opening import OpenRequest, PathLike, open_backend
+from .opening import open_backend
 from .options import PredictOptions
-from .output_checks import screen_outputs
 from .preprocess import Plan, from_network, make_plan, to_network
-from .result import CONFIDENCE_RANGE, RAW_SUFFIXES, SAVE_KINDS, ImageSource, StereoResult  # noqa: F401
+from .result import ImageSource, StereoResult
+from .screening import screen_outputs
 from .validity import ValidityOptions
 from .views import CHECK_BELOW, CHECK_SIDE, SwappedViewsWarning, swap_check, swap_warning
 
@@ -173,7 +172,7 @@ class StereoMatcher:
         of their values (else decided once for the pair, see `stereo_input.load_pair`). A size
         whose estimated memory does not fit is refused first (`memory.MemoryLimitError`).
         Disparities that are not finite or not in [0, width) are marked invalid and counted in
-        the metadata (`output_checks.screen_outputs`). `local_search` refines the disparity at the
+        the metadata (`screening.screen_outputs`). `local_search` refines the disparity at the
         input's resolution against a census cost within +-4 px where its minimum is distinct
         (`runtime.local_search`; reported in ``metadata["local_search"]``). `options` (a `PredictOptions`) gives all of
         these at once, as the CLI, video, Ray and serve do; it does not mix with the keywords.

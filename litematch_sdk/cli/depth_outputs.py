@@ -30,6 +30,7 @@ import click
 from ..camera import FORMATS, CalibrationError, StereoRig
 from ..geometry.pointcloud import DEPTH_EXTENSIONS, METRES_PER_UNIT
 from ..runtime.options import PredictOptions
+from .option_groups import folded
 
 _OPTIONS = [
     click.option("--calib", multiple=True, type=click.Path(dir_okay=False, path_type=Path),
@@ -66,10 +67,8 @@ _OPTIONS = [
 
 
 def metric_options(command: Callable[..., Any]) -> Callable[..., Any]:
-    """Add the camera options to a click command (they arrive as keyword arguments)."""
-    for option in reversed(_OPTIONS):
-        command = option(command)
-    return command
+    """Add the camera options to a click command (they arrive as one dict, ``metric_kw``)."""
+    return folded("metric_kw", _OPTIONS, dict)(command)
 
 
 def _extension(value: str, allowed: tuple[str, ...], option: str, batch: bool) -> str:
@@ -85,7 +84,7 @@ class MetricOutputs:
     """The camera options of one `litematch infer` run, checked, with the rig read once.
 
     `depth` is a path (one pair) or an extension (batch, ``.npy``); `ply` a path, or ``.ply`` in a
-    batch. Both are written with the pair's other files (`litematch_sdk.runtime.outputs.write_outputs`).
+    batch. Both are written with the pair's other files (`litematch_sdk.runtime.result_files.write_outputs`).
     """
 
     rig: StereoRig | None = None
