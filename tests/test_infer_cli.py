@@ -156,3 +156,17 @@ def test_bad_options_are_refused_before_running(home: Path, args: list[str], mes
 def test_usage_errors(args: list[str]) -> None:
     res = infer(*args, "-o", "o.png")
     assert res.exit_code == 2 and "Traceback" not in res.output
+
+
+def test_local_search_refines_the_network_disparity_at_full_resolution(home: Path) -> None:
+    from litematch_sdk.io import load_image
+    from litematch_sdk.runtime.local_search import local_search
+
+    write_pair(home / "l.png", home / "r.png", 64, 96)
+    assert infer("l.png", "r.png", "-o", "a.png", "--raw", "plain.npy", "--random-weights").exit_code == 0
+    res = infer("l.png", "r.png", "-o", "b.png", "--raw", "searched.npy", "--local-search", "--random-weights")
+    assert res.exit_code == 0, res.output
+    want, _ = local_search(load_image("l.png").astype(np.float32), load_image("r.png").astype(np.float32),
+                           np.load("plain.npy"))
+    np.testing.assert_allclose(np.load("searched.npy"), want, atol=1e-5)
+    assert not np.array_equal(np.load("searched.npy"), np.load("plain.npy"))

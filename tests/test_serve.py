@@ -96,6 +96,18 @@ def test_json_with_colorbar_and_confidence(api: TestClient, matcher: StereoMatch
     np.testing.assert_array_equal(conf, want.confidence_image())
 
 
+def test_local_search_field_gives_the_sdk_option(api: TestClient, matcher: StereoMatcher) -> None:
+    from litematch_sdk.runtime.options import PredictOptions
+
+    left, right = pair()
+    want = matcher.predict(left, right, PredictOptions(local_search=True))
+    r = api.post("/v1/disparity", files=files(left, right), data={"output": "npy", "local_search": "true"})
+    assert r.status_code == 200
+    got = np.load(io.BytesIO(r.content))
+    np.testing.assert_array_equal(got, want.disparity)
+    assert not np.array_equal(got, matcher.predict(left, right).disparity)
+
+
 def test_models_health_ready_schema_and_page(api: TestClient, tiny_ckpt: Path) -> None:
     models = api.get("/v1/models").json()
     assert models["default"] == "tiny"

@@ -3,7 +3,9 @@
 An inference option after the graph (numpy and OpenCV, no training): the network matches at 1/4
 resolution and is precise only to that grid, while plain full-resolution matching sees 1-3 px
 misplacements. Around the network's disparity D, a 7x7 census transform of both views is compared
-(Hamming distance, box-aggregated over 7x7) at the integer disparities round(D) + k, k = -R..R;
+(Hamming distance) at the integer disparities round(D) + k, k = -R..R, and box-aggregated over 7x7
+per offset k (each pixel of the window at its own round(D) + k: one pass per k instead of a volume
+over every disparity, and at a depth edge each side is scored at its own disparity);
 where the cost curve has a distinct interior minimum (best <= `distinct` x the third best), that
 minimum refined by a parabola replaces D. Elsewhere (flat regions, occlusions, image borders) D
 stays: the gate abstains where census has nothing to lock on.
@@ -94,7 +96,9 @@ def local_search(left: np.ndarray, right: np.ndarray, disp: np.ndarray, radius: 
     lo = np.take_along_axis(costs, np.clip(best - 1, 0, 2 * radius)[None], 0)[0]
     hi = np.take_along_axis(costs, np.clip(best + 1, 0, 2 * radius)[None], 0)[0]
     curvature = lo - 2 * c + hi
-    take = finite & interior & (c <= distinct * third) & (curvature > 0)
     offset = np.clip(0.5 * (lo - hi) / np.where(curvature > 0, curvature, 1), -0.5, 0.5)
-    refined = np.where(take, np.maximum(base + (best - radius) + offset, 0), disp).astype(np.float32)
+    moved = base + (best - radius) + offset
+    inside = (moved >= 0) & (moved <= np.arange(disp.shape[1])[None, :])    # the match stays in the right view
+    take = finite & interior & (c <= distinct * third) & (curvature > 0) & inside
+    refined = np.where(take, moved, disp).astype(np.float32)
     return refined, SearchReport(float(take.mean()), radius, distinct)

@@ -209,9 +209,11 @@ class StereoMatcher:
 
     @staticmethod
     def _searched(result: StereoResult, l_img: np.ndarray, r_img: np.ndarray) -> StereoResult:
-        """`result` with its disparity refined by the full-resolution local search (`runtime.local_search`)."""
+        """`result` with its valid pixels refined by the full-resolution local search (`runtime.local_search`);
+        invalid ones are neither searched nor used as a neighbour's evidence."""
         t0 = time.perf_counter()
-        disp, report = local_search(l_img, r_img, result.disparity)
+        searched, report = local_search(l_img, r_img, np.where(result.valid, result.disparity, np.nan))
+        disp = np.where(result.valid, searched, result.disparity)
         latency = {**result.metadata["latency_ms"], "local_search": (time.perf_counter() - t0) * 1e3}
         latency["total"] = latency["total"] + latency["local_search"]
         meta = {**result.metadata, "local_search": report.as_dict(), "latency_ms": latency}

@@ -75,7 +75,7 @@ def _predict(name: str, matcher: StereoMatcher, metrics: Metrics, left: bytes, r
         r_img = decode_image("right", right)
         alive()
         result = matcher.predict(l_img, r_img, PredictOptions(scale=form.scale, max_side=form.max_side, bgr=True,
-                                                              rig=rig))
+                                                              rig=rig, local_search=form.local_search))
         del l_img, r_img
         alive()
         q = quantity(result)

@@ -29,6 +29,7 @@ class PairForm:
     cmap: str
     colorbar: bool
     confidence: bool
+    local_search: bool = False
 
 
 def pair_form(
@@ -42,8 +43,9 @@ def pair_form(
     cmap: Annotated[str, Form(description="colour map of the png")] = "turbo",
     colorbar: Annotated[bool, Form(description="draw a labelled colour bar under the png")] = False,
     confidence: Annotated[bool, Form(description="add the confidence map (output=json)")] = False,
+    local_search: Annotated[bool, Form(description="refine at full resolution by the census local search")] = False,
 ) -> PairForm:
-    return PairForm(left, right, model, iters, scale, max_side, output, cmap, colorbar, confidence)
+    return PairForm(left, right, model, iters, scale, max_side, output, cmap, colorbar, confidence, local_search)
 
 
 #: The most characters of a client's value an error message repeats.
