@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import onnx
 from onnx import numpy_helper
+from precision_contract import compare_sets, disparities, interleaved
 
 from litematch_sdk.backends.openvino_backend import OpenVinoBackend
 from litematch_sdk.backends.ort_backend import OrtBackend
@@ -95,17 +96,13 @@ def backends(int8: Path, threads: int) -> dict[str, Any]:
 
 
 def speed(runs: dict[str, Any], size: tuple[int, int], rounds: int) -> dict[str, Any]:
-    from int8_quantisation import interleaved_times
-
-    times, med = interleaved_times(runs, size, rounds)
-    return {"size": f"{size[0]}x{size[1]}", "rounds": rounds, "times_s": times, "median_s": med,
+    med = interleaved({name: StereoMatcher.from_backend(b, model=name) for name, b in runs.items()}, size, rounds)
+    return {"size": f"{size[0]}x{size[1]}", "rounds": rounds, "median_s": med,
             "int8_speedup": {"onnxruntime": med["onnxruntime fp32"] / med["onnxruntime int8"],
                              "openvino": med["openvino f32"] / med["openvino int8+f32"]}}
 
 
 def run_graphs(teacher, student, info, sets, ref, args) -> dict[str, Any]:
-    from qat_int8 import compare, disparities
-
     from litematch_sdk.backends.torch_backend import TorchBackend
 
     path = args.out / "litematch-base-synth-v5-int8.onnx"
@@ -115,9 +112,9 @@ def run_graphs(teacher, student, info, sets, ref, args) -> dict[str, Any]:
     runs = backends(path, args.threads)
     for name, b in runs.items():
         d = disparities(StereoMatcher.from_backend(b, model=name), sets)
-        out[name] = {"vs_fp32_torch": compare(ref, d, sets)}
+        out[name] = {"vs_fp32_torch": compare_sets(ref, d, sets)}
         if "int8" in name:
-            out[name]["vs_torch_fake_quant"] = compare(torch_q, d, sets)
+            out[name]["vs_torch_fake_quant"] = compare_sets(torch_q, d, sets)
         print(name, out[name], flush=True)
     if args.speed:
         out["speed"] = speed(runs, args.size, args.rounds)

@@ -7,8 +7,9 @@ stay float). Calibration and fine-tuning use ONLY procedural pairs (`render_pair
 the held-out range; photograph textures from `--textures` as in training); the held-out
 synthetic set and the real Middlebury pair are for evaluation only.
 
-Contract against fp32 (the fp32 torch model, full size through `StereoMatcher`): mean |delta d|
-<= 0.1 px and Bad-2 within 0.5 points, on the held-out synthetic pairs and on the real pair.
+Judged by the accuracy contract (`litematch_sdk.core.precision.CONTRACT`, `precision_contract.py`)
+against the fp32 torch model, full size through `StereoMatcher`, on the held-out synthetic pairs
+and on the real pair.
 
     python benchmarks/real_pair_middlebury.py --out runs/middlebury-real
     python benchmarks/qat_int8.py --scope no-cost --qat-minutes 25 --out runs/qat --export --speed
@@ -28,22 +29,22 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
+from precision_contract import compare_sets, disparities
+from qat_graphs import run_graphs
 
 from litematch_sdk.backends.torch_backend import TorchBackend
+from litematch_sdk.core.precision import CONTRACT
 from litematch_sdk.data.datasets import open_dataset
 from litematch_sdk.data.synthetic import HELDOUT_SEED_BASE, heldout_set, render_pair
 from litematch_sdk.data.textures import TexturePool
 from litematch_sdk.evaluation.latency import parse_size
-from litematch_sdk.evaluation.metrics import error_counts
 from litematch_sdk.runtime.matcher import StereoMatcher
 from litematch_sdk.training import qat
 from litematch_sdk.training.train import synthetic_batches, to_tensors
 from litematch_sdk.weights.load import load_model
 
 ROOT = Path(__file__).resolve().parents[1]
-CONTRACT = {"mean_abs_delta_px": 0.1, "bad2_change_points": 0.5}
 CALIB_SEED0 = 1_000_000          # training seeds (below HELDOUT_SEED_BASE), as benchmarks/int8_quantisation.py
 TRAIN_SEED = 3                   # synthetic_batches: pair k is 3 * 1_000_003 + k, below the held-out range
 
@@ -62,26 +63,8 @@ def eval_sets(real: Path, heldout: int) -> dict[str, list[Any]]:
             "real pair (Middlebury)": list(open_dataset("middlebury", real))}
 
 
-def disparities(matcher: StereoMatcher, sets: dict[str, list[Any]]) -> dict[str, list[np.ndarray]]:
-    return {name: [matcher.predict(s.left, s.right).disparity for s in pairs] for name, pairs in sets.items()}
-
-
-def compare(ref: dict[str, list[np.ndarray]], test: dict[str, list[np.ndarray]], sets: dict[str, list[Any]]
-            ) -> dict[str, dict[str, float]]:
-    """Per set: mean |d - d_ref| (pixels of all pairs), max, Bad-2 of both (mean over pairs) and the change."""
-    out = {}
-    for name, pairs in sets.items():
-        delta = np.concatenate([np.abs(a - b).ravel() for a, b in zip(test[name], ref[name])])
-        bad2 = [np.mean([error_counts(d, s.disp, s.valid).metrics()["bad2"] for d, s in zip(ds, pairs)])
-                for ds in (ref[name], test[name])]
-        out[name] = {"mean_abs_delta_px": float(delta.mean()), "max_abs_delta_px": float(delta.max()),
-                     "bad2_fp32": float(bad2[0]), "bad2": float(bad2[1]),
-                     "bad2_change_points": float(bad2[1] - bad2[0])}
-    return out
-
-
-def meets(rows: dict[str, dict[str, float]]) -> bool:
-    return all(abs(r[k]) <= v for r in rows.values() for k, v in CONTRACT.items())
+def meets(rows: dict[str, dict[str, Any]]) -> bool:
+    return all(r["within"] for r in rows.values())
 
 
 def distill_loss(student: dict, teacher: dict) -> tuple[torch.Tensor, dict[str, float]]:
@@ -168,7 +151,7 @@ def main() -> None:
                                  "seeds": [CALIB_SEED0, CALIB_SEED0 + args.calib - 1],
                                  "seconds": time.perf_counter() - t0}
         matcher = StereoMatcher.from_backend(TorchBackend(student, threads=args.threads), **facts)
-        report["ptq"] = compare(ref, disparities(matcher, sets), sets)
+        report["ptq"] = compare_sets(ref, disparities(matcher, sets), sets)
         print("PTQ", json.dumps(report["ptq"], indent=1), flush=True)
         save()
         if args.qat_minutes > 0:
@@ -177,12 +160,10 @@ def main() -> None:
             torch.save(student.state_dict(), args.out / "qat_state.pt")
     if args.resume is not None or args.qat_minutes > 0:
         matcher = StereoMatcher.from_backend(TorchBackend(student, threads=args.threads), **facts)
-        report["qat"] = compare(ref, disparities(matcher, sets), sets)
+        report["qat"] = compare_sets(ref, disparities(matcher, sets), sets)
         print("QAT", json.dumps(report["qat"], indent=1), flush=True)
         save()
     if args.export:
-        from qat_graphs import run_graphs
-
         report["graphs"] = run_graphs(teacher, student, info, sets, ref, args)
     report["loadavg_end"] = os.getloadavg()[0]
     report["meets_contract"] = {k: meets(v) for k, v in report.items() if k in ("ptq", "qat")}

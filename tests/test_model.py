@@ -19,7 +19,7 @@ from litematch_sdk.model.budget import (
 from litematch_sdk.model.cost_lookup import lookup_cost
 from litematch_sdk.model.cost_volume import correlation_volume, soft_argmax
 from litematch_sdk.model.fusion import GatedFusion
-from litematch_sdk.model.highpass import highpass, highpass_fft_reference, lowpass_matrix
+from litematch_sdk.model.highpass import highpass, highpass_fft, highpass_fft_reference, highpass_matmul, lowpass_matrix
 from litematch_sdk.model.ir_gates import SelectiveGate
 from litematch_sdk.model.upsample import convex_upsample
 
@@ -184,7 +184,9 @@ def test_highpass_matches_fft_reference(h, w):
     img = torch.rand(2, 3, h, w, generator=torch.Generator().manual_seed(h * w)) * 255
     # float32 rounding on 0..255 values: these seeded draws reach 6.1e-5 .. 9.2e-5 (up to 1.2e-4 was
     # seen over 30 unseeded draws at 96x160, which is why the input is seeded)
-    assert (highpass(img) - highpass_fft_reference(img)).abs().max() < 1e-4
+    assert (highpass_matmul(img) - highpass_fft_reference(img)).abs().max() < 1e-4
+    assert (highpass_fft(img) - highpass_fft_reference(img)).abs().max() < 1e-4
+    assert highpass(img).equal(highpass_fft(img))                     # torch runs the FFT form
 
 
 def test_highpass_removes_the_low_rectangle_exactly():

@@ -53,3 +53,22 @@ def test_starters_predict_as_before_the_convention_switches(isolated_home: Path,
     mean, pixels = GOLDEN[alias]
     assert abs(float(d.mean()) - mean) < 2e-5
     np.testing.assert_allclose([float(d[16 * i, 32 * i]) for i in range(8)], pixels, rtol=0, atol=2e-5)
+
+
+def test_fft_highpass_keeps_the_shipped_output(isolated_home: Path, monkeypatch: pytest.MonkeyPatch, sample) -> None:
+    """torch runs the high-pass through torch.fft, graphs through its matmul form. On the shipped base
+    weights and the bundled pair the FFT form's disparity is within 1e-4 px of the exact (float64) filter's,
+    closer than the matmul form's float32 rounding leaves it (measured 5e-5 against 2e-4 px), so the two
+    forms differ by that rounding alone: at most 3e-4 px, 2e-6 px on average."""
+    from litematch_sdk.model import highpass, litematch
+
+    monkeypatch.delenv("LITEMATCH_MANIFEST_DIR")
+    left, right, _ = sample
+    matcher = StereoMatcher("base", backend="torch")
+    disp = {}
+    for form in (highpass.highpass_fft, highpass.highpass_matmul, highpass.highpass_fft_reference):
+        monkeypatch.setattr(litematch, "highpass", form)
+        disp[form.__name__] = matcher.predict(left, right).disparity
+    fft, matmul, exact = (disp[k] for k in ("highpass_fft", "highpass_matmul", "highpass_fft_reference"))
+    assert np.isfinite(fft).all() and np.abs(fft - exact).max() < 1e-4
+    assert np.abs(fft - matmul).max() < 3e-4 and np.abs(fft - matmul).mean() < 1e-5

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..core.caller import warn
 from ..core.hardware import env_threads
-from ..core.precision import precision_note
+from ..core.precision import auto_choice, precision_note
 from . import PRECISIONS, BackendError, GraphLoadError, check_precision
 from .graph_facts import first_line, graph_facts, run_error
 
@@ -36,8 +36,7 @@ DEVICE = "CPU"
 _FIRST_INFER = threading.Lock()
 _numpy_ready = False
 INSTALL = "pip install 'litematch-sdk[openvino]' (or pip install openvino)"
-#: What ``precision="auto"`` compiles, on every CPU: the fastest precision within the accuracy contract
-#: (the backend table's row says the same: its ``auto_precision``, which the opening plan reads).
+#: What ``precision="auto"`` compiles where `litematch_sdk.core.precision.AUTO_BY_CPU_CLASS` names no float one.
 AUTO_PRECISION = "f32"
 
 
@@ -81,9 +80,13 @@ def native_bf16(core: Any) -> bool:
 
 
 def resolve_precision(precision: str) -> str:
-    """`precision` with "auto" made concrete: `AUTO_PRECISION` (f32) on every CPU, native bf16 or not."""
+    """`precision` with "auto" made concrete: this CPU class's float choice (`AUTO_BY_CPU_CLASS`) where
+    that is OpenVINO, else `AUTO_PRECISION` (f32)."""
     precision = check_precision(precision, PRECISIONS, "the openvino backend")
-    return AUTO_PRECISION if precision == "auto" else precision
+    if precision != "auto":
+        return precision
+    choice = auto_choice()
+    return choice.precision if choice.backend == "openvino" and choice.precision in PRECISIONS else AUTO_PRECISION
 
 
 def fastest_precision(core: Any) -> str:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from ..core.precision import auto_choice
 from . import PRECISIONS, BackendError, check_precision, registry
 from .registry import AUTO, GraphRequest
 
@@ -123,11 +124,14 @@ def _given_graph(req: OpenRequest) -> OpenPlan:
 
 
 def _precision(runtime: str, precision: str, graph_fp32: bool = False) -> str:
-    """`precision` as the runtime is to be given it: "auto" becomes the row's `auto_precision` (for a
-    runtime that computes in its graph's precision, f32 when the graph is known to be f32)."""
+    """`precision` as the runtime is to be given it: "auto" becomes this CPU class's measured precision
+    where its `auto_choice` is this runtime, else the row's `auto_precision` (for a runtime that computes
+    in its graph's precision, f32 when the graph is known to be f32)."""
     if precision != "auto":
         return precision
-    row = registry.spec(runtime)
+    row, measured = registry.spec(runtime), auto_choice()
+    if measured.backend == runtime and measured.precision in row.precisions:   # this CPU class's measured choice
+        return measured.precision
     return row.auto_precision or ("f32" if graph_fp32 else "auto")
 
 

@@ -123,10 +123,11 @@ def auto_backend(device: str, *, graph: bool, random_init: bool, precision: str 
     """The backend ``backend="auto"`` runs (the README's table).
 
     The first row of `BACKENDS` that runs on `device`, is available and computes in `precision`:
-    on CPU OpenVINO if installed, else onnxruntime, else torch; on CUDA onnxruntime when it has the
-    CUDA or TensorRT provider, else torch. Random weights run on torch (they are never exported to
-    the cache); a given ``.onnx`` `graph` runs on a graph runtime only; asking for onnxruntime
-    `providers` picks it.
+    on CPU OpenVINO if installed, else onnxruntime, else torch (on every CPU class measured, the backend
+    of its `litematch_sdk.core.precision.auto_choice`, which tests/test_precision_contract.py holds to);
+    on CUDA onnxruntime when it has the CUDA or TensorRT provider, else torch. Random weights run on torch
+    (they are never exported to the cache); a given ``.onnx`` `graph` runs on a graph runtime only;
+    asking for onnxruntime `providers` picks it.
     """
     if providers is not None and (graph or not random_init):
         return next(s.name for s in BACKENDS if s.takes_providers)

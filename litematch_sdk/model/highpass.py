@@ -1,4 +1,4 @@
-"""The Fourier high-pass B_h of eqs. 5-6, exact and in plain ONNX-friendly ops.
+"""The Fourier high-pass B_h of eqs. 5-6: through torch.fft in torch, exact in plain ONNX ops in a graph.
 
 Mask definition (see docs/architecture.md): for an unshifted FFT index k of a length-N axis the
 frequency magnitude is |u| = min(k, N - k); a bin is *low* when 4 * |u| < N. A bin is removed
@@ -48,8 +48,32 @@ def lowpass_matrix(n: int, like: torch.Tensor) -> torch.Tensor:
     return kernel / n_t.to(like.dtype)
 
 
+def exporting() -> bool:
+    """Whether the model is being traced into a graph (torch.export, the ONNX exporters, jit)."""
+    return torch.compiler.is_exporting() or torch.onnx.is_in_onnx_export() or torch.jit.is_tracing()
+
+
 def highpass(image: torch.Tensor) -> torch.Tensor:
-    """B_h filtering of eq. 5 for a (B, C, H, W) tensor: J - A_H J A_W with J = I - mean(I).
+    """B_h filtering of eq. 5 for a (B, C, H, W) tensor: through torch.fft when run in torch
+    (O(HW log HW)), in the matmul form `highpass_matmul` when traced into a graph (plain ops) and on
+    the meta device, where the MAC count (`litematch_sdk.evaluation.bench.count_macs`) is the graph's."""
+    return highpass_matmul(image) if exporting() or image.is_meta else highpass_fft(image)
+
+
+def highpass_fft(image: torch.Tensor) -> torch.Tensor:
+    """B_h through a real 2-D FFT of I - mean(I): the low rectangle's bins set to zero and back."""
+    h, w = image.shape[-2], image.shape[-1]
+    dtype = image.dtype if image.dtype in (torch.float32, torch.float64) else torch.float32
+    centred = (image - image.mean(dim=(-2, -1), keepdim=True)).to(dtype)
+    spec = torch.fft.rfft2(centred)
+    k_h = torch.arange(h, device=image.device)
+    k_w = torch.arange(w // 2 + 1, device=image.device)   # rfft's non-negative W frequencies
+    removed = (4 * torch.minimum(k_h, h - k_h) < h)[:, None] & (4 * k_w < w)[None, :]
+    return torch.fft.irfft2(spec.masked_fill(removed, 0), s=(h, w)).to(image.dtype)
+
+
+def highpass_matmul(image: torch.Tensor) -> torch.Tensor:
+    """B_h as J - A_H J A_W with J = I - mean(I), in plain ONNX-friendly ops (the exported form).
 
     The DC bin is in the removed rectangle, so subtracting the per-channel mean first changes
     nothing mathematically and halves the float32 rounding error (max |error| vs torch.fft on
@@ -62,7 +86,7 @@ def highpass(image: torch.Tensor) -> torch.Tensor:
 
 
 def highpass_fft_reference(image: torch.Tensor) -> torch.Tensor:
-    """The same filter through torch.fft, kept as the reference the tests compare against."""
+    """The same filter through a complex float64 torch.fft, the reference the tests compare against."""
     h, w = image.shape[-2], image.shape[-1]
 
     def low_mask(n: int) -> torch.Tensor:
