@@ -103,8 +103,8 @@ class AutoChoice:
     table: str                        # the results file that command wrote (repository path)
 
 
-#: The fastest (backend, precision) within `CONTRACT` per CPU class (`cpu_class`): each runtime's auto
-#: reads it, and the backend registry's row order (`auto_backend`) must pick its backend; a class not
+#: The fastest (backend, precision) within `CONTRACT` per CPU class (`cpu_class`): the opening plan and
+#: OpenVINO's auto read it, and the backend registry's row order (`auto_backend`) must pick its backend; a class not
 #: listed runs `DEFAULT_AUTO`.
 #: Re-measure with the row's command before changing a row (tests/test_precision_contract.py reads its table).
 AUTO_BY_CPU_CLASS: dict[str, AutoChoice] = {
