@@ -41,7 +41,7 @@ from litematch_sdk.data.textures import TexturePool
 from litematch_sdk.evaluation.latency import parse_size
 from litematch_sdk.runtime.matcher import StereoMatcher
 from litematch_sdk.training import qat
-from litematch_sdk.training.train import synthetic_batches, to_tensors
+from litematch_sdk.training.batches import synthetic_batches, to_tensors
 from litematch_sdk.weights.load import load_model
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -191,9 +191,9 @@ def test_the_old_flat_names_are_gone() -> None:
 MAX_FUNCTION_LINES = 60
 MAX_COMMAND_PARAMETERS = 25
 #: Functions still over the limit, each to be cut into its steps (the list may only shrink).
-LONG_PENDING = {"training/train.py:_train"}
+LONG_PENDING: set[str] = set()
 #: Commands still over the limit, each to have its options grouped (the list may only shrink).
-WIDE_PENDING = {"train"}
+WIDE_PENDING: set[str] = set()
 
 
 def test_functions_are_short() -> None:

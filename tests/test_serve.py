@@ -101,11 +101,13 @@ def test_local_search_field_gives_the_sdk_option(api: TestClient, matcher: Stere
 
     left, right = pair()
     want = matcher.predict(left, right, PredictOptions(local_search=True))
-    r = api.post("/v1/disparity", files=files(left, right), data={"output": "npy", "local_search": "true"})
+    r = api.post("/v1/disparity", files=files(left, right), data={"output": "npy"})        # on by default
     assert r.status_code == 200
-    got = np.load(io.BytesIO(r.content))
-    np.testing.assert_array_equal(got, want.disparity)
-    assert not np.array_equal(got, matcher.predict(left, right).disparity)
+    np.testing.assert_array_equal(np.load(io.BytesIO(r.content)), want.disparity)
+    off = api.post("/v1/disparity", files=files(left, right), data={"output": "npy", "local_search": "false"})
+    np.testing.assert_array_equal(np.load(io.BytesIO(off.content)),
+                                  matcher.predict(left, right, PredictOptions(local_search=False)).disparity)
+    assert not np.array_equal(np.load(io.BytesIO(off.content)), want.disparity)
 
 
 def test_models_health_ready_schema_and_page(api: TestClient, tiny_ckpt: Path) -> None:

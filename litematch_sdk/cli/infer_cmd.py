@@ -96,6 +96,10 @@ def _run_legacy_stream(left: Path | None, right: Path | None, output: Path, metr
 @click.option("--raw", default=None, help="Also write raw disparity: .pfm, .npy or .png (KITTI 16-bit).")
 @click.option("--confidence", default=None, help="Also write the confidence as an 8-bit grey image.")
 @sizing_options
+@click.option("--local-search/--no-local-search", default=True, show_default=True,
+              help="Refine the disparity at the input's resolution: snap it to a census-cost minimum within +-4 px "
+                   "where that minimum is distinct (the network's 1-3 px misplacements); --no-local-search gives "
+                   "the network's own output.")
 @picture_options
 @_legacy_option("--video", is_flag=True, default=None)
 @_legacy_option("--camera", is_flag=True, default=None)
@@ -117,7 +121,7 @@ def _run_legacy_stream(left: Path | None, right: Path | None, output: Path, metr
               help="With --ray: CPUs reserved per actor, also its thread count.")
 @metric_options
 def command(left: Path | None, right: Path | None, output: Path, spec: Any, raw: str | None, confidence: str | None,
-            sizing: dict[str, Any], style: Style, left_dir: Path | None, right_dir: Path | None,
+            sizing: dict[str, Any], local_search: bool, style: Style, left_dir: Path | None, right_dir: Path | None,
             left_glob: str | None, right_glob: str | None, manifest: Path | None, ray_address: str | None,
             workers: int, cpus_per_worker: int, metric_kw: dict[str, Any]) -> None:
     """Predict disparity for LEFT RIGHT, or for a batch of pairs (--left-dir/--right-dir, globs or
@@ -134,7 +138,7 @@ def command(left: Path | None, right: Path | None, output: Path, spec: Any, raw:
     metric = MetricOutputs.from_options(batch=mode != "pair", fx=style.fx, baseline=style.baseline, **metric_kw)
     if metric.rig is not None:          # the rig labels metres (with its doffs), --fx/--baseline or --calib
         style = replace(style, fx=None, baseline=None)
-    options = metric.options(**sizing, style=style)
+    options = metric.options(**sizing, local_search=local_search, style=style)
     if mode == "pair":
         from .infer_pair import run_pair
 

@@ -2,8 +2,7 @@
 
 A group adds its click options to a command and hands the command one argument built from them:
 `matcher_options` a `MatcherSpec` (``spec``), `picture_options` a checked `Style` (``style``),
-`sizing_options` the keywords of `PredictOptions` that decide how the disparity is computed (network size,
-view order, the full-resolution local search: ``sizing``). A command then reads as
+`sizing_options` the network-size keywords of `PredictOptions` (``sizing``). A command then reads as
 what it does, and a flag added to a group reaches every command that has it.
 """
 from __future__ import annotations
@@ -91,14 +90,12 @@ picture_options = folded("style", [
 ], _style)
 
 
-def _sizing(scale: float | None, max_side: int | None, max_disparity: float | None, swap: bool,
-            local_search: bool) -> dict[str, Any]:
+def _sizing(scale: float | None, max_side: int | None, max_disparity: float | None, swap: bool) -> dict[str, Any]:
     if scale is not None and max_side is not None:
         raise click.UsageError("give either --scale or --max-side, not both")
     if scale is not None and max_disparity is not None:
         raise click.UsageError("--max-disparity picks the scale: give either --scale or --max-disparity")
-    return {"scale": scale, "max_side": max_side, "max_disparity": max_disparity, "swap": swap,
-            "local_search": local_search}
+    return {"scale": scale, "max_side": max_side, "max_disparity": max_disparity, "swap": swap}
 
 
 sizing_options = folded("sizing", [
@@ -112,7 +109,4 @@ sizing_options = folded("sizing", [
     click.option("--swap", is_flag=True,
                  help="The pair was given right view first: exchange the views (a low-confidence result checks both "
                       "orders and warns when they look swapped)."),
-    click.option("--local-search", is_flag=True,
-                 help="Refine the disparity at the input's resolution: snap it to a census-cost minimum within "
-                      "+-4 px where that minimum is distinct (fixes the network's 1-3 px misplacements; tens of ms)."),
 ], _sizing)

@@ -1,11 +1,14 @@
 """`litematch train`: the two-stage trainer (section 3.4); under torchrun, one DDP rank of it."""
 from __future__ import annotations
 
+from typing import Any
+
 import click
 
 from ..core import config
 from ..training.schedules import SCHEDULES
 from .common import precision_option
+from .option_groups import folded
 
 
 def _crop(value: str) -> tuple[int, int]:
@@ -60,48 +63,79 @@ def _check_data(data: str, val_data: str | None) -> None:
             raise click.ClickException(f"{option}: {e}") from None
 
 
+def _data_fields(data: str, val_data: str | None, textures: str | None, scenes: str, crop: str,
+                 workers: int) -> dict[str, Any]:
+    _check_data(data, val_data)
+    return {"data": data, "val_data": val_data, "textures": textures, "scenes": scenes, "crop": _crop(crop),
+            "workers": workers}
+
+
+#: What the run trains on: the data, its validation, the synthetic generator's options and the crop.
+data_options = folded("data_fields", [
+    click.option("--data", default="synthetic", show_default=True,
+                  help="'synthetic' (procedural pairs) or NAME:PATH: folder:PATH (your own left/ right/ disp/ pairs), "
+                       "sceneflow, kitti2012, kitti2015, middlebury, eth3d, drivingstereo (docs/training.md)."),
+    click.option("--val-data", default=None,
+                  help="What validation scores: 'synthetic' or NAME:PATH. [default: a held-out tenth (at least one "
+                       "pair) of a --data dataset, the procedural held-out set for --data synthetic]"),
+    click.option("--textures", type=click.Path(exists=True, file_okay=False), default=None,
+                  help="Folder of photographs: some synthetic surfaces get patches of them "
+                       "(never use images you evaluate on)."),
+    click.option("--scenes", default="planar", show_default=True, callback=_scenes,
+                  help="Synthetic scene features, each opt-in (comma list): curved (curved surfaces), crowd (tens "
+                       "of occluding objects), thin (wires, spokes, slats, fences), jumps (foreground far in front), "
+                       "flat (textureless), repeat (periodic textures), misalign (+-0.5 px vertical), blur (unequal "
+                       "blur and exposure), scale (RAFT-Stereo-style resize and stretch); presets: planar (none), "
+                       "geometry (the first six), camera (the last three), all."),
+    click.option("--crop", default="128x256", show_default=True, help="Training crop HxW (multiples of 32)."),
+    click.option("--workers", type=click.IntRange(0), default=0, show_default=True,
+                  help="Processes rendering synthetic pairs ahead of the trainer (for a GPU); 0: one thread of this "
+                       "process."),
+], _data_fields)
+#: How the cost volumes are read out and supervised.
+volume_options = folded("volume_fields", [
+    click.option("--readout", type=click.Choice(config.READOUTS), default=None,
+                  help="How D0/D2 are read out of the cost volumes: subbin (arg-max + parabola, the SDK's default) or "
+                       "softargmax (the v3 starters'); default: the --init checkpoint's, and softargmax from scratch "
+                       "(its dense gradient trains a new volume; switch to subbin when fine-tuning)."),
+    click.option("--cvc-target", type=click.Choice(config.CVC_TARGETS), default="onehot", show_default=True,
+                  help="CVC loss target: the paper's one-hot of the quantised bin, or a two-hot at the two bins around "
+                       "the ground truth (sub-bin exact)."),
+    click.option("--dense-c2", type=click.FloatRange(min=0), default=0.0, show_default=True,
+                  help="Weight of a dense soft-argmax Smooth-L1 on C2 beside the sub-bin one (stages 1 and 3): holds "
+                       "the whole refined volume, which a long joint run at a sustained LR otherwise lets drift."),
+], lambda **fields: fields)
+#: The model grown from --init: IR iterations, E_corr's form, the full-resolution stage.
+model_options = folded("model_fields", [
+    click.option("--iters", type=click.IntRange(1, config.MAX_IR_ITERS), default=None,
+                  help="IR iterations during training."),
+    click.option("--e-corr", "e_corr", type=click.Choice(config.E_CORR_FORMS), default=None,
+                  help="E_corr's form for a model grown from --init: 'transformer' is the figure's (E_corr "
+                       "and Psi then train from scratch); default: the checkpoint's."),
+    click.option("--fullres", type=click.Choice(config.FULLRES_FORMS), default=None,
+                  help="The full-resolution refinement stage after the upsampling (ours, beyond the paper): 'local' "
+                       "adds it to --init's model (trained from scratch: --stage 4 first), 'none' drops it; default: "
+                       "the checkpoint's."),
+], lambda **fields: fields)
+
+
 @click.command("train")
 @click.option("--stage", type=click.IntRange(1, 4), required=True,
               help="1: encoders + cost volume; 2: refinement (stage 1 frozen); 3: joint fine-tune of a trained "
                    "model, every parameter, L_stage1 + L_stage2 (supplement S3; use a low --lr); 4: the "
                    "full-resolution stage alone (ours; every other parameter frozen).")
 @click.option("--variant", type=click.Choice(config.VARIANTS), default="base", show_default=True)
-@click.option("--data", default="synthetic", show_default=True,
-              help="'synthetic' (procedural pairs) or NAME:PATH: folder:PATH (your own left/ right/ disp/ pairs), "
-                   "sceneflow, kitti2012, kitti2015, middlebury, eth3d, drivingstereo (docs/training.md).")
-@click.option("--val-data", default=None,
-              help="What validation scores: 'synthetic' or NAME:PATH. [default: a held-out tenth (at least one pair) "
-                   "of a --data dataset, the procedural held-out set for --data synthetic]")
-@click.option("--textures", type=click.Path(exists=True, file_okay=False), default=None,
-              help="Folder of photographs: some synthetic surfaces get patches of them "
-                   "(never use images you evaluate on).")
-@click.option("--scenes", default="planar", show_default=True, callback=_scenes,
-              help="Synthetic scene features, each opt-in (comma list): curved (curved surfaces), crowd (tens of "
-                   "occluding objects), thin (wires, spokes, slats, fences), jumps (foreground far in front), flat "
-                   "(textureless), repeat (periodic textures), misalign (+-0.5 px vertical), blur (unequal blur and "
-                   "exposure), scale (RAFT-Stereo-style resize and stretch); presets: planar (none), geometry "
-                   "(the first six), camera (the last three), all.")
+@data_options
 @click.option("--steps", type=click.IntRange(1), default=None,
               help="Steps to train. [default: 1000, or unbounded with --minutes]")
 @click.option("--batch", type=click.IntRange(1), default=2, show_default=True,
               help="Pairs per optimiser step; under torchrun the global batch, split evenly over the ranks.")
-@click.option("--crop", default="128x256", show_default=True, help="Training crop HxW (multiples of 32).")
 @click.option("--lr", type=float, default=2e-4, show_default=True, help="OneCycle peak learning rate (paper: 2e-4).")
 @click.option("--out", "out_dir", default="runs/train", show_default=True, help="Output folder for checkpoints.")
 @click.option("--init", "init", default=None, help="Checkpoint to start from (required for stages 2 and 3).")
 @click.option("--resume", default=None, help="A trainer_state.pt to continue an interrupted run.")
-@click.option("--iters", type=click.IntRange(1, config.MAX_IR_ITERS), default=None,
-              help="IR iterations during training.")
-@click.option("--e-corr", "e_corr", type=click.Choice(config.E_CORR_FORMS), default=None,
-              help="E_corr's form for a model grown from --init: 'transformer' is the figure's (issue 26 item 2; "
-                   "E_corr and Psi then train from scratch); default: the checkpoint's.")
-@click.option("--fullres", type=click.Choice(config.FULLRES_FORMS), default=None,
-              help="The full-resolution refinement stage after the upsampling (ours, beyond the paper): 'local' "
-                   "adds it to --init's model (trained from scratch: --stage 4 first), 'none' drops it; default: "
-                   "the checkpoint's.")
-@click.option("--dense-c2", type=click.FloatRange(min=0), default=0.0, show_default=True,
-              help="Weight of a dense soft-argmax Smooth-L1 on C2 beside the sub-bin one (stages 1 and 3): holds "
-                   "the whole refined volume, which a long joint run at a sustained LR otherwise lets drift.")
+@model_options
+@volume_options
 @click.option("--replay", type=click.IntRange(1), default=1, show_default=True,
               help="Stage 4: train on a pool of 32 batches with their frozen trunk's outputs, rendering one "
                    "fresh batch every REPLAY steps (the trunk's forward pass is most of a stage-4 step).")
@@ -119,23 +153,12 @@ def _check_data(data: str, val_data: str | None) -> None:
 @click.option("--ddp-timeout", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Under torchrun: seconds a rank waits for the others in a collective before the job fails "
                    "(a rank that died or stalled); default torch's 30 minutes.")
-@click.option("--readout", type=click.Choice(config.READOUTS), default=None,
-              help="How D0/D2 are read out of the cost volumes: subbin (arg-max + parabola, the SDK's default) or "
-                   "softargmax (the v3 starters'); default: the --init checkpoint's, and softargmax from scratch "
-                   "(its dense gradient trains a new volume; switch to subbin when fine-tuning).")
-@click.option("--cvc-target", type=click.Choice(config.CVC_TARGETS), default="onehot", show_default=True,
-              help="CVC loss target: the paper's one-hot of the quantised bin, or a two-hot at the two bins around "
-                   "the ground truth (sub-bin exact).")
-@click.option("--workers", type=click.IntRange(0), default=0, show_default=True,
-              help="Processes rendering synthetic pairs ahead of the trainer (for a GPU); 0: one thread of this "
-                   "process.")
 @click.option("--schedule", type=click.Choice(SCHEDULES), default="ours", show_default=True,
               help="LR schedule: ours (OneCycle, 5% warm-up, linear decay to a 2% floor; for short CPU runs) or paper "
                    "(Selective-IGEV's OneCycle: 1% warm-up from LR/25, linear decay to LR/250000; for the paper's "
                    "200k-step GPU runs).")
-def command(stage, variant, data, val_data, textures, scenes, steps, batch, crop, lr, out_dir, init, resume, iters,
-            e_corr, fullres, dense_c2, replay, device, seed, val_every, log_every, threads, minutes, precision,
-            ddp_timeout, readout, cvc_target, workers, schedule):
+def command(stage, variant, data_fields, steps, batch, lr, out_dir, init, resume, model_fields, volume_fields,
+            replay, device, seed, val_every, log_every, threads, minutes, precision, ddp_timeout, schedule):
     """Train LiteMatch on procedural data or a dataset you point at.
 
     \b
@@ -156,16 +179,13 @@ def command(stage, variant, data, val_data, textures, scenes, steps, batch, crop
         if not torch.cuda.is_available():
             raise click.ClickException("--device cuda asked for, but torch sees no CUDA device; use --device cpu")
     _check_resume(resume)
-    _check_data(data, val_data)
     if steps is None:
         steps = 10 ** 12 if minutes else 1000      # a wall-clock budget alone decides when to stop
-    cfg = TrainConfig(stage=stage, variant=variant, data=data, val_data=val_data, log_every=log_every,
-                      textures=textures, scenes=scenes, steps=steps, batch=batch,
-                      crop=_crop(crop), lr=lr, out=out_dir, init=init, resume=resume, device=device, seed=seed,
-                      iters=iters, e_corr=e_corr, fullres=fullres, dense_c2=dense_c2, replay=replay,
-                      val_every=val_every, ckpt_every=val_every, threads=threads, minutes=minutes,
-                      precision=precision, readout=readout, cvc_target=cvc_target,
-                      workers=workers, schedule=schedule, **({"ddp_timeout": ddp_timeout} if ddp_timeout else {}))
+    cfg = TrainConfig(stage=stage, variant=variant, **data_fields, **model_fields, **volume_fields, steps=steps,
+                      batch=batch, lr=lr, out=out_dir, init=init, resume=resume, device=device, seed=seed,
+                      replay=replay, val_every=val_every, ckpt_every=val_every, log_every=log_every, threads=threads,
+                      minutes=minutes, precision=precision, schedule=schedule,
+                      **({"ddp_timeout": ddp_timeout} if ddp_timeout else {}))
     try:
         path = train(cfg, log=lambda s: click.echo(s, err=True))
     except (ValueError, FileNotFoundError, RankFailure) as e:

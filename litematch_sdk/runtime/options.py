@@ -24,8 +24,8 @@ PREDICT_FIELDS = ("scale", "max_side", "bgr", "rig", "lr_check", "min_confidence
 class PredictOptions:
     """The network size (`scale` or `max_side`, and `max_disparity`: the largest disparity expected,
     in input px, which picks a scale that fits it), `swap` (the pair was given right view first: exchange
-    them), `local_search` (snap the disparity to a distinct census-cost minimum within +-4 px at the
-    input's resolution, `runtime.local_search`), the input convention (`bgr`, `value_range`), a raw
+    them), `local_search` (on by default: snap the disparity to a distinct census-cost minimum within
+    +-4 px at the input's resolution, `runtime.local_search`), the input convention (`bgr`, `value_range`), a raw
     pair's `rig`, the validity filters (`lr_check` px, `min_confidence` 0..1, `speckle_size` px) and
     the output pictures: `style` and the depth / point-cloud bounds `min_depth`, `max_depth` (the
     rig's unit). See `StereoMatcher.predict` for each."""
@@ -43,7 +43,7 @@ class PredictOptions:
     max_depth: float | None = None
     max_disparity: float | None = None
     swap: bool = False
-    local_search: bool = False
+    local_search: bool = True
 
     @property
     def depth_range(self) -> tuple[float | None, float | None]:
@@ -51,8 +51,9 @@ class PredictOptions:
 
     @property
     def batchable(self) -> bool:
-        """Whether pairs may share a forward pass: no rig and no filter (those run per pair)."""
-        return self.rig is None and self.lr_check is None and self.min_confidence is None and self.speckle_size is None
+        """Whether pairs may share a forward pass: no rig, no filter and no local search (those run per pair)."""
+        return (self.rig is None and self.lr_check is None and self.min_confidence is None and self.speckle_size is None
+                and not self.local_search)
 
     def but(self, **changes: Any) -> PredictOptions:
         """A copy with `changes`."""

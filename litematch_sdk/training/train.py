@@ -12,13 +12,11 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-import queue
-import threading
 import time
 from collections import defaultdict
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
+from typing import Callable, Iterator
 
 import numpy as np
 import torch
@@ -28,60 +26,15 @@ from ..core.hardware import cpu_has_native_bf16
 from ..core.precision import ALIASES as PRECISION_ALIASES
 from ..data import provenance
 from ..data.sample import StereoSample
-from ..data.scenes import SceneSpec
-from ..data.synthetic import render_pair
-from ..data.textures import TexturePool
 from ..model import STAGE1_MODULES, LiteMatch, build_model
 from ..model.fullres_refinement import CONFIDENT_WITHIN_PX
+from .batches import dataset_batches, prefetch, to_tensors
 from .losses import fullres_loss, stage1_loss, stage2_loss
+from .run_config import FULLRES_STAGE, JOINT_STAGE, PRECISIONS, TrainConfig
 from .schedules import lr_multiplier
-from .train_ddp import DEFAULT_TIMEOUT_S, Job, joined
-from .training_data import held_out, open_training_data, progress_line, validation_set
+from .train_ddp import Job, joined
+from .training_data import progress_line, validation_set
 from .trunk_pool import TrunkPool, stage_outputs
-
-
-@dataclass
-class TrainConfig:
-    stage: int = 1                   # 1, 2, or 3 (JOINT_STAGE)
-    variant: str = "base"
-    data: str = "synthetic"
-    textures: str | None = None      # folder of photographs for natural-image textures (synthetic data)
-    scenes: str = "planar"           # synthetic scene features (data.scenes.SceneSpec spelling)
-    steps: int = 1000
-    batch: int = 2
-    crop: tuple[int, int] = (128, 256)
-    lr: float = 2e-4
-    out: str = "runs/train"
-    init: str | None = None          # checkpoint to start from (stage 2 needs the stage-1 weights)
-    resume: str | None = None        # a trainer_state.pt to continue from
-    device: str = "cpu"
-    seed: int = 0
-    iters: int | None = None         # IR iterations during training
-    e_corr: str | None = None        # switch an --init checkpoint's E_corr ("conv" | "transformer"); trained afresh
-    fullres: str | None = None       # add (or drop) the full-resolution stage on an --init checkpoint (FULLRES_FORMS)
-    dense_c2: float = 0.0            # weight of the dense soft-argmax L1 on C2 beside the sub-bin one (stages 1, 3)
-    replay: int = 1                  # stage 4: steps per fresh batch from a pool of trunk outputs (trunk_pool)
-    pool: int = 32                   # stage 4 with replay > 1: batches kept in that pool
-    val_every: int = 250
-    ckpt_every: int = 250
-    val_pairs: int = 8
-    val_data: str | None = None      # "synthetic" or NAME:PATH; None: a held-out split of a dataset, procedural pairs
-    log_every: int = 20              # steps between progress lines (steps/s, ETA)
-    threads: int | None = None
-    minutes: float | None = None     # wall-clock budget; the schedule then runs on elapsed time
-    precision: str = "auto"          # bf16 | f32 (fp32) | auto (bf16 where the device runs it natively)
-    readout: str | None = None       # config.READOUTS; None: the --init checkpoint's (new models: the default)
-    cvc_target: str = "onehot"       # losses.CVC_TARGETS: the paper's one-hot or the sub-bin two-hot
-    workers: int = 0                 # processes rendering synthetic pairs (0: a thread of this process)
-    ddp_timeout: float = DEFAULT_TIMEOUT_S   # under torchrun: seconds a collective waits for the other ranks
-    schedule: str = "ours"           # schedules.SCHEDULES: our OneCycle (one_cycle) or Selective-IGEV's (paper)
-
-
-PRECISIONS = ("auto", "bf16", "f32")      # in litematch_sdk.core.precision's spelling; fp32 is accepted
-#: Supplement S3's optional joint fine-tune of a trained model: every parameter, L_stage1 + L_stage2.
-JOINT_STAGE = 3
-#: Ours: the full-resolution refinement stage alone (every other parameter frozen), its own loss.
-FULLRES_STAGE = 4
 
 
 def forward_stage(stage: int) -> int:
@@ -147,28 +100,6 @@ def to_float32(outputs: dict) -> dict:
     return {k: [t.float() for t in v] if isinstance(v, list) else v.float() for k, v in outputs.items()}
 
 
-def prefetch(batches: Iterator, depth: int = 2) -> Iterator:
-    """Render the next batches on a thread while the current step runs (numpy and OpenCV release the GIL).
-
-    Raises in the training loop what the renderer or dataset raised (a bare thread would die
-    silently and leave the loop waiting forever)."""
-    q: queue.Queue = queue.Queue(maxsize=depth)
-
-    def work() -> None:
-        try:
-            for b in batches:
-                q.put((b, None))
-        except BaseException as e:               # noqa: BLE001 - handed to the consumer, which re-raises it
-            q.put((None, e))
-
-    threading.Thread(target=work, daemon=True).start()
-    while True:
-        batch, error = q.get()
-        if error is not None:
-            raise error
-        yield batch
-
-
 def one_cycle(progress: float, pct_start: float = 0.05, floor: float = 0.02) -> float:
     """OneCycle-shaped multiplier of the peak LR: linear warm-up, then linear decay to `floor`."""
     if progress < pct_start:
@@ -195,69 +126,6 @@ def trainable_parameters(model: LiteMatch, stage: int) -> list[torch.nn.Paramete
         if train:
             params.append(p)
     return params
-
-
-def pair_seeds(batch: int, seed: int, start: int, share: Sequence[int]) -> Iterator[list[int]]:
-    """The seeds of this rank's pairs of each batch from step `start`: pair k is `seed * 1_000_003 + k`."""
-    k = start * batch
-    while True:
-        yield [seed * 1_000_003 + k + i for i in share]
-        k += batch
-
-
-def synthetic_batches(batch: int, crop: tuple[int, int], seed: int, start: int,
-                      textures: TexturePool | None = None, share: Sequence[int] | None = None,
-                      scenes: str = "planar") -> Iterator[list[StereoSample]]:
-    """Endless batches of procedural pairs rendered in this process (seeds: `pair_seeds`).
-
-    `share`: the positions of each batch this rank renders (all of them in one process), so
-    ranks never render the same pair and together render what one process would."""
-    share = range(batch) if share is None else share
-    for seeds in pair_seeds(batch, seed, start, share):
-        yield [render_pair(s, crop[0], crop[1], textures=textures, scenes=scenes) for s in seeds]
-
-
-def to_tensors(samples: list[StereoSample], device: str) -> tuple[torch.Tensor, ...]:
-    """Batch tensors; images channels-last (NHWC memory), which makes depth-wise convs ~10x faster on CPU."""
-    def stack(key: str) -> np.ndarray:
-        return np.stack([getattr(s, key) for s in samples])
-
-    left = torch.from_numpy(stack("left")).permute(0, 3, 1, 2).float().contiguous(memory_format=torch.channels_last)
-    right = torch.from_numpy(stack("right")).permute(0, 3, 1, 2).float().contiguous(memory_format=torch.channels_last)
-    disp = torch.from_numpy(stack("disp"))
-    valid = torch.from_numpy(stack("valid"))
-    return tuple(t.to(device) for t in (left, right, disp, valid))
-
-
-def dataset_batches(cfg: TrainConfig, start: int, share: range | None = None) -> Iterator[list[StereoSample]]:
-    """This rank's `share` of each global batch (all of it in one process)."""
-    share = range(cfg.batch) if share is None else share
-    if cfg.data == "synthetic" and cfg.workers:
-        from ..data.render_pool import rendered_batches
-
-        return rendered_batches(pair_seeds(cfg.batch, cfg.seed, start, share), cfg.crop, cfg.textures, cfg.workers,
-                                scenes=cfg.scenes)
-    if cfg.data == "synthetic":
-        pool = TexturePool.from_dir(cfg.textures) if cfg.textures else None
-        return synthetic_batches(cfg.batch, cfg.crop, cfg.seed, start, pool, share, cfg.scenes)
-    if cfg.textures:
-        raise ValueError("--textures applies to --data synthetic only; drop it for a real dataset")
-    if str(SceneSpec.parse(cfg.scenes)) != "planar":
-        raise ValueError("--scenes applies to --data synthetic only; drop it for a real dataset")
-    from ..data.augment import Augmenter
-
-    ds = open_training_data(cfg.data)
-    keep = held_out(len(ds), cfg.val_data, cfg.val_pairs)[0]
-    # every rank draws the same global index stream and keeps its share (a distributed sampler);
-    # augmentation draws its own stream per rank (rank 0's is the one-process stream)
-    aug = Augmenter(crop=cfg.crop, seed=[cfg.seed + start, share.start] if share.start else cfg.seed + start)
-    rng = np.random.default_rng(cfg.seed + start)
-
-    def gen() -> Iterator[list[StereoSample]]:
-        while True:
-            picks = rng.integers(0, len(keep), cfg.batch)
-            yield [aug(ds[keep[int(picks[i])]]) for i in share]
-    return gen()
 
 
 @torch.no_grad()
@@ -327,113 +195,166 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
         return _train(cfg, log if job.main else (lambda s: None), job)
 
 
-def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
-    from ..weights import load_model, read_checkpoint, save_checkpoint
+def _starting_model(cfg: TrainConfig) -> tuple[LiteMatch, dict | None]:
+    """The model a run starts from (--init grown to the asked config, or a fresh one for stage 1) and
+    the --init checkpoint's metadata (its provenance is nested in the run's)."""
+    from ..weights import load_model, read_checkpoint
 
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    torch.manual_seed(cfg.seed)
-    device, share = job.device, job.share(cfg.batch)
-    out = Path(cfg.out)
-    if job.main:
-        out.mkdir(parents=True, exist_ok=True)
-    init_meta = None
     if cfg.init:
         model, init_info = load_model(cfg.init)
         init_meta = read_checkpoint(init_info.path).meta if init_info.path else None
         target = grown_config(model.cfg, cfg.variant, cfg.e_corr, cfg.readout, cfg.fullres)
-        model = grow(model, target) if target != model.cfg else model
-    elif cfg.stage != 1:
+        return (grow(model, target) if target != model.cfg else model), init_meta
+    if cfg.stage != 1:
         raise ValueError(f"stage {cfg.stage} needs trained weights to start from: pass --init CKPT")
-    else:
-        # from scratch the soft-argmax's dense gradient trains the volume; the sub-bin arg-max's reaches
-        # three bins (docs/architecture.md item 18): switch with --readout subbin once it is trained
-        fresh = variant_config(cfg.variant, e_corr=cfg.e_corr or "conv")
-        model = build_model(cfg.variant, config=dataclasses.replace(fresh, readout=cfg.readout or "softargmax",
-                                                                    fullres=cfg.fullres or "none"))
-    model.to(device, memory_format=torch.channels_last).train()
+    # from scratch the soft-argmax's dense gradient trains the volume; the sub-bin arg-max's reaches
+    # three bins (docs/architecture.md item 18): switch with --readout subbin once it is trained
+    fresh = variant_config(cfg.variant, e_corr=cfg.e_corr or "conv")
+    return build_model(cfg.variant, config=dataclasses.replace(fresh, readout=cfg.readout or "softargmax",
+                                                               fullres=cfg.fullres or "none")), None
+
+
+def _resumed(cfg: TrainConfig, model: LiteMatch, opt: torch.optim.Optimizer, job: Job,
+             log: Callable[[str], None]) -> tuple[int, float]:
+    """(step, seconds already trained): from --resume's trainer state, else (0, 0)."""
+    if not cfg.resume:
+        return 0, 0.0
+    state = torch.load(cfg.resume, map_location=job.device, weights_only=True)
+    if (saved := int(state.get("world", 1))) != job.world:
+        raise ValueError(f"{cfg.resume} was saved by a run on {saved} rank(s), this one has {job.world}: resume "
+                         f"on {saved} (torchrun --nnodes x --nproc-per-node = {saved}), or start a new run from "
+                         f"its weights with --init {Path(cfg.resume).parent / 'last.pt'}")
+    model.load_state_dict(state["model"])
+    opt.load_state_dict(state["opt"])
+    log(f"resumed at step {int(state['step'])}")
+    return int(state["step"]), float(state["elapsed"])
+
+
+def _frozen(model: LiteMatch, stage: int) -> dict[str, torch.Tensor]:
+    """Copies of what `stage` must not change (stage 2: stage 1's parameters; stage 4: all but the
+    full-resolution stage's), checked at the end of the run."""
+    if stage not in (2, FULLRES_STAGE):
+        return {}
+    keep = is_stage1_param if stage == 2 else (lambda k: not k.startswith("fullres."))
+    return {k: v.detach().clone() for k, v in model.state_dict().items() if keep(k)}
+
+
+class _Run:
+    """One training run's loop state: the schedule's clock, the step, the loss EMA and the logging."""
+
+    def __init__(self, cfg: TrainConfig, job: Job, model: LiteMatch, opt: torch.optim.Optimizer,
+                 params: list[torch.nn.Parameter], step: int, elapsed_before: float, init_meta: dict | None,
+                 log: Callable[[str], None]):
+        self.cfg, self.job, self.model, self.opt, self.params, self.log = cfg, job, model, opt, params, log
+        self.net = job.wrap(model)               # DDP under torchrun (after freezing: it syncs trainable params)
+        self.step, self.elapsed_before = step, elapsed_before
+        self.share = job.share(cfg.batch)
+        self.batches = prefetch(dataset_batches(cfg, step, self.share))
+        self.pool = replay_pool(cfg, model, (to_tensors(b, job.device) for b in self.batches), job.world)
+        self.precision = resolve_precision(cfg.precision, job.device)
+        self.t0, self.ema, self.wall = time.time(), None, 0.0   # wall: this run's seconds by rank 0's clock
+        self.phase: defaultdict[str, float] = defaultdict(float)  # seconds per step phase since the last log line
+        self.val: list[StereoSample] = []       # rendered at the first validation (rank 0 only)
+        threads = torch.get_num_threads()
+        self.prov = job.provenance(provenance.record(asdict(cfg), step, provenance.hardware(job.device, threads),
+                                                     init_meta)) if job.main else {}
+        self.first = self.logged = step
+        self.start_done = self.progress()
+
+    def progress(self) -> float:
+        if self.cfg.minutes:
+            return (self.elapsed_before + self.wall) / (60 * self.cfg.minutes)
+        return self.step / self.cfg.steps
+
+    def running(self) -> bool:
+        return self.step < self.cfg.steps and self.progress() < 1
+
+    def outputs(self) -> tuple[dict, torch.Tensor, torch.Tensor]:
+        """This step's model outputs, ground truth and valid mask (from the trunk pool in stage 4 with --replay)."""
+        tick = time.perf_counter()
+        if self.pool is not None:
+            entry = self.pool.next()
+            _lap(self.phase, "data+trunk", tick)
+            return stage_outputs(self.model, entry, lambda: autocast(self.precision, self.job.device)), *entry[2:4]
+        left, right, disp, valid = to_tensors(next(self.batches), self.job.device)
+        _lap(self.phase, "data", tick)
+        with autocast(self.precision, self.job.device):
+            out = self.net(left, right, iters=self.cfg.iters, intermediates=True, stage=forward_stage(self.cfg.stage))
+        return out, disp, valid
+
+    def train_step(self) -> None:
+        cfg = self.cfg
+        for group in self.opt.param_groups:
+            group["lr"] = cfg.lr * lr_multiplier(cfg.schedule, self.progress(), ours=one_cycle)
+        outputs, disp, valid = self.outputs()
+        tick = time.perf_counter()
+        loss = training_loss(cfg.stage, to_float32(outputs), disp, valid, self.model.cfg.downsample, self.job.count,
+                             cfg.cvc_target, cfg.dense_c2)
+        tick = _lap(self.phase, "forward", tick)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        tick = _lap(self.phase, "backward", tick)
+        torch.nn.utils.clip_grad_norm_(self.params, 1.0)
+        self.opt.step()
+        _lap(self.phase, "optimiser", tick)
+        self.step += 1
+        if cfg.minutes:
+            self.wall = self.job.agree(time.time() - self.t0)
+        value = self.job.mean(loss)              # the global-batch loss
+        self.ema = value if self.ema is None else 0.95 * self.ema + 0.05 * value
+
+    def report(self) -> None:
+        """A progress line every --log-every steps (and after the first)."""
+        if self.step % self.cfg.log_every and self.step != self.first + 1:
+            return
+        done, ran = self.progress(), time.time() - self.t0
+        rate = (self.step - self.first) / max(ran, 1e-9)
+        eta = ran * (1 - done) / (done - self.start_done) if done > self.start_done else float("inf")
+        self.log(progress_line(self.step, self.ema, self.opt.param_groups[0]["lr"], done, rate, eta, self.phase,
+                               self.step - self.logged))
+        self.phase.clear()
+        self.logged = self.step
+
+    def checkpoint(self) -> None:
+        """Rank 0, every --val-every steps and at the end: validate, write last.pt and trainer_state.pt."""
+        cfg, step = self.cfg, self.step
+        last = not self.running()
+        if not self.job.main or (step % cfg.ckpt_every and not last):
+            return
+        from ..weights import save_checkpoint
+
+        meta = {"stage": cfg.stage, "steps": step, "train_config": asdict(cfg),
+                "provenance": {**self.prov, "steps": step}}
+        if step % cfg.val_every == 0 or last:
+            self.val = self.val or validation_set(cfg.data, cfg.val_data, cfg.val_pairs, cfg.crop, self.log)
+            meta["val"] = validate(self.model, self.val, cfg.stage, self.job.device)
+            self.log(f"val step {step}: EPE {meta['val']['epe']:.3f} px, D1 {100 * meta['val']['d1']:.2f}%")
+        out = Path(cfg.out)
+        save_checkpoint(out / "last.pt", self.model, meta=meta)
+        save_trainer_state(out / "trainer_state.pt", self.model, self.opt, step,
+                           self.elapsed_before + time.time() - self.t0, cfg, self.job.world)
+
+
+def _train(cfg: TrainConfig, log: Callable[[str], None], job: Job) -> Path:
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    if job.main:
+        Path(cfg.out).mkdir(parents=True, exist_ok=True)
+    model, init_meta = _starting_model(cfg)
+    model.to(job.device, memory_format=torch.channels_last).train()
     params = trainable_parameters(model, cfg.stage)
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=1e-5)
-    step, elapsed_before = 0, 0.0
-    if cfg.resume:
-        state = torch.load(cfg.resume, map_location=device, weights_only=True)
-        if (saved := int(state.get("world", 1))) != job.world:
-            raise ValueError(f"{cfg.resume} was saved by a run on {saved} rank(s), this one has {job.world}: resume "
-                             f"on {saved} (torchrun --nnodes x --nproc-per-node = {saved}), or start a new run from "
-                             f"its weights with --init {Path(cfg.resume).parent / 'last.pt'}")
-        model.load_state_dict(state["model"])
-        opt.load_state_dict(state["opt"])
-        step, elapsed_before = int(state["step"]), float(state["elapsed"])
-        log(f"resumed at step {step}")
-    net = job.wrap(model)                        # DDP under torchrun (after freezing: it syncs trainable params)
-    frozen = {k: v.detach().clone() for k, v in model.state_dict().items()
-              if (is_stage1_param(k) if cfg.stage == 2 else not k.startswith("fullres."))} \
-        if cfg.stage in (2, FULLRES_STAGE) else {}
-    val: list[StereoSample] = []                # rendered at the first validation (rank 0 only)
-    batches = prefetch(dataset_batches(cfg, step, share))
-    pool = replay_pool(cfg, model, (to_tensors(b, device) for b in batches), job.world)
-    precision = resolve_precision(cfg.precision, device)
-    ranks = f", {job.world} ranks x {len(share)} pairs of the global batch {cfg.batch}" if job.world > 1 else ""
-    log(f"precision {precision}, {torch.get_num_threads()} threads, device {device}{ranks}")
-    t0, ema, wall = time.time(), None, 0.0      # wall: seconds of this run by rank 0's clock, once per step
-    phase = defaultdict(float)                   # seconds per step phase since the last log line
-    prov = job.provenance(provenance.record(asdict(cfg), step, provenance.hardware(device, torch.get_num_threads()),
-                                            init_meta)) if job.main else {}
-
-    def progress() -> float:
-        if cfg.minutes:
-            return (elapsed_before + wall) / (60 * cfg.minutes)
-        return step / cfg.steps
-
-    first, logged, start_done = step, step, progress()
-    while step < cfg.steps and progress() < 1:
-        for group in opt.param_groups:
-            group["lr"] = cfg.lr * lr_multiplier(cfg.schedule, progress(), ours=one_cycle)
-        tick = time.perf_counter()
-        if pool is not None:
-            entry = pool.next()
-            disp, valid = entry[2], entry[3]
-            tick = _lap(phase, "data+trunk", tick)
-            outputs = stage_outputs(model, entry, lambda: autocast(precision, device))
-        else:
-            left, right, disp, valid = to_tensors(next(batches), device)
-            tick = _lap(phase, "data", tick)
-            with autocast(precision, device):
-                outputs = net(left, right, iters=cfg.iters, intermediates=True, stage=forward_stage(cfg.stage))
-        loss = training_loss(cfg.stage, to_float32(outputs), disp, valid, model.cfg.downsample, job.count,
-                             cfg.cvc_target, cfg.dense_c2)
-        tick = _lap(phase, "forward", tick)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        tick = _lap(phase, "backward", tick)
-        torch.nn.utils.clip_grad_norm_(params, 1.0)
-        opt.step()
-        _lap(phase, "optimiser", tick)
-        step += 1
-        if cfg.minutes:
-            wall = job.agree(time.time() - t0)
-        value = job.mean(loss)                   # the global-batch loss
-        ema = value if ema is None else 0.95 * ema + 0.05 * value
-        if step % cfg.log_every == 0 or step == first + 1:
-            done, ran = progress(), time.time() - t0
-            rate = (step - first) / max(ran, 1e-9)
-            log(progress_line(step, ema, opt.param_groups[0]["lr"], done, rate,
-                              ran * (1 - done) / (done - start_done) if done > start_done else float("inf"),
-                              phase, step - logged))
-            phase.clear()
-            logged = step
-        last = step == cfg.steps or progress() >= 1
-        if job.main and (step % cfg.ckpt_every == 0 or last):
-            meta = {"stage": cfg.stage, "steps": step, "train_config": asdict(cfg),
-                    "provenance": {**prov, "steps": step}}
-            if step % cfg.val_every == 0 or last:
-                val = val or validation_set(cfg.data, cfg.val_data, cfg.val_pairs, cfg.crop, log)
-                meta["val"] = validate(model, val, cfg.stage, device)
-                log(f"val step {step}: EPE {meta['val']['epe']:.3f} px, D1 {100 * meta['val']['d1']:.2f}%")
-            save_checkpoint(out / "last.pt", model, meta=meta)
-            save_trainer_state(out / "trainer_state.pt", model, opt, step, elapsed_before + time.time() - t0, cfg,
-                               job.world)
+    step, elapsed_before = _resumed(cfg, model, opt, job, log)
+    frozen = _frozen(model, cfg.stage)
+    run = _Run(cfg, job, model, opt, params, step, elapsed_before, init_meta, log)
+    ranks = f", {job.world} ranks x {len(run.share)} pairs of the global batch {cfg.batch}" if job.world > 1 else ""
+    log(f"precision {run.precision}, {torch.get_num_threads()} threads, device {job.device}{ranks}")
+    while run.running():
+        run.train_step()
+        run.report()
+        run.checkpoint()
     for k, v in frozen.items():
         if not torch.equal(v, model.state_dict()[k]):
             raise RuntimeError(f"frozen parameter {k} changed during stage {cfg.stage}")
-    return out / "last.pt"
+    return Path(cfg.out) / "last.pt"
