@@ -1,6 +1,6 @@
 """Warnings that point at the caller's line: the first frame outside this package.
 
-A hand-set ``stacklevel`` drifts as code moves (issue 30: `ProviderFallbackWarning` reported at a
+A hand-set ``stacklevel`` drifts as code moves (`ProviderFallbackWarning` was once reported at a
 line of matcher.py, not the caller's). `warn` counts the package's own frames instead, so a
 warning raised deep in a backend still names the user's ``StereoMatcher(...)`` or ``predict(...)``
 line. Standard library only: every layer may import it.

@@ -33,7 +33,7 @@ READOUTS = ("subbin", "softargmax")
 #: two-hot at the two bins around the ground truth (`litematch train --cvc-target`).
 CVC_TARGETS = ("onehot", "twohot")
 #: The IR head's two forms: "raft", RAFT-Stereo's multi-level update block at hidden 128 (the size
-#: Table 3 and Table S1 price, issue 26), and "gated", the light head of the v3 checkpoints (kept
+#: Table 3 and Table S1 price), and "gated", the light head of the v3 checkpoints (kept
 #: only while a shipped checkpoint uses it).
 IR_HEADS = ("raft", "gated")
 #: IR iterations run (the graph unrolls them, training backpropagates through them): 4 by default
@@ -42,9 +42,9 @@ MAX_IR_ITERS = 32
 #: Values a STORED config (checkpoint, manifest entry, graph metadata) takes for a key it lacks: the
 #: behaviour the SDK had before the key existed, so every file written before keeps its meaning.
 #: A config built in code takes the dataclass default instead (the new behaviour).
-#: - ir_head: the v3 checkpoints predate the RAFT-sized head (issue 26) and carry the gated one.
-#: - e_corr: every checkpoint before issue 26 item 2 has the convolutional E_corr.
-#: - readout: the v3 checkpoints read D0/D2 out by soft-argmax (issue 25 made the sub-bin arg-max new).
+#: - ir_head: the v3 checkpoints predate the RAFT-sized head and carry the gated one.
+#: - e_corr: every checkpoint before the figure's E_corr existed has the convolutional one.
+#: - readout: the v3 checkpoints read D0/D2 out by soft-argmax (the sub-bin arg-max came with v4).
 LEGACY_VALUES: dict[str, Any] = {"ir_head": "gated", "e_corr": "conv", "readout": "softargmax"}
 #: E_corr's two forms: "conv", RAFT's motion encoder average-pooled to 1/8 and 1/16 (the shipped
 #: checkpoints, and the default: the base model is trained on it), and "transformer", the figure's
@@ -223,7 +223,7 @@ def config_errors(cfg: "LiteMatchConfig") -> list[str]:
     return errors
 
 
-#: The fields of the figure's E_corr (issue 26 item 2): a slimmer motion block (cost 32/32,
+#: The fields of the figure's E_corr (eq. 10): a slimmer motion block (cost 32/32,
 #: disparity 8/8, f_L4 16 -> 16 channels) before the transformer pyramid, 0.10M with its
 #: projections (Table 4: 0.11M).
 E_CORR_TRANSFORMER: dict[str, Any] = {"e_corr": "transformer", "corr_cost_dims": (32, 32),

@@ -42,7 +42,8 @@ FIXED_S = 90.0
 PER_MPARAM_PASS_S = 5.6
 #: Verification's share of those exports (10-15 %): what ``verify=False`` saves.
 VERIFY_SHARE = 0.12
-#: The timings (issue 27): (variant, IR iterations, million parameters, export s, verification s).
+#: Measured export timings that the expected time printed before an export is scaled from:
+#: (variant, IR iterations, million parameters, export s, verification s).
 EXPORT_SECONDS = (("base", None, 3.41, 106.2, 18.3), ("ir", 1, 9.59, 156.4, 16.6), ("ir", 4, 9.59, 323.1, 45.7))
 #: Below this, nothing is said before an export.
 NOTICE_ABOVE_S = 5.0

@@ -5,8 +5,8 @@ is then decided once for the pair: the caller's `value_range`, else each view's 
 for float views a guess (`io.guess_range`) that must come out the same for both, since a float
 pair in two different ranges is almost always a mistake. When either view is grey (one channel,
 or three equal channels) both become grey (ITU-R BT.601 luma) replicated to three channels: a
-grey view matched against a colour one gives garbage (EPE 38.6 px vs 4.7 px grey/grey in
-issue 13's measurement).
+grey view matched against a colour one gives garbage (measured: EPE 38.6 px vs 4.7 px
+grey/grey).
 """
 from __future__ import annotations
 

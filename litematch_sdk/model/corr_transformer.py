@@ -1,4 +1,4 @@
-"""E_corr as the architecture figure draws it (eq. 10, issue 26 item 2), opt-in (`e_corr`).
+"""E_corr as the architecture figure draws it (eq. 10), opt-in (`e_corr`).
 
 "E_corr, inspired by RAFT's motion encoder, fuses the refined cost volume C2 with D2 and f_L4 to
 capture global correspondence cues within a transformer framework": the figure's convolution

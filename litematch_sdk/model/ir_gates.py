@@ -50,8 +50,8 @@ class SelectiveGate(nn.Module):
 
 class ConfidenceGate(nn.Conv2d):
     """Legacy (v3 "gated" head): g = sigmoid(1x1 conv of [h_4, p_max(C2)]), a free convolution
-    that learned a near-uniform step (mean 0.16, issue 26). Kept so the checkpoint released as
-    litematch-ir-synth-v3 (superseded by v4) and models fine-tuned from it still load."""
+    that learned a near-uniform step (mean 0.16), which is why the RAFT-sized head replaced it. Kept so the
+    checkpoint released as litematch-ir-synth-v3 (before v4) and models fine-tuned from it still load."""
 
     def __init__(self, hidden: int):
         super().__init__(hidden + 1, 1, 1)         # a bare conv: the checkpoint's keys are ir.gate.{weight,bias}

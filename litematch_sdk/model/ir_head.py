@@ -8,7 +8,7 @@ last at inference.
 
 Two configurations (`cfg.ir_head`): "raft" (default) is RAFT-Stereo-sized, hidden 128 at all
 three levels, 4 look-up levels of radius 4: 6.2M parameters and ≈100 GMACs for context plus one
-update at 384x1248, the IR share of Tables 3 and S1 (issue 26). Its dD and mask-residual convs
+update at 384x1248, the IR share that Tables 3 and S1 price. Its dD and mask-residual convs
 start at zero, so a fresh head over trained base weights returns base's disparity exactly; its
 mask is a residual on the base model's mask logits M. "gated" is the v3 checkpoint's light head
 (hidden 16/32/64, own mask, `ConfidenceGate`), kept so the released litematch-ir-synth-v3 (superseded

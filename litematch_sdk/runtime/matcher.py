@@ -67,10 +67,11 @@ class MatcherSpec(OpenRequest):
 
 
 class StereoMatcher:
-    """Stereo disparity from a rectified image pair, on torch or onnxruntime.
+    """Stereo disparity from a rectified image pair, on OpenVINO, onnxruntime or PyTorch.
 
     `model` is a manifest name or alias ("base", "ir", ...), a checkpoint path (.pt) or an
-    exported graph (.onnx). `backend` is "auto", "torch" or "onnxruntime". `device` is "cpu"
+    exported graph (.onnx). `backend` is "auto" (see
+    `litematch_sdk.backends.registry.auto_backend`), "openvino", "onnxruntime" or "torch". `device` is "cpu"
     or "cuda"; for onnxruntime it picks the default `providers` ("cuda" -> CUDA, falling
     back to CPU with a warning unless `strict_providers`). `variant`, when given, must match
     the model; `iters` sets the IR iteration count. `threads` sets the intra-op thread count.

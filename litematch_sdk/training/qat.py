@@ -1,5 +1,5 @@
 """int8 fake quantisation of LiteMatch's convolutions, for post-training calibration and
-quantisation-aware fine-tuning, exported as a QDQ ONNX graph (issue 27 item 2).
+quantisation-aware fine-tuning, exported as a QDQ ONNX graph (docs/int8.md: tried, not shipped).
 
 Every quantised ``nn.Conv2d`` becomes a `QConv2d`: its input is fake-quantised per tensor to
 asymmetric uint8 (scale and zero point calibrated on procedural pairs, then fixed) and its weight
