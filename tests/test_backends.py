@@ -214,7 +214,7 @@ def test_torch_backend_threads_and_description() -> None:
 @pytest.mark.parametrize("backend", ["onnxruntime", "openvino"])
 def test_graph_runtimes_honour_omp_num_threads_and_threads(echo: Path, backend: str,
                                                            monkeypatch: pytest.MonkeyPatch) -> None:
-    """Issue 28 item 6: onnxruntime and OpenVINO take one thread per core by themselves; under
+    """onnxruntime and OpenVINO take one thread per core by themselves; under
     OMP_NUM_THREADS=1 (threads=None) they run 1, and an explicit `threads` wins over the variable."""
     pytest.importorskip(backend)
     monkeypatch.setenv("OMP_NUM_THREADS", "1")

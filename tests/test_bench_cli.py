@@ -114,7 +114,7 @@ def test_bench_plot_without_matplotlib_names_the_install(monkeypatch: pytest.Mon
     assert not (tmp_path / "p.png").exists()
 
 
-# --------------------------------------------------------------------------- OpenVINO rows and precision (issue 12)
+# --------------------------------------------------------------------------- OpenVINO rows and precision
 
 def test_all_backends_give_openvino_rows_in_bf16_and_f32(monkeypatch: pytest.MonkeyPatch) -> None:
     from litematch_sdk.evaluation.latency import BACKENDS, BenchConfig, BenchError, targets

@@ -1,4 +1,4 @@
-"""Issue 13, items 1 and 2: nothing cached is trusted without proof.
+"""Nothing cached is trusted without proof.
 
 A graph in ``<home>/onnx`` is used only when its sha256 matches the record written at export
 and both the record and the graph's metadata name the checkpoint (weights sha256, variant,
@@ -74,7 +74,7 @@ def test_first_export_writes_the_record_and_the_second_run_trusts_it(tiny_ckpt: 
 
 
 @pytest.mark.parametrize("planted", [
-    {"random_init": True, "weights_sha256": OTHER_SHA},       # the hostile case of issue 13.1
+    {"random_init": True, "weights_sha256": OTHER_SHA},       # hostile: a planted graph claiming random weights
     {"weights_sha256": OTHER_SHA},
     {"variant": "ir", "iters": 4},
     {"sdk_version": "0.0.0-old"},
@@ -110,7 +110,7 @@ def test_a_record_naming_other_weights_is_refused(tiny_ckpt: Path, cached, expor
 
 @pytest.mark.parametrize("damage", ["truncate", "flip", "replace"])
 def test_a_corrupt_graph_is_detected_discarded_and_rebuilt(tiny_ckpt: Path, cached, exports, damage: str) -> None:
-    """Issue 13.2: before, a damaged cache broke every auto run until deleted by hand."""
+    """Before, a damaged cache broke every auto run until deleted by hand."""
     path, identity = cached
     StereoMatcher(tiny_ckpt, backend="onnxruntime")
     data = path.read_bytes()

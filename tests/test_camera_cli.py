@@ -87,7 +87,7 @@ def _ply_points(path: str) -> np.ndarray:
 
 @pytest.mark.parametrize("principal", [("--cx", "40", "--cy", "30"), ()])
 def test_fx_and_baseline_give_depth_and_a_ply_without_calib(work: Path, principal: tuple[str, ...]) -> None:
-    """Issue 28 item 1: an already rectified pair, fx + baseline (+ cx, cy, doffs): depth = fx B / (d + doffs),
+    """An already rectified pair, fx + baseline (+ cx, cy, doffs): depth = fx B / (d + doffs),
     a metric PLY read back, and the panel's depth tile."""
     res = run("infer", "l.png", "r.png", "--random-weights", "-o", "panel.png", "--panel", "--raw", "disp.pfm",
               "--fx", "80", "--baseline", "0.25", "--doffs", "2", *principal, "--depth", "depth.npy",

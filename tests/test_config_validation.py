@@ -1,4 +1,4 @@
-"""Issue 13, item 10: a checkpoint's config is validated on load, with messages naming the field."""
+"""A checkpoint's config is validated on load, with messages naming the field."""
 from __future__ import annotations
 
 from pathlib import Path

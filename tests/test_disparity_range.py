@@ -111,7 +111,7 @@ def test_the_limit_comes_from_the_graph_or_the_model_config() -> None:
     assert disparity_limit(Torchish(1.0)) == (128, 32)
 
 
-# --------------------------------------------------------------------------- issue 28 item 4: max_disparity
+# --------------------------------------------------------------------------- max_disparity
 
 SHIPPED_GRAPH = Path(__file__).resolve().parents[1] / "weights_manifest" / "files" / "litematch-base-synth-v5.onnx"
 SHIFT = 250
@@ -157,7 +157,7 @@ def test_max_disparity_recovers_a_shift_past_the_range_that_full_scale_saturates
         m.predict(left, right, scale=0.5, max_disparity=280)
 
 
-# --------------------------------------------------------------------------- issue 28 item 3: swapped views
+# --------------------------------------------------------------------------- swapped views
 
 @pytest.mark.skipif(not SHIPPED_GRAPH.is_file(), reason="the shipped base graph is not in this checkout")
 def test_swapped_views_warn_with_the_fix_and_swap_corrects(tmp_path: Path) -> None:

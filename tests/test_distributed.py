@@ -357,7 +357,7 @@ ray.shutdown()
 @needs_ray
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_a_local_instance_listens_on_loopback_only(tmp_path: Path) -> None:
-    """Issue 29 item 9: every listening socket of the instance `--ray local` starts (GCS, raylet,
+    """Every listening socket of the instance `--ray local` starts (GCS, raylet,
     agents, a worker) is on 127.0.0.1 (or ::ffff:127.0.0.1); before, on the machine's address and ::."""
     import ipaddress
     import subprocess

@@ -1,4 +1,4 @@
-"""What a newcomer reads first says what trips newcomers (issue 28): the OpenCV BGR order in the
+"""What a newcomer reads first says what trips newcomers: the OpenCV BGR order in the
 quick start and in `predict`'s docstring, and the package ships its type hints (PEP 561)."""
 from __future__ import annotations
 

@@ -322,7 +322,7 @@ def test_cli_exports_random_weights_loudly(base, tmp_path, monkeypatch):
     assert f"litematch infer left.png right.png --model {path} -o disp.png" in result.output
 
 
-# ------------------------------------------------------------------- issue 27: the cached graph, the expected time
+# ------------------------------------------------------------------- the cached graph, the expected time
 
 def test_a_second_export_of_a_checkpoint_reuses_the_verified_cached_graph(base, tiny_ckpt, isolated_home, tmp_path,
                                                                           monkeypatch):

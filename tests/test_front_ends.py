@@ -1,4 +1,4 @@
-"""One way in (issue 30 item 2): the CLI, video, Ray, serve and eval build their matcher with
+"""One way in: the CLI, video, Ray, serve and eval build their matcher with
 `MatcherSpec.build()` and call ``predict`` with one frozen `PredictOptions`, nothing else."""
 from __future__ import annotations
 

@@ -86,7 +86,7 @@ def test_batch_globs_are_sorted_and_zipped(home: Path) -> None:
 
 
 def test_batch_outputs_are_named_after_the_pair_key(home: Path) -> None:
-    """Issue 28 item 8: p0_left + p0_right write p0.png and p0_disp.npy (not p0_left_disp.npy); Middlebury's
+    """P0_left + p0_right write p0.png and p0_disp.npy (not p0_left_disp.npy); Middlebury's
     scene/im0 + scene/im1 write scene.png (every left was im0 before, a clash)."""
     write_pair(home / "L" / "p0_left.png", home / "R" / "p0_right.png")
     res = infer("--left-dir", "L", "--right-dir", "R", "-o", "OUT", "--raw", ".npy", "--random-weights")

@@ -1,4 +1,4 @@
-"""Issue 13, items 3-5: both views of a pair reach the network in one channel layout and one value range."""
+"""Both views of a pair reach the network in one channel layout and one value range."""
 from __future__ import annotations
 
 from pathlib import Path

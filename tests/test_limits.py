@@ -1,4 +1,4 @@
-"""Issue 13, items 8, 9 and 14: memory estimated before allocating, bounded iterations, out-of-range
+"""Memory estimated before allocating, bounded iterations, out-of-range
 and non-finite outputs flagged, non-finite weights refused."""
 from __future__ import annotations
 

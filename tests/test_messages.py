@@ -1,4 +1,4 @@
-"""Issue 13, items 15 and 16: clear messages instead of tracebacks, found before the work is done."""
+"""Clear messages instead of tracebacks, found before the work is done."""
 from __future__ import annotations
 
 import os

@@ -1,4 +1,4 @@
-"""Issue 13, item 11: tampered ONNX metadata and runtime run errors give clear errors, not tracebacks.
+"""Tampered ONNX metadata and runtime run errors give clear errors, not tracebacks.
 
 Every graph backend (onnxruntime, OpenVINO) validates the metadata when it loads a graph
 (`onnx_meta.metadata_errors`, `backends.graph_facts.graph_facts`) and wraps the runtime's run errors.

@@ -149,7 +149,7 @@ def test_f32_matches_onnxruntime_at_odd_sizes(tiny_graph: Path, size: tuple[int,
 
 
 def test_a_fresh_home_only_compiles_the_shipped_ir_graph(isolated_home: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Issue 27: the first ``--variant ir`` prediction of a fresh light install costs a compile, not an export
+    """The first ``--variant ir`` prediction of a fresh light install costs a compile, not an export
     (`benchmarks/first_run.py` times it against a steady one): the graph shipped in weights_manifest/files runs
     as it is, nothing is exported into the empty cache, and a second process loads OpenVINO's compiled blobs."""
     from litematch_sdk.weights.manifest import find_entry, shipped_dir

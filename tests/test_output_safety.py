@@ -1,4 +1,4 @@
-"""Issue 13, items 6, 7, 12, 13 and 16 (output messages): outputs never clobber inputs or each other,
+"""Outputs never clobber inputs or each other,
 are checked before the model runs, are written all together, and batch pairs match by stem."""
 from __future__ import annotations
 

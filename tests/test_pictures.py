@@ -206,7 +206,7 @@ def test_cli_calib_labels_the_bar_in_metres_and_the_panel_gets_depth(home: Path)
 
 
 def test_cli_panel_depth_tile_drops_what_min_and_max_depth_drop(home: Path) -> None:
-    # issue 28 item 2: the depth tile once ignored --min-depth/--max-depth (bar past the limit, pixels the depth
+    # The depth tile once ignored --min-depth/--max-depth (bar past the limit, pixels the depth
     # file and the PLY dropped still coloured). Read the tile back: black exactly where the depth file is NaN.
     Path("calib.txt").write_text(RIG_TXT)
     torch.manual_seed(0)                        # both runs build the same random model (in-process CLI)

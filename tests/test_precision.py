@@ -1,4 +1,4 @@
-"""The accuracy contract of the reduced precisions (issue 12): bf16/f16 against f32.
+"""The accuracy contract of the reduced precisions: bf16/f16 against f32.
 
 Contract: mean |delta d| <= 0.02 px and Bad-1 (against the ground truth) changes by <= 0.3 points,
 on the bundled sample pair and the real Middlebury pair, here at small sizes with the tiny

@@ -1,5 +1,5 @@
 """One precision vocabulary (`litematch_sdk.core.precision`): fp32 / fp16 are accepted wherever a
-precision is, and the SDK reports f32 / f16 / bf16 everywhere (issue 30 item 4)."""
+precision is, and the SDK reports f32 / f16 / bf16 everywhere."""
 from __future__ import annotations
 
 from pathlib import Path

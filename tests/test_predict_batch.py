@@ -1,4 +1,4 @@
-"""`predict_batch` streams (issue 12, item 6): it reads a pair only when its turn comes, and with
+"""`predict_batch` streams: it reads a pair only when its turn comes, and with
 ``batch_size`` N runs up to N same-size pairs in one forward pass where the backend takes a batch."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The int8 fake quantisation of `litematch_sdk.training.qat` (issue 27 item 2) on the tiny model:
+"""The int8 fake quantisation of `litematch_sdk.training.qat` on the tiny model:
 which convolutions each scope quantises, calibration, and that the export mode computes what the
 fake-quantize mode does (torch's ops only; the graph export itself is benchmarks/qat_int8.py's)."""
 from __future__ import annotations

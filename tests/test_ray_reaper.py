@@ -1,4 +1,4 @@
-"""The local Ray instance's watchdog (issue 29 item 12): a SIGKILLed driver leaves no Ray process behind.
+"""The local Ray instance's watchdog: a SIGKILLed driver leaves no Ray process behind.
 
 Before it, the raylet's two agents (ray::DashboardAgent, ray::RuntimeEnvAgent, ~166 MB) outlived a
 SIGKILLed `litematch infer --ray local` by 60 s. The first tests drive the watchdog with plain

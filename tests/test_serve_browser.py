@@ -147,4 +147,4 @@ def test_the_page_computes_the_sample_pair_in_chromium(browser: object, server: 
     assert facts["size"] == f"{api['width']}×{api['height']} (network {net_w}×{net_h})"
     assert facts["backend"] == f"{api['backend']} on {api['device']}" and facts["model"].startswith("tiny (base")
     assert facts["weights"] == api["weights_sha256"][:16] and len(facts["weights"]) == 16
-    assert not page.is_visible("#untrained")                    # a checkpoint, not --random-weights
+    assert not page.is_visible("#untrained")                    # A checkpoint, not --random-weights

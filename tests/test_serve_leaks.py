@@ -1,4 +1,4 @@
-"""No error response of `litematch serve` shows a server path, the API key or a stack (issue 28 item 7:
+"""No error response of `litematch serve` shows a server path, the API key or a stack (once
 a rig's size mismatch answered "the calibration /srv/.../stereo.yaml is for 444x300").
 
 Every error the serve tests provoke is provoked here again, over a gated backend (no network runs),

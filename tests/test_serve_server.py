@@ -332,7 +332,7 @@ FIRST_DEADLINE_S = 20.0
 @pytest.mark.parametrize("backend", ["torch", "onnxruntime", "openvino"])
 def test_first_concurrent_requests_to_a_fresh_server_are_all_answered(backend: str, tiny_ckpt: Path,
                                                                       tmp_path: Path) -> None:
-    """Issue 29's load test: 6 clients' requests, sent together the moment a fresh `serve --workers 2`
+    """The load test: 6 clients' requests, sent together the moment a fresh `serve --workers 2`
     accepts connections, are each answered 200 or 503 (+ Retry-After) within the deadline, and the
     server then stops on SIGTERM. The graph backends serve a tiny echo graph (what hung was their
     binding's first inference, not the network); torch the tiny checkpoint."""

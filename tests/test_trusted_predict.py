@@ -127,7 +127,7 @@ def test_a_raw_rig_rectifies_before_the_network_with_a_random_model() -> None:
 
 
 def test_a_filter_that_removes_nothing_changes_no_disparity_of_a_uint16_pair(tiny_ckpt: Path) -> None:
-    """Issue 30: the filtered path decoded the pair itself and rounded it to uint8, moving a uint16
+    """The filtered path decoded the pair itself and rounded it to uint8, moving a uint16
     pair's disparities by up to 0.1 px; now predict has one input path."""
     rng = np.random.default_rng(5)
     left = rng.integers(0, 65536, (64, 96, 3), dtype=np.uint16)

@@ -52,7 +52,7 @@ def test_lr_check_recovers_the_generators_occlusion_mask() -> None:
     recall = (inconsistent & occluded).sum() / occluded.sum()
     precision = (inconsistent & occluded).sum() / inconsistent.sum()
     assert occluded.mean() > 0.02                      # the scene has occlusions to find
-    assert recall > 0.93 and precision > 0.98          # measured: 0.954 and 0.995 (the note of issue 14)
+    assert recall > 0.93 and precision > 0.98          # measured: 0.954 and 0.995
 
 
 def test_speckle_filter_drops_small_islands_only() -> None:

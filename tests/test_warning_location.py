@@ -1,5 +1,5 @@
-"""Every warning the SDK raises names the caller's line, not a line inside litematch_sdk (issue 30
-item 5): `litematch_sdk.core.caller.warn` counts the package's frames instead of a hand-set stacklevel."""
+"""Every warning the SDK raises names the caller's line, not a line inside litematch_sdk:
+`litematch_sdk.core.caller.warn` counts the package's frames instead of a hand-set stacklevel."""
 from __future__ import annotations
 
 import inspect

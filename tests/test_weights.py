@@ -251,7 +251,7 @@ def test_add_entry_registers_a_user_checkpoint(base_ckpt: Path, env: SimpleNames
 
 
 def test_two_runs_last_pt_are_stored_by_name_never_by_base_name(env: SimpleNamespace) -> None:
-    # issue 28 item 5: `weights add runs/ftb/last.pt --name b` failed because another run's last.pt sat in the cache
+    # Regression: `weights add runs/ftb/last.pt --name b` failed because another run's last.pt sat in the cache
     run_a = save_checkpoint(env.tmp / "runs" / "fta" / "last.pt", tiny_model("base"))
     run_b = save_checkpoint(env.tmp / "runs" / "ftb" / "last.pt", tiny_model("base", seed=1))
     assert sha256_file(run_a) != sha256_file(run_b)
