@@ -1,0 +1,210 @@
+"""Render the docs' tables from the measurements in docs/results/ (and the backend table from the
+backend registry), so no figure in README.md, docs/ or export/README.md is typed by hand.
+
+A table sits between marker comments, ``<!-- render: ID -->`` and ``<!-- /render -->``; this script
+replaces what is between them with the table `TABLES[ID]` builds, followed by a line naming the
+data file and run it came from (the file records the machine, the load and the command).
+
+    python scripts/render_results.py            # rewrite the tables in place
+    python scripts/render_results.py --check    # exit 1 naming every file whose tables are stale
+
+`tests/test_docs.py` runs the check.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "docs" / "results"
+#: The files whose tables this script renders.
+DOCS = ("README.md", "export/README.md", "docs/*.md", "docs/*/*.md")
+MARKER = re.compile(r"(<!-- render: (?P<id>[a-z0-9-]+) -->\n)(?P<body>.*?)(<!-- /render -->)", re.S)
+#: A column: header, then "run:key" (a row's value in another run of the same file, joined on the
+#: table's key) or "key", then a format ("{:.2f}") or a function of the value.
+Column = tuple[str, str, "str | Callable[[Any], str]"]
+
+
+@dataclass(frozen=True)
+class Table:
+    source: str                       # "<file stem>/<run id>" under docs/results/
+    columns: Sequence[Column]
+    key: str = "method"               # the field naming a row
+    rows: Sequence[str] | None = None  # which rows, in this order (by `key`); None: all
+    labels: dict[str, str] = field(default_factory=dict)   # display names of key values
+    best: Sequence[str] = ()          # headers whose lowest value is set in bold
+
+
+def load(stem: str) -> dict[str, Any]:
+    path = RESULTS / f"{stem}.json"
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise SystemExit(f"{path}: no such results file (docs/results/ holds "
+                         f"{', '.join(p.stem for p in sorted(RESULTS.glob('*.json')))})") from None
+
+
+def run(source: str) -> dict[str, Any]:
+    stem, run_id = source.split("/")
+    runs = load(stem)["runs"]
+    if run_id not in runs:
+        raise SystemExit(f"docs/results/{stem}.json has no run {run_id!r} (it has {', '.join(runs)})")
+    return runs[run_id]
+
+
+def _cell(value: Any, fmt: str | Callable[[Any], str]) -> str:
+    if value is None:
+        return "–"
+    return fmt(value) if callable(fmt) else fmt.format(value)
+
+
+def _value(row: dict[str, Any], spec: str, table: Table) -> Any:
+    if ":" not in spec:
+        return row.get(spec)
+    other, key = spec.split(":")
+    stem = table.source.split("/")[0]
+    match = [r for r in run(f"{stem}/{other}")["rows"] if r.get(table.key) == row.get(table.key)]
+    return match[0].get(key) if match else None
+
+
+def render_table(table: Table) -> str:
+    data = run(table.source)["rows"]
+    if table.rows is not None:
+        by_key = {r.get(table.key): r for r in data}
+        missing = [k for k in table.rows if k not in by_key]
+        if missing:
+            raise SystemExit(f"{table.source} has no row {', '.join(missing)}")
+        data = [by_key[k] for k in table.rows]
+    values = [[_value(r, spec, table) for _, spec, _ in table.columns] for r in data]
+    best = {i: min(v[i] for v in values if isinstance(v[i], (int, float)))
+            for i, (header, _, _) in enumerate(table.columns) if header in table.best}
+    lines = ["| " + " | ".join(h for h, _, _ in table.columns) + " |", "|" + "---|" * len(table.columns)]
+    for row, vals in zip(data, values):
+        cells = []
+        for i, (v, (_, spec, fmt)) in enumerate(zip(vals, table.columns)):
+            text = table.labels.get(v, str(v)) if spec == table.key else _cell(v, fmt)
+            cells.append(f"**{text}**" if i in best and v == best[i] else text)
+        lines.append("| " + " | ".join(cells) + " |")
+    stem, run_id = table.source.split("/")
+    lines.append(f"\n<sub>Data: `docs/results/{stem}.json`, run `{run_id}` (machine, load and command recorded "
+                 "there).</sub>")
+    return "\n".join(lines)
+
+
+def backend_table() -> str:
+    """What each runtime runs on and in which precisions, from `litematch_sdk.backends.registry`."""
+    from litematch_sdk.backends import registry
+
+    lines = ["| `backend=` | what it runs | devices | `precision=` |", "|---|---|---|---|"]
+    for s in reversed(registry.BACKENDS):
+        lines.append(f"| `{s.name}` | {s.summary} | {', '.join(s.devices)} | {', '.join(s.precisions)} |")
+    cpu = ", else ".join(s.name for s in registry.BACKENDS if "cpu" in s.devices)
+    cuda = ", else ".join(s.name for s in registry.BACKENDS if "cuda" in s.devices)
+    lines.append(f"\n`backend=\"auto\"` takes, on CPU, {cpu}; on CUDA, {cuda} "
+                 "(`litematch_sdk.backends.registry.auto_backend`).")
+    return "\n".join(lines)
+
+
+F1, F2, MS = "{:.1f}", "{:.2f}", (lambda v: f"{v / 1000:.2f} s")
+X = (lambda v: f"{v:.2f}×")
+STARTERS = {"litematch-base-synth-v5": "`base` (litematch-base-synth-v5)",
+            "litematch-ir-synth-v5": "`ir` (litematch-ir-synth-v5, 4 iterations)", "sgbm": "OpenCV StereoSGBM"}
+XEON = "xeon-amx-2026-12-18"
+
+
+def _eval_card(name: str) -> Table:
+    return Table(f"{XEON}/eval-synthetic", rows=[name, "sgbm"], labels=STARTERS, columns=[
+        ("", "method", str), ("synthetic EPE", "epe", F2), ("D1 %", "d1", F1), ("Bad-1 %", "bad1", F1),
+        ("Bad-2 %", "bad2", F1), ("noc EPE", "noc_epe", F2), ("real EPE", "eval-middlebury:epe", F2),
+        ("real D1 %", "eval-middlebury:d1", F1), ("real Bad-1 %", "eval-middlebury:bad1", F1),
+        ("real Bad-2 %", "eval-middlebury:bad2", F1)])
+
+
+def _speed(variant: str | None) -> Table:
+    data = run(f"{XEON}/bench-quiet")["rows"]
+    rows = [r["label"] for r in data if variant is None or r["variant"] == variant]
+    rows += [r["label"] for r in data if variant is not None and r["variant"] is None]       # SGBM last
+    return Table(f"{XEON}/bench-quiet", key="label", rows=rows, columns=[
+        ("384×1248, 2 threads", "label", str), ("median", "median_ms", MS),
+        ("vs onnxruntime f32", "speed_vs_onnxruntime", X), ("peak RSS MB", "peak_mem_mb", "{:,}"),
+        ("GMACs", "gmacs", F1)])
+
+
+TABLES: dict[str, Table | Callable[[], str]] = {
+    "headline": Table(f"{XEON}/eval-synthetic", rows=list(STARTERS), labels=STARTERS,
+                      best=("synthetic EPE", "D1 %", "Bad-2 %", "real EPE", "real D1 %", "real Bad-1 %",
+                            "real Bad-2 %"),
+                      columns=[("", "method", str), ("synthetic EPE", "epe", F2), ("D1 %", "d1", F1),
+                               ("Bad-2 %", "bad2", F1), ("real EPE", "eval-middlebury:epe", F2),
+                               ("real D1 %", "eval-middlebury:d1", F1), ("real Bad-1 %", "eval-middlebury:bad1", F1),
+                               ("real Bad-2 %", "eval-middlebury:bad2", F1)]),
+    "card-base-eval": _eval_card("litematch-base-synth-v5"),
+    "card-ir-eval": _eval_card("litematch-ir-synth-v5"),
+    "speed": _speed(None),
+    "card-base-speed": _speed("base"),
+    "card-ir-speed": _speed("ir"),
+    "scale": Table(f"{XEON}/eval-scale", key="scale", best=("EPE", "D1 %", "Bad-1 %", "Bad-2 %"),
+                   labels={1.0: "1 (default)", None: "SGBM"}, columns=[
+                       ("`--scale`", "scale", "{:g}"), ("EPE", "epe", F2), ("D1 %", "d1", F2),
+                       ("Bad-1 %", "bad1", F2), ("Bad-2 %", "bad2", F2), ("network pixels", "network_pixels", X)]),
+    "speed-quality": Table(f"{XEON}/speed-quality", key="label", columns=[
+        ("", "label", str), ("real pair 741×500: ms", "real_ms", "{:,}"), ("EPE", "real_epe", F2),
+        ("Bad-2 %", "real_bad2", F1), ("synthetic 256×512: ms", "synthetic_ms", "{:,}"), ("EPE", "synthetic_epe", F2),
+        ("Bad-2 %", "synthetic_bad2", F1)]),
+    "first-run": Table(f"{XEON}/first-run", key="label", columns=[
+        ("first / steady", "label", str), ("target", "target", lambda v: f"≤ {v:g}×"),
+        ("base, OpenVINO", "base_openvino", X), ("base, onnxruntime", "base_onnxruntime", X),
+        ("IR(4), OpenVINO", "ir_openvino", X), ("IR(4), onnxruntime", "ir_onnxruntime", X)]),
+    "bf16-accuracy": Table(f"{XEON}/bf16-accuracy", key="backend", columns=[
+        ("bf16 against f32", "backend", str), ("bundled pair px", "bundled_px", "{:.3f}"),
+        ("real pair at 256 px", "real256_px", "{:.3f}"), ("16 held-out pairs", "heldout_px", "{:.3f}")]),
+    "trust-filters": Table("epyc-zen3-2026-12-17/trust-filters", key="filter", columns=[
+        ("filter (v3 base)", "filter", str), ("synthetic: kept %", "syn_kept", F1), ("EPE", "syn_epe", F2),
+        ("D1 %", "syn_d1", F1), ("occluded dropped %", "occluded_dropped", F1), ("real: kept %", "real_kept", F1),
+        ("EPE", "real_epe", F2), ("D1 %", "real_d1", F1)]),
+    "backends": backend_table,
+}
+
+
+def render(text: str, where: str = "") -> str:
+    """`text` with every marked table rebuilt."""
+    def one(m: re.Match[str]) -> str:
+        table = TABLES.get(m["id"])
+        if table is None:
+            raise SystemExit(f"{where}: unknown table {m['id']!r}; scripts/render_results.py knows {', '.join(TABLES)}")
+        body = table() if callable(table) else render_table(table)
+        return f"{m.group(1)}{body}\n{m.group(4)}"
+
+    return MARKER.sub(one, text)
+
+
+def doc_files() -> list[Path]:
+    return sorted({p for pattern in DOCS for p in REPO.glob(pattern)})
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--check", action="store_true", help="Change nothing; exit 1 if a table is stale.")
+    args = parser.parse_args(argv)
+    stale = []
+    for path in doc_files():
+        text = path.read_text()
+        new = render(text, str(path.relative_to(REPO)))
+        if new != text:
+            stale.append(str(path.relative_to(REPO)))
+            if not args.check:
+                path.write_text(new)
+    if stale:
+        verb = "stale (run python scripts/render_results.py)" if args.check else "rewritten"
+        print(f"{verb}: {', '.join(stale)}", file=sys.stderr)
+    return 1 if stale and args.check else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
