@@ -10,7 +10,7 @@ and how many points of the whole pair's Bad-1 and Bad-3 it contributes:
 - flat: the remaining pixels whose 9x9 grey-level standard deviation is below 4 (textureless);
 - rest: everything else.
 
-    python benchmarks/real_pair_middlebury.py --out runs/middlebury-real
+    litematch data middlebury --out runs/middlebury-real
     python benchmarks/error_regions.py --model base --root runs/middlebury-real [--scale 1.5]
 """
 from __future__ import annotations

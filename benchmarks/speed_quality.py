@@ -2,7 +2,7 @@
 at several scales (and any extra models), with OpenCV SGBM's point, on the real pair and the
 synthetic held-out set (issue 27 item 4).
 
-    python benchmarks/real_pair_middlebury.py --out runs/middlebury-real      # needs scikit-image
+    litematch data middlebury --out runs/middlebury-real      # needs scikit-image
     python benchmarks/speed_quality.py --model base --extra ir --real-root runs/middlebury-real \\
         --out runs/speed-quality --threads 2
 
@@ -14,7 +14,7 @@ What is measured, so a point can be read without the code:
 - Latency is the median wall time of one `predict` per pair over the set, after one untimed
   warm-up pair per method and scale (graph compilation is not counted); quality is EPE (px) and
   Bad-2 (% of pixels off by more than 2 px) over every valid pixel, the mean over images.
-- The real pair is Middlebury 2014's Motorcycle at quarter size (`real_pair_middlebury.py`); the
+- The real pair is Middlebury 2014's Motorcycle at quarter size (`litematch data middlebury`); the
   synthetic set is `litematch_sdk.data.synthetic.heldout_set` (seeds never drawn in training).
 - Every method runs one after another in the same process, so a load change between them moves
   the comparison: the machine (CPU model, speed flags) and the load average at start and end are
@@ -53,7 +53,7 @@ def _datasets(real_root: Path | None, pairs: int, size: tuple[int, int]) -> dict
 
         real = open_dataset("middlebury", real_root)
         if len(real) == 0:
-            raise SystemExit(f"no Middlebury scene under {real_root}; run benchmarks/real_pair_middlebury.py "
+            raise SystemExit(f"no Middlebury scene under {real_root}; run litematch data middlebury "
                              f"--out {real_root} first")
         sets["real (Middlebury Motorcycle, quarter)"] = [real[i] for i in range(len(real))]
     sets[f"synthetic held-out ({pairs} pairs, {size[0]}x{size[1]})"] = heldout_set(pairs, *size)
@@ -202,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--backend", default="auto")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--precision", default="auto", help="auto (f32), or bf16 as the README's table was measured")
-    ap.add_argument("--real-root", type=Path, default=None, help="the folder real_pair_middlebury.py wrote")
+    ap.add_argument("--real-root", type=Path, default=None, help="the folder `litematch data middlebury` wrote")
     ap.add_argument("--synthetic-pairs", type=int, default=16)
     ap.add_argument("--synthetic-size", type=parse_size, default=(256, 512))
     ap.add_argument("--random-weights", action="store_true", help="untrained models (to test this script only)")

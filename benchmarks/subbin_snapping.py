@@ -7,7 +7,7 @@ the share of pixels whose value lies within 1/8 bin of an integer, next to the g
 share (about 25 % for a disparity spread over many bins), and the EPE / Bad-2 of the final output
 (D_base for base, the last IR iterate for ir).
 
-    python benchmarks/real_pair_middlebury.py --out runs/middlebury-real
+    litematch data middlebury --out runs/middlebury-real
     python benchmarks/subbin_snapping.py --model base --root runs/middlebury-real
 """
 from __future__ import annotations

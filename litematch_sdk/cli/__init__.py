@@ -27,6 +27,7 @@ SUBCOMMANDS = {
     "eval": "eval_cmd",
     "bench": "bench_cmd",
     "serve": "serve_cmd",
+    "data": "data_cmd",
 }
 
 
