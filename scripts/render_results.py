@@ -111,6 +111,32 @@ def backend_table() -> str:
     return "\n".join(lines)
 
 
+def _flag(command: str, flag: str, default: float) -> float:
+    words = command.split()
+    return float(words[words.index(flag) + 1]) if flag in words else default
+
+
+def recipe(name: str) -> str:
+    """The training runs behind manifest entry `name`, first run first, from its ``provenance``
+    (each run's ``init`` nests the run it started from), with the wall and thread hours they took."""
+    path = REPO / "weights_manifest" / f"{name}.json"
+    if not path.is_file():
+        raise SystemExit(f"{path}: no manifest entry {name!r}")
+    chain, node = [], json.loads(path.read_text())["provenance"]
+    while node:
+        chain.append(node)
+        node = node.get("init")
+    lines, wall, cpu = ["```sh"], 0.0, 0.0
+    for i, run_ in enumerate(reversed(chain), 1):
+        minutes, threads = _flag(run_["command"], "--minutes", 0), _flag(run_["command"], "--threads", 1)
+        wall, cpu = wall + minutes, cpu + minutes * threads
+        lines += [f"# {i}. {minutes:g} min, {run_['steps']:,} steps; {run_['hardware']}", run_["command"]]
+    lines.append("```")
+    lines.append(f"\n{len(chain)} runs, {wall / 60:.1f} wall hours, {cpu / 60:.1f} CPU-hours (minutes × torch "
+                 f"threads); read from `weights_manifest/{name}.json` (`provenance`, nested by `init`).")
+    return "\n".join(lines)
+
+
 F1, F2, MS = "{:.1f}", "{:.2f}", (lambda v: f"{v / 1000:.2f} s")
 X = (lambda v: f"{v:.2f}×")
 STARTERS = {"litematch-base-synth-v5": "`base` (litematch-base-synth-v5)",
@@ -176,6 +202,8 @@ def render(text: str, where: str = "") -> str:
     """`text` with every marked table rebuilt."""
     def one(m: re.Match[str]) -> str:
         table = TABLES.get(m["id"])
+        if m["id"].startswith("recipe-"):
+            return f"{m.group(1)}{recipe(m['id'].removeprefix('recipe-'))}\n{m.group(4)}"
         if table is None:
             raise SystemExit(f"{where}: unknown table {m['id']!r}; scripts/render_results.py knows {', '.join(TABLES)}")
         body = table() if callable(table) else render_table(table)

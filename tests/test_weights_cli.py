@@ -31,20 +31,23 @@ def test_list_shows_entries_as_table_and_json(base_ckpt: Path) -> None:
     mine.write_bytes(base_ckpt.read_bytes())
     add_entry(mine, name="mine", variant="base", manifest_dir=base_ckpt.parent / "shipped",
               metrics={"sceneflow": {"epe": 1.25, "command": "litematch eval sceneflow"}})
+    manifest = base_ckpt.parent / "shipped" / "mine.json"                 # a released entry links its model card
+    manifest.write_text(json.dumps({**json.loads(manifest.read_text()), "card": "docs/models/mine.md"}))
     result = run("list")
     assert result.exit_code == 0, result.output
     lines = result.output.splitlines()
     assert lines[0].split() == ["NAME", "ALIASES", "VARIANT", "PARAMS", "SIZE", "SHA256", "PRESENT", "GRAPH",
-                                "HISTORY", "METRICS"]
+                                "HISTORY", "CARD", "METRICS"]
     size = f"{entry['size_bytes'] / 1e6:.1f}"
     params = sum(p.numel() for p in tiny_model().parameters())
     shown = f"{params / 1e6:.2f}M"
     assert lines[1].split() == ["mine", "-", "base", shown, size, "MB", entry["sha256"][:12], "yes", "-", "1",
-                                "run,", "10", "steps", "sceneflow:", "epe=1.25"]      # HISTORY: its meta's steps
+                                "run,", "10", "steps", "docs/models/mine.md", "sceneflow:", "epe=1.25"]  # HISTORY: meta's steps
     assert lines[2].split() == ["tiny", "base", "base", shown, size, "MB", entry["sha256"][:12], "no", "-", "1", "run,",
-                                "10", "steps", "-"]
+                                "10", "steps", "-", "-"]
     rows = json.loads(run("list", "--json").output)
-    assert [(r["name"], r["params"], r["present"]) for r in rows] == [("mine", params, True), ("tiny", params, False)]
+    assert [(r["name"], r["params"], r["present"], r.get("card")) for r in rows] == [
+        ("mine", params, True, "docs/models/mine.md"), ("tiny", params, False, None)]
 
 
 def test_verify_reports_ok_missing_and_tampered(base_ckpt: Path) -> None:

@@ -97,7 +97,8 @@ def list_cmd(as_json: bool) -> None:
     """Show every checkpoint of the shipped and the user manifest.
 
     HISTORY counts the distinct training runs in an entry's provenance (both parents of a composed
-    file included) and their steps; --json has the whole record."""
+    file included) and their steps; CARD is its model card (a path from the repository root: how it
+    was trained and what it measures); --json has the whole record."""
     with _user_errors():
         rows = [_row(e) for e in list_entries()]
     if as_json:
@@ -106,11 +107,13 @@ def list_cmd(as_json: bool) -> None:
     if not rows:
         click.echo("no checkpoints registered; add one with `litematch weights add FILE --name N --variant V`")
         return
-    header = ("NAME", "ALIASES", "VARIANT", "PARAMS", "SIZE", "SHA256", "PRESENT", "GRAPH", "HISTORY", "METRICS")
+    header = ("NAME", "ALIASES", "VARIANT", "PARAMS", "SIZE", "SHA256", "PRESENT", "GRAPH", "HISTORY", "CARD",
+              "METRICS")
     table = [header] + [(r["name"], ",".join(r["aliases"]) or "-", r["variant"],
                          "-" if r["params"] is None else f"{r['params'] / 1e6:.2f}M",
                          f"{r['size_bytes'] / 1e6:.1f} MB", r["sha256"][:12], "yes" if r["present"] else "no",
-                         _graph_text(r), lineage(r["provenance"]), _metrics_text(r["metrics"])) for r in rows]
+                         _graph_text(r), lineage(r["provenance"]), r.get("card") or "-", _metrics_text(r["metrics"]))
+                        for r in rows]
     widths = [max(len(row[i]) for row in table) for i in range(len(header))]
     for row in table:
         click.echo("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip())
