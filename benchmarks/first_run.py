@@ -1,4 +1,5 @@
-"""Issue 27's two first-run ratios: a fresh process's first prediction, and a fresh server's first request.
+"""The two first-run ratios: a fresh process's first prediction, and a fresh server's first request
+(targets: at most 2x and 1.5x a steady one).
 
     python benchmarks/first_run.py                                   # both, base and ir, openvino and onnxruntime
     python benchmarks/first_run.py --part predict --variant ir --backend openvino --runs 5
@@ -30,7 +31,6 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 TARGETS = {"predict": 2.0, "serve": 1.5}
 
 CHILD = r"""
@@ -102,7 +102,8 @@ def png_pair(size: tuple[int, int]) -> dict:
 
 def serve_ratio(variant: str, backend: str, size: tuple[int, int], runs: int, threads: int, precision: str) -> dict:
     import httpx
-    from serve_process import served
+
+    from litematch_sdk.serve.spawn import served
 
     files = png_pair(size)
     saved = os.environ.copy()

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 27 item 5: base and IR(4) timed on one CUDA GPU at 384x1248 — torch in f32 / f16 / bf16, and
+# Base and IR(4) timed on one CUDA GPU at 384x1248 — torch in f32 / f16 / bf16, and
 # onnxruntime's CUDA provider where onnxruntime-gpu is installed (TensorRT is onnxruntime's
 # `providers=["tensorrt"]` in the SDK; `litematch bench` times the CUDA provider). Each row is a
 # `litematch bench` JSON under $OUT; a combination the machine lacks is logged and skipped, so one

@@ -1,4 +1,4 @@
-"""IR(N) against base on the torch backend, timed interleaved in one process (issue 12's IR <= 2.5x base).
+"""IR(N) against base on the torch backend, timed interleaved in one process.
 
 `litematch bench` times each variant in its own run, so a load change between the two runs moves
 their ratio; here each round runs base then IR once on the same pair, as StereoMatcher's torch

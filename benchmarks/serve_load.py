@@ -25,7 +25,8 @@ from pathlib import Path
 import httpx
 import numpy as np
 from PIL import Image
-from serve_process import served
+
+from litematch_sdk.serve.spawn import served
 
 RSS_GROWTH = (1.10, 32.0)   # allowed late/early RSS: factor and MB
 

@@ -1,6 +1,6 @@
 """Speed against quality on one machine, in one run: EPE and Bad-2 against latency per pair for a model
 at several scales (and any extra models), with OpenCV SGBM's point, on the real pair and the
-synthetic held-out set (issue 27 item 4).
+synthetic held-out set.
 
     litematch data middlebury --out runs/middlebury-real      # needs scikit-image
     python benchmarks/speed_quality.py --model base --extra ir --real-root runs/middlebury-real \\

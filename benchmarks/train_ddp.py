@@ -1,4 +1,4 @@
-"""Training throughput on 1 process vs N DDP ranks (gloo on 127.0.0.1), one thread each (issue 19).
+"""Training throughput on 1 process vs N DDP ranks (gloo on 127.0.0.1), one thread each.
 
     python benchmarks/train_ddp.py --ranks 2 --steps 40 --crop 64x96 --batch 2
 

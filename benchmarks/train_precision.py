@@ -1,4 +1,4 @@
-"""bf16 vs fp32 training: steps/s and the loss curves of two same-seed runs (issue 11).
+"""bf16 vs fp32 training: steps/s and the loss curves of two same-seed runs.
 
     python benchmarks/train_precision.py --steps 500 --crop 64x128 --speed-crop 128x256 --threads 1 \
         --out docs/training/precision.csv

@@ -1,5 +1,5 @@
 """The lint .ci/run runs (ruff, configured in pyproject.toml) is clean: pyflakes, import order, line
-length and complexity, over the package, tests, benchmarks and examples."""
+length and complexity, over the package, tests, benchmarks, experiments, scripts and examples."""
 from __future__ import annotations
 
 import shutil

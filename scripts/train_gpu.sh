@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
-# Issue 25 item 5: the joint fine-tune (--stage 3, sub-bin read-out) of the shipped base on one CUDA
+# The joint fine-tune (--stage 3, sub-bin read-out) of the shipped base on one CUDA
 # GPU in bf16 for ~8 minutes, with the procedural pairs rendered by worker processes on the
 # machine's cores. Run from the repo root; the checkpoint, trainer state and log land in $OUT.
 #
-#   OUT=$OUT bash benchmarks/train_gpu.sh                      # the device machine (PyTorch there)
-#   PYTHON=.venv/bin/python DEVICE=cpu MINUTES=0.5 BATCH=1 CROP=64x128 WORKERS=1 OUT=runs/gpu-toy bash benchmarks/train_gpu.sh
+#   OUT=$OUT bash scripts/train_gpu.sh                      # the device machine (PyTorch there)
+#   PYTHON=.venv/bin/python DEVICE=cpu MINUTES=0.5 BATCH=1 CROP=64x128 WORKERS=1 OUT=runs/gpu-toy bash scripts/train_gpu.sh
 #                                                              # the toy run that tests it on a CPU
 # Extra arguments go to `litematch train` (e.g. --cvc-target twohot, --init runs/x/last.pt).
 set -euo pipefail

@@ -1,6 +1,6 @@
 """The disparity-range warning on ground truth: synthetic pairs with disparity up to 300 px, and the bundled sample.
 
-    python benchmarks/disparity_range.py [--seeds 8]
+    python experiments/disparity_range.py [--seeds 8]
 
 For each procedural pair (seeds 0..N-1, 96x384, `render_pair(max_disp=300)`) it prints the share of
 valid pixels beyond the network's range (> max_disp), the share `check_range` measures in the top

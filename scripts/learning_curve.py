@@ -1,6 +1,6 @@
 """The starters' learning curve: validation EPE/D1 against steps and CPU-hours, and the real pair.
 
-    python benchmarks/learning_curve.py --run "base stage 1=runs/s1/log.txt" \\
+    python scripts/learning_curve.py --run "base stage 1=runs/s1/log.txt" \\
         --run "base stage 2=runs/base/log.txt" --run "ir stage 2=runs/ir/log.txt" \\
         --real "base stage 2=runs/base/real" --real "ir stage 2=runs/ir/real" --out docs/training/learning_curve
 

@@ -1,5 +1,5 @@
 """Is the IR head's gate selective? Gate against base's |error| on the held-out synthetic set
-(issue 26, item 3: the paper's IR head "selectively refines uncertain regions").
+(the paper's IR head "selectively refines uncertain regions").
 
 For each held-out pair, the IR model's gate g_t (1/4 resolution, bilinearly upsampled) is compared
 with the |error| of the base disparity D_base of the SAME model (its non-iterative output, which
@@ -8,7 +8,7 @@ pooled over all pairs, for g_1 (the gate that sees D'2), the mean over iteration
 issue's bar: Spearman(g, |error|) >= 0.3. A figure shows, per row, the left image, base's |error|
 and g_1 side by side (same colour map; the error scaled to its 99th percentile, the gate to 0..1).
 
-    python benchmarks/ir_gate.py --model runs/ir/last.pt --pairs 16 --size 256x512 --out docs/ir_gate.png
+    python experiments/ir_gate.py --model runs/ir/last.pt --pairs 16 --size 256x512 --out docs/ir_gate.png
 """
 from __future__ import annotations
 

@@ -3,8 +3,7 @@ over the pixels it keeps, and how many it keeps, on the held-out synthetic set a
 Middlebury pair.
 
     pip install scikit-image                         # the real pair ships inside its wheel
-    python benchmarks/trust_filters.py --model base --json runs/trust_filters.json
-    python benchmarks/trust_filters.py --sdk /tmp/lm-old ...   # run the network of another checkout
+    python experiments/trust_filters.py --model base --synthetic 8 --json runs/trust_filters.json
 
 The network runs once per pair and once on the mirrored pair (the right view's disparity); each
 filter setting is then applied to those same outputs with `litematch_sdk.runtime.validity`, so rows differ
@@ -12,34 +11,22 @@ only by the filter. Errors are pooled over the ground-truth-valid pixels kept (E
 Bad-1 %); "kept" is the share of those pixels. "occluded caught" is the share of the generator's
 occluded pixels that the filters drop (synthetic only, which knows its occlusions).
 
-`--sdk DIR` imports the network from the `litematch_sdk` of another tree (e.g. a `git archive` of
-an older commit whose shipped checkpoints match its model code); the filters always come from
-this tree.
+To measure an older checkpoint, pass its file with `--model` (the model code of this tree loads
+every released checkpoint since v3).
 """
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-HERE = Path(__file__).resolve().parent.parent
 SETTINGS = {"none": {}, "lr 1 px": {"lr_check": 1.0}, "lr 2 px": {"lr_check": 2.0},
             "conf >= 0.3": {"min_confidence": 0.3}, "conf >= 0.5": {"min_confidence": 0.5},
             "speckle 100": {"speckle_size": 100}, "lr 1 + speckle 100": {"lr_check": 1.0, "speckle_size": 100},
             "lr 1 + conf 0.3 + speckle 100": {"lr_check": 1.0, "min_confidence": 0.3, "speckle_size": 100}}
-
-
-def load_validity():
-    """This tree's validity module, by path (so --sdk can put another litematch_sdk first on sys.path)."""
-    spec = importlib.util.spec_from_file_location("_validity14", HERE / "litematch_sdk" / "validity.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module                 # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
 
 
 def pairs(args: argparse.Namespace):
@@ -60,14 +47,11 @@ def pairs(args: argparse.Namespace):
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--model", default="base")
-    p.add_argument("--sdk", type=Path, help="import the network from this tree's litematch_sdk")
     p.add_argument("--synthetic", type=int, default=16, help="held-out synthetic pairs")
     p.add_argument("--json", type=Path)
     args = p.parse_args()
-    validity = load_validity()
-    if args.sdk is not None:
-        sys.path.insert(0, str(args.sdk.resolve()))
     from litematch_sdk import StereoMatcher
+    from litematch_sdk.runtime.validity import ValidityOptions
 
     matcher = StereoMatcher(args.model, backend="torch")
     sums: dict[str, dict[str, dict[str, float]]] = {}
@@ -77,7 +61,7 @@ def main() -> int:
         mirrored = matcher.predict(np.ascontiguousarray(right[:, ::-1]), np.ascontiguousarray(left[:, ::-1]))
         d_right = mirrored.disparity[:, ::-1]
         for label, kw in SETTINGS.items():
-            keep, _ = validity.ValidityOptions(**kw).apply(res.disparity, res.confidence, d_right)
+            keep, _ = ValidityOptions(**kw).apply(res.disparity, res.confidence, d_right)
             m = keep & gt_valid
             err = np.abs(res.disparity - gt)[m]
             acc = sums.setdefault(name, {}).setdefault(label, dict.fromkeys(

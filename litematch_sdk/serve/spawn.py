@@ -1,4 +1,5 @@
-"""A `litematch serve` subprocess on a free 127.0.0.1 port, for the serve benchmarks (loopback only)."""
+"""`served`: a `litematch serve` subprocess on a free 127.0.0.1 port (loopback only), ready before it
+yields; the serve benchmarks and the page screenshot script run their server through it."""
 from __future__ import annotations
 
 import os
@@ -7,10 +8,10 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.error
+import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager
-
-import httpx
 
 HOST = "127.0.0.1"          # loopback only, by design
 
@@ -27,9 +28,10 @@ def wait_ready(url: str, proc: subprocess.Popen, timeout_s: float) -> None:
         if proc.poll() is not None:
             raise SystemExit(f"the server exited with {proc.returncode} before it was ready")
         try:
-            if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
-                return
-        except httpx.TransportError:
+            with urllib.request.urlopen(f"{url}/readyz", timeout=2) as response:
+                if response.status == 200:
+                    return
+        except (urllib.error.URLError, OSError):       # not listening yet, or 503 while loading
             pass
         time.sleep(0.2)
     raise SystemExit(f"the server was not ready within {timeout_s:g} s")

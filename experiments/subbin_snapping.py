@@ -8,7 +8,7 @@ share (about 25 % for a disparity spread over many bins), and the EPE / Bad-2 of
 (D_base for base, the last IR iterate for ir).
 
     litematch data middlebury --out runs/middlebury-real
-    python benchmarks/subbin_snapping.py --model base --root runs/middlebury-real
+    python experiments/subbin_snapping.py --model base --root runs/middlebury-real
 """
 from __future__ import annotations
 

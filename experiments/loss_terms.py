@@ -8,7 +8,7 @@ volume, how steep the sub-bin read-out's gradient is: |d offset / d logit| = 0.5
 arg-max, over pixels whose offset is not clamped (median, 99th percentile, max), to tell a
 gradient explosion of the parabola from a drift.
 
-    python benchmarks/loss_terms.py base runs/s6/base-diverged/last.pt --pairs 6
+    python experiments/loss_terms.py base runs/s6/base-diverged/last.pt --pairs 6
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """A before/after panel of two checkpoints on the bundled sample and the real Middlebury pair.
 
-    python benchmarks/before_after_panel.py --before runs/panel/v0 --after base \\
+    python scripts/before_after_panel.py --before runs/panel/v0 --after base \\
         --real runs/middlebury-real/Motorcycle-quarter --out docs/training/before_after.png
 
 --before / --after: a model the matcher loads (manifest name, .pt, .onnx), or a folder holding

@@ -1,8 +1,8 @@
 """The page of `litematch serve` in a real headless Chromium: upload the bundled pair, screenshot it.
 
     apt-get install chromium && pip install playwright      # Debian's browser; playwright drives it
-    python benchmarks/serve_screenshot.py --random-weights   # while no trained weights load
-    python benchmarks/serve_screenshot.py --model base --out docs/serve-page.png
+    python scripts/serve_screenshot.py --random-weights   # while no trained weights load
+    python scripts/serve_screenshot.py --model base --out docs/serve-page.png
 
 Starts `litematch serve` on a free 127.0.0.1 port, opens ``/`` in Chromium (the system binary,
 nothing downloaded), picks examples/data/left.png and right.png in the two file inputs, presses
@@ -17,7 +17,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from serve_process import served
+from litematch_sdk.serve.spawn import served
 
 ROOT = Path(__file__).resolve().parents[1]
 

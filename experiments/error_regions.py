@@ -11,7 +11,7 @@ and how many points of the whole pair's Bad-1 and Bad-3 it contributes:
 - rest: everything else.
 
     litematch data middlebury --out runs/middlebury-real
-    python benchmarks/error_regions.py --model base --root runs/middlebury-real [--scale 1.5]
+    python experiments/error_regions.py --model base --root runs/middlebury-real [--scale 1.5]
 """
 from __future__ import annotations
 
