@@ -92,8 +92,9 @@ def render_table(table: Table) -> str:
             cells.append(f"**{text}**" if i in best and v == best[i] else text)
         lines.append("| " + " | ".join(cells) + " |")
     stem, run_id = table.source.split("/")
-    lines.append(f"\n<sub>Data: `docs/results/{stem}.json`, run `{run_id}` (machine, load and command recorded "
-                 "there).</sub>")
+    run_ids = dict.fromkeys([run_id] + [spec.split(":")[0] for _, spec, _ in table.columns if ":" in spec])
+    lines.append(f"\n<sub>Data: `docs/results/{stem}.json`, run{'s' if len(run_ids) > 1 else ''} "
+                 f"{', '.join(f'`{r}`' for r in run_ids)} (machine, load and command recorded there).</sub>")
     return "\n".join(lines)
 
 
@@ -141,7 +142,7 @@ F1, F2, MS = "{:.1f}", "{:.2f}", (lambda v: f"{v / 1000:.2f} s")
 X = (lambda v: f"{v:.2f}×")
 STARTERS = {"litematch-base-synth-v5": "`base` (litematch-base-synth-v5)",
             "litematch-ir-synth-v5": "`ir` (litematch-ir-synth-v5, 4 iterations)", "sgbm": "OpenCV StereoSGBM"}
-XEON = "xeon-amx-2026-12-18"
+XEON, EPYC = "xeon-amx-2026-12-18", "epyc-zen3-2026-12-17"
 
 
 def _eval_card(name: str) -> Table:
@@ -153,9 +154,11 @@ def _eval_card(name: str) -> Table:
 
 
 def _speed(variant: str | None) -> Table:
+    """The quiet bench rows of one variant (then SGBM's), or, for None, the OpenVINO and SGBM rows."""
     data = run(f"{XEON}/bench-quiet")["rows"]
-    rows = [r["label"] for r in data if variant is None or r["variant"] == variant]
-    rows += [r["label"] for r in data if variant is not None and r["variant"] is None]       # SGBM last
+    rows = [r["label"] for r in data if r["backend"] != "sgbm"
+            and (r["variant"] == variant or (variant is None and r["backend"] == "openvino"))]
+    rows += [r["label"] for r in data if r["variant"] is None]                                # SGBM last
     return Table(f"{XEON}/bench-quiet", key="label", rows=rows, columns=[
         ("384×1248, 2 threads", "label", str), ("median", "median_ms", MS),
         ("vs onnxruntime f32", "speed_vs_onnxruntime", X), ("peak RSS MB", "peak_mem_mb", "{:,}"),
@@ -194,6 +197,22 @@ TABLES: dict[str, Table | Callable[[], str]] = {
         ("filter (v3 base)", "filter", str), ("synthetic: kept %", "syn_kept", F1), ("EPE", "syn_epe", F2),
         ("D1 %", "syn_d1", F1), ("occluded dropped %", "occluded_dropped", F1), ("real: kept %", "real_kept", F1),
         ("EPE", "real_epe", F2), ("D1 %", "real_d1", F1)]),
+    "speed-all": Table(f"{XEON}/bench-quiet", key="label", columns=[
+        ("384×1248, 2 threads, quiet", "label", str), ("median", "median_ms", MS),
+        ("vs onnxruntime f32", "speed_vs_onnxruntime", X), ("peak RSS MB", "peak_mem_mb", "{:,}"),
+        ("GMACs", "gmacs", F1), ("× matmul floor", "ratio_to_floor", F2)]),
+    "epyc-bench": Table(f"{EPYC}/bench-loaded", key="label", columns=[
+        ("384×1248, 1 thread, loaded", "label", str), ("median", "median_ms", (lambda v: f"{v / 1000:.1f} s")),
+        ("fastest", "fastest_ms", (lambda v: f"{v / 1000:.1f} s")), ("vs onnxruntime f32", "speed_vs_onnxruntime", X),
+        ("peak RSS MB", "peak_mem_mb", "{:,}"), ("GMACs", "gmacs", F1)]),
+    "int8-interleaved": Table(f"{EPYC}/int8-interleaved", key="label", columns=[
+        ("384×1248, 1 thread, interleaved", "label", str), ("median", "median_ms", (lambda v: f"{v / 1000:.1f} s")),
+        ("vs onnxruntime f32", "speed_vs_onnxruntime", X), ("vs OpenVINO f32", "speed_vs_openvino_f32", X),
+        (r"mean \|Δd\| px", "mean_abs_diff_px", str)]),
+    "xeon-backend-bf16": Table("xeon-amx-2026-12-15/backend-speed-bf16", key="precision", columns=[
+        ("OpenVINO, 2 threads, loaded", "precision", str),
+        ("vs onnxruntime f32, run 1", "speed_vs_onnxruntime_run1", X), ("run 2", "speed_vs_onnxruntime_run2", X),
+        ("fastest round, run 1", "fastest_round_run1", X)]),
     "backends": backend_table,
 }
 
