@@ -57,7 +57,8 @@ def test_the_first_code_block_keeps_two_commands_each_with_its_time_and_size() -
 
 
 # --------------------------------------------------------------------------- the README a user reads
-DOCS = [REPO / "README.md", REPO / "export" / "README.md", *sorted((REPO / "docs").glob("*.md")),
+DOCS = [REPO / "README.md", REPO / "CHANGELOG.md", REPO / "export" / "README.md",
+        REPO / "weights_manifest" / "README.md", *sorted((REPO / "docs").glob("*.md")),
         *sorted((REPO / "docs").glob("*/*.md"))]
 
 
