@@ -218,3 +218,16 @@ def test_every_module_and_function_the_readme_names_exists() -> None:
     outputs = {f for f in files if f.endswith(".onnx")}                         # what `litematch export` writes
     assert [f for f in files - outputs if not (REPO / f.rstrip(".")).exists()] == []
     assert not _resolves("litematch_sdk.runtime.matcher.no_such_function")
+
+
+def test_every_script_says_what_it_measures_and_its_command() -> None:
+    """benchmarks/ (timing), experiments/ (probes), scripts/ (docs tools): each runnable script opens
+    with what it does and the command that runs it, and none puts a folder on sys.path."""
+    scripts = [p for folder in ("benchmarks", "experiments", "scripts") for p in sorted((REPO / folder).iterdir())
+               if p.suffix == ".sh" or (p.suffix == ".py" and '__name__ == "__main__"' in p.read_text())]
+    assert len(scripts) >= 20
+    for path in scripts:
+        rel = path.relative_to(REPO).as_posix()
+        head = "\n".join(path.read_text().splitlines()[:40])
+        assert rel in head, f"{rel}: its docstring should show the command that runs it"
+        assert "sys.path.insert" not in path.read_text() and "sys.path.append" not in path.read_text(), rel
