@@ -231,3 +231,22 @@ def test_every_script_says_what_it_measures_and_its_command() -> None:
         head = "\n".join(path.read_text().splitlines()[:40])
         assert rel in head, f"{rel}: its docstring should show the command that runs it"
         assert "sys.path.insert" not in path.read_text() and "sys.path.append" not in path.read_text(), rel
+
+
+def _anchors(path: Path) -> set[str]:
+    """GitHub's anchors of a Markdown file's headings."""
+    return {re.sub(r"[^\w\- ]", "", m.group(1).strip().lower()).replace(" ", "-")
+            for m in re.finditer(r"^#+ (.*)$", path.read_text(), re.M)}
+
+
+def test_every_relative_link_in_the_docs_reaches_its_file_and_heading() -> None:
+    broken = []
+    for path in DOCS:
+        for link in re.findall(r"\]\(([^)\s]+)\)", path.read_text()):
+            if re.match(r"[a-z]+:", link):
+                continue
+            target, _, anchor = link.partition("#")
+            dest = (path.parent / target).resolve() if target else path
+            if not dest.exists() or (anchor and dest.suffix == ".md" and anchor not in _anchors(dest)):
+                broken.append(f"{path.relative_to(REPO)}: {link}")
+    assert broken == []
