@@ -213,6 +213,11 @@ TABLES: dict[str, Table | Callable[[], str]] = {
         ("OpenVINO, 2 threads, loaded", "precision", str),
         ("vs onnxruntime f32, run 1", "speed_vs_onnxruntime_run1", X), ("run 2", "speed_vs_onnxruntime_run2", X),
         ("fastest round, run 1", "fastest_round_run1", X)]),
+    "error-regions": Table(f"{XEON}/error-regions", key="region", columns=[
+        ("real pair, region", "region", str), ("share %", "share", F1),
+        *[col for who, label in (("base", "base"), ("base_s15", "at scale 1.5"), ("sgbm", "SGBM"))
+          for col in ((f"{label}: median px", f"{who}_median_px", F2), ("Bad-1 %", f"{who}_bad1", F1),
+                      ("points", f"{who}_bad1_points", F1))]]),
     "backends": backend_table,
 }
 
