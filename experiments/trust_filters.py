@@ -85,7 +85,7 @@ def main() -> int:
             print(f"| {label} | {r['kept_%']:.1f} | {r['epe']:.2f} | {r['d1_%']:.1f} | {r['bad1_%']:.1f} | {occ} |")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"model": args.model, "sdk": str(args.sdk), "results": table}, indent=1))
+        args.json.write_text(json.dumps({"model": args.model, "results": table}, indent=1))
     return 0
 
 
