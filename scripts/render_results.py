@@ -218,6 +218,19 @@ TABLES: dict[str, Table | Callable[[], str]] = {
         *[col for who, label in (("base", "base"), ("base_s15", "at scale 1.5"), ("sgbm", "SGBM"))
           for col in ((f"{label}: median px", f"{who}_median_px", F2), ("Bad-1 %", f"{who}_bad1", F1),
                       ("points", f"{who}_bad1_points", F1))]]),
+    "serve-load": Table("xeon-amx-2026-12-15/serve-load", key="workers",
+                        labels={1: "`--workers 1`", 2: "`--workers 2`"},
+                        columns=[("", "workers", str), ("requests/s", "requests_per_s", F1), ("200s/s", "ok_per_s", F1),
+                                 ("503 share %", "share_503", "{:g}"), ("200s p50 ms", "ok_p50_ms", "{:,}"),
+                                 ("p99", "ok_p99_ms", "{:,}"), ("503s p50 ms", "busy_p50_ms", "{:g}"),
+                                 ("p99", "busy_p99_ms", "{:g}"), ("peak RSS MB", "peak_rss_mb", "{:g}"),
+                                 ("RSS early MB", "rss_early_mb", F1), ("late", "rss_late_mb", F1),
+                                 ("lost", "lost", "{:g}")]),
+    "ray-scaling": Table("xeon-amx-2026-12-15/ray-scaling", key="workers", columns=[
+        ("workers", "workers", str), ("wall s", "wall_s", F1), ("pairs/s, wall", "pairs_per_s_wall", F2),
+        ("pairs/s, steady", "pairs_per_s_steady", F2)]),
+    "train-ddp": Table("xeon-amx-2026-12-15/train-ddp", key="processes", columns=[
+        ("processes", "processes", str), ("s/step", "s_per_step", "{:.3f}"), ("pairs/s", "pairs_per_s", F2)]),
     "backends": backend_table,
 }
 
