@@ -193,10 +193,11 @@ TABLES: dict[str, Table | Callable[[], str]] = {
     "bf16-accuracy": Table(f"{XEON}/bf16-accuracy", key="backend", columns=[
         ("bf16 against f32", "backend", str), ("bundled pair px", "bundled_px", "{:.3f}"),
         ("real pair at 256 px", "real256_px", "{:.3f}"), ("16 held-out pairs", "heldout_px", "{:.3f}")]),
-    "trust-filters": Table("epyc-zen3-2026-12-17/trust-filters", key="filter", columns=[
-        ("filter (v3 base)", "filter", str), ("synthetic: kept %", "syn_kept", F1), ("EPE", "syn_epe", F2),
-        ("D1 %", "syn_d1", F1), ("occluded dropped %", "occluded_dropped", F1), ("real: kept %", "real_kept", F1),
-        ("EPE", "real_epe", F2), ("D1 %", "real_d1", F1)]),
+    "trust-filters": Table("epyc-zen3-2026-12-23/trust-filters", key="filter", columns=[
+        ("filter (base v5)", "filter", str), ("synthetic: kept %", "syn_kept", F1), ("EPE", "syn_epe", F2),
+        ("D1 %", "syn_d1", F1), ("Bad-1 %", "syn_bad1", F1), ("occluded dropped %", "occluded_dropped", F1),
+        ("real: kept %", "real_kept", F1), ("EPE", "real_epe", F2), ("D1 %", "real_d1", F1),
+        ("Bad-1 %", "real_bad1", F1)]),
     "speed-all": Table(f"{XEON}/bench-quiet", key="label", columns=[
         ("384×1248, 2 threads, quiet", "label", str), ("median", "median_ms", MS),
         ("vs onnxruntime f32", "speed_vs_onnxruntime", X), ("peak RSS MB", "peak_mem_mb", "{:,}"),
