@@ -250,3 +250,18 @@ def test_every_relative_link_in_the_docs_reaches_its_file_and_heading() -> None:
             if not dest.exists() or (anchor and dest.suffix == ".md" and anchor not in _anchors(dest)):
                 broken.append(f"{path.relative_to(REPO)}: {link}")
     assert broken == []
+
+
+def test_every_keyword_the_readme_passes_is_a_parameter() -> None:
+    import inspect
+
+    from litematch_sdk.runtime.result import StereoResult
+
+    functions = {"predict": StereoMatcher.predict, "predict_batch": StereoMatcher.predict_batch,
+                 "StereoMatcher": StereoMatcher.__init__, "to_depth": StereoResult.to_depth,
+                 "to_points": StereoResult.to_points}
+    calls = re.findall(r"\b(" + "|".join(functions) + r")\(([^()]*(?:\([^()]*\)[^()]*)*)\)", README)
+    assert len(calls) >= 6
+    unknown = {(name, kw) for name, args in calls for kw in re.findall(r"\b(\w+)=", args)
+               if kw not in inspect.signature(functions[name]).parameters}
+    assert unknown == set()
