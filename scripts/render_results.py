@@ -140,6 +140,7 @@ def recipe(name: str) -> str:
 
 F1, F2, MS = "{:.1f}", "{:.2f}", (lambda v: f"{v / 1000:.2f} s")
 X = (lambda v: f"{v:.2f}×")
+YES = (lambda v: "yes" if v else "no")
 STARTERS = {"litematch-base-synth-v5": "`base` (litematch-base-synth-v5)",
             "litematch-ir-synth-v5": "`ir` (litematch-ir-synth-v5, 4 iterations)", "sgbm": "OpenCV StereoSGBM"}
 XEON, EPYC = "xeon-amx-2026-12-18", "epyc-zen3-2026-12-17"
@@ -232,6 +233,10 @@ TABLES: dict[str, Table | Callable[[], str]] = {
         ("pairs/s, steady", "pairs_per_s_steady", F2)]),
     "train-ddp": Table("xeon-amx-2026-12-15/train-ddp", key="processes", columns=[
         ("processes", "processes", str), ("s/step", "s_per_step", "{:.3f}"), ("pairs/s", "pairs_per_s", F2)]),
+    "disparity-range": Table("epyc-zen3-2026-12-23/disparity-range", key="pair", columns=[
+        ("ground truth", "pair", str), ("max px", "max_gt_px", F1), ("> 192 px %", "beyond_max_disp_pct", F1),
+        ("in the top bins %", "top_bins_pct", F1), ("warns", "warns", YES),
+        ("at scale 0.5", "warns_at_half_scale", YES)]),
     "backends": backend_table,
 }
 
