@@ -117,24 +117,37 @@ def _flag(command: str, flag: str, default: float) -> float:
     return float(words[words.index(flag) + 1]) if flag in words else default
 
 
+def _history(node: dict[str, Any]) -> list[dict[str, Any]]:
+    """A provenance tree's records, every parent (``init``, both ``composed`` parents) before the
+    record that started from it; a run two parents share appears once."""
+    parents = [node["init"]] if isinstance(node.get("init"), dict) else []
+    parents += [p for p in (node.get("composed") or {}).values() if isinstance(p, dict)]
+    seen: dict[tuple[Any, Any], dict[str, Any]] = {}
+    for record in [r for p in parents for r in _history(p)] + [node]:
+        seen.setdefault((record.get("command"), record.get("steps")), record)
+    return list(seen.values())
+
+
 def recipe(name: str) -> str:
     """The training runs behind manifest entry `name`, first run first, from its ``provenance``
-    (each run's ``init`` nests the run it started from), with the wall and thread hours they took."""
+    (``init`` nests the run it started from, ``composed`` both parents of a composed start), with the
+    wall and thread hours they took."""
     path = REPO / "weights_manifest" / f"{name}.json"
     if not path.is_file():
         raise SystemExit(f"{path}: no manifest entry {name!r}")
-    chain, node = [], json.loads(path.read_text())["provenance"]
-    while node:
-        chain.append(node)
-        node = node.get("init")
-    lines, wall, cpu = ["```sh"], 0.0, 0.0
-    for i, run_ in enumerate(reversed(chain), 1):
-        minutes, threads = _flag(run_["command"], "--minutes", 0), _flag(run_["command"], "--threads", 1)
-        wall, cpu = wall + minutes, cpu + minutes * threads
-        lines += [f"# {i}. {minutes:g} min, {run_['steps']:,} steps; {run_['hardware']}", run_["command"]]
+    history = _history(json.loads(path.read_text())["provenance"])
+    lines, wall, cpu, runs = ["```sh"], 0.0, 0.0, 0
+    for i, record in enumerate(history, 1):
+        if "composed" in record:
+            parents = ", ".join(f"{k} from `{v.get('source')}`" for k, v in record["composed"].items())
+            lines += [f"# {i}. composed: {parents}", record["command"]]
+            continue
+        minutes, threads = _flag(record["command"], "--minutes", 0), _flag(record["command"], "--threads", 1)
+        wall, cpu, runs = wall + minutes, cpu + minutes * threads, runs + 1
+        lines += [f"# {i}. {minutes:g} min, {record['steps']:,} steps; {record['hardware']}", record["command"]]
     lines.append("```")
-    lines.append(f"\n{len(chain)} runs, {wall / 60:.1f} wall hours, {cpu / 60:.1f} CPU-hours (minutes × torch "
-                 f"threads); read from `weights_manifest/{name}.json` (`provenance`, nested by `init`).")
+    lines.append(f"\n{runs} training runs, {wall / 60:.1f} wall hours, {cpu / 60:.1f} CPU-hours (minutes × torch "
+                 f"threads); read from `weights_manifest/{name}.json` (`provenance`).")
     return "\n".join(lines)
 
 

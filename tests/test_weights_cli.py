@@ -42,7 +42,7 @@ def test_list_shows_entries_as_table_and_json(base_ckpt: Path) -> None:
     params = sum(p.numel() for p in tiny_model().parameters())
     shown = f"{params / 1e6:.2f}M"
     assert lines[1].split() == ["mine", "-", "base", shown, size, "MB", entry["sha256"][:12], "yes", "-", "1",
-                                "run,", "10", "steps", "docs/models/mine.md", "sceneflow:", "epe=1.25"]  # HISTORY: meta's steps
+                                "run,", "10", "steps", "docs/models/mine.md", "sceneflow:", "epe=1.25"]     # its card
     assert lines[2].split() == ["tiny", "base", "base", shown, size, "MB", entry["sha256"][:12], "no", "-", "1", "run,",
                                 "10", "steps", "-", "-"]
     rows = json.loads(run("list", "--json").output)
