@@ -286,11 +286,11 @@ def test_cli_without_torch(release: SimpleNamespace, tmp_path: Path) -> None:
     assert table["code"] == 0
     lines = table["out"].splitlines()
     assert lines[0].split() == ["NAME", "ALIASES", "VARIANT", "PARAMS", "SIZE", "SHA256", "PRESENT", "GRAPH", "HISTORY",
-                                "METRICS"]
+                                "CARD", "METRICS"]
     params = sum(p.numel() for p in release.model.parameters())          # from the manifest: no torch to count them
     assert lines[2].split()[:4] == ["tiny", "tinybase", "base", f"{params / 1e6:.2f}M"]
-    assert lines[2].split()[7:] == ["yes", "fp32", "-", "-"]            # no HISTORY recorded, no metrics
-    assert lines[1].split()[7:] == ["yes", "-", "-", "-"]               # plain: no graph
+    assert lines[2].split()[7:] == ["yes", "fp32", "-", "-", "-"]       # no HISTORY recorded, no card, no metrics
+    assert lines[1].split()[7:] == ["yes", "-", "-", "-", "-"]          # plain: no graph
     tiny = next(r for r in json.loads(rows["out"]) if r["name"] == "tiny")
     assert (tiny["params"], tiny["graph_present"], tiny["graph_local_path"]) == (params, True, str(release.graph))
 
