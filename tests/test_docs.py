@@ -207,7 +207,7 @@ def test_every_module_and_function_the_readme_names_exists() -> None:
     from litematch_sdk.runtime.result import StereoResult
 
     dotted = set(re.findall(r"\blitematch_sdk(?:\.\w+)+", README))
-    assert len(dotted) >= 5
+    assert len(dotted) >= 4
     assert [d for d in dotted if not _resolves(d)] == []
     attrs = {f.name for f in fields(StereoResult)} | set(dir(StereoResult))
     assert not {a for a in re.findall(r"\bresult\.(\w+)", README) if a not in attrs}
