@@ -265,3 +265,16 @@ def test_every_keyword_the_readme_passes_is_a_parameter() -> None:
     unknown = {(name, kw) for name, args in calls for kw in re.findall(r"\b(\w+)=", args)
                if kw not in inspect.signature(functions[name]).parameters}
     assert unknown == set()
+
+
+def test_every_module_and_file_of_the_package_the_docs_name_exists() -> None:
+    """Modules move and get renamed: every ``litematch_sdk.x.y`` and ``litematch_sdk/x/y.py`` in any
+    doc must still be there."""
+    missing = []
+    for path in DOCS:
+        text = path.read_text()
+        missing += [f"{path.name}: {d}" for d in sorted(set(re.findall(r"\blitematch_sdk(?:\.\w+)+", text)))
+                    if not _resolves(d)]
+        missing += [f"{path.name}: {f}" for f in sorted(set(re.findall(r"\blitematch_sdk/[\w/]+\.py", text)))
+                    if not (REPO / f).exists()]
+    assert missing == []
