@@ -17,7 +17,6 @@ MatMul (the high-pass filter, attention, correlation) stays float in all but "al
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -166,8 +165,7 @@ def main() -> None:
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB) in {seconds:.0f} s", flush=True)
     if args.skip_contract:
         return
-    sys.path.insert(0, str(Path(__file__).parent))
-    from precision_contract import main as contract
+    from precision_contract import main as contract  # this script's folder is on sys.path when run as one
 
     backends = "onnxruntime,openvino" if args.format == "onnx" else "openvino"
     contract(["--model", str(args.graph), "--backend", backends, "--precision", "int8",

@@ -50,13 +50,14 @@ METRICS = ("epe", "bad1", "bad2", "d1")
 def eval_sets(real: Path, heldout: int, size: tuple[int, int]) -> dict[str, list[Any]]:
     """The held-out synthetic set (as ``litematch eval --dataset synthetic``) and the real pair
     (as ``litematch eval --dataset middlebury --root runs/middlebury-real``), written from
-    scikit-image's offline copy by `real_pair_middlebury.py` when `real` does not exist."""
+    scikit-image's offline copy (as `litematch data middlebury` does) when `real` does not exist."""
     if not real.is_dir():
-        sys.path.insert(0, str(Path(__file__).parent))
-        from real_pair_middlebury import main as write_real_pair
+        from litematch_sdk.data.middlebury_sample import write_motorcycle
 
-        if write_real_pair(["--out", str(real)]) != 0:
-            raise SystemExit("the real pair needs scikit-image: pip install scikit-image")
+        try:
+            write_motorcycle(real)
+        except ImportError as e:
+            raise SystemExit(str(e)) from None
     return {f"synthetic held-out x{heldout} {size[0]}x{size[1]}": heldout_set(heldout, *size),
             "real pair (Middlebury Motorcycle-quarter)": list(open_dataset("middlebury", real))}
 

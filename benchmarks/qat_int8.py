@@ -11,7 +11,7 @@ Judged by the accuracy contract (`litematch_sdk.core.precision.CONTRACT`, `preci
 against the fp32 torch model, full size through `StereoMatcher`, on the held-out synthetic pairs
 and on the real pair.
 
-    python benchmarks/real_pair_middlebury.py --out runs/middlebury-real
+    litematch data middlebury --out runs/middlebury-real
     python benchmarks/qat_int8.py --scope no-cost --qat-minutes 25 --out runs/qat --export --speed
 
 Steps: PTQ row (calibrated fake-quant in torch), QAT row (after `--qat-minutes` of fine-tuning on

@@ -87,10 +87,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5, help="interleaved timing rounds (0: none)")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
-    import sys
-
-    sys.path.insert(0, str(Path(__file__).parent))
-    from int8_quantisation import fold_conv_weights
+    from int8_quantisation import fold_conv_weights  # this script's folder is on sys.path when run as one
 
     model = onnx.load(str(args.graph))
     fold_conv_weights(model)                  # the cross-view Q/K/V rows, computed in the graph, as initializers
