@@ -180,13 +180,14 @@ def _speed(variant: str | None) -> Table:
 
 
 TABLES: dict[str, Table | Callable[[], str]] = {
-    "headline": Table(f"{XEON}/eval-synthetic", rows=list(STARTERS), labels=STARTERS,
+    "headline": Table("epyc-zen3-2026-12-23/eval-synthetic-ls", rows=list(STARTERS), labels=STARTERS,
                       best=("synthetic EPE", "D1 %", "Bad-2 %", "real EPE", "real D1 %", "real Bad-1 %",
                             "real Bad-2 %"),
                       columns=[("", "method", str), ("synthetic EPE", "epe", F2), ("D1 %", "d1", F1),
-                               ("Bad-2 %", "bad2", F1), ("real EPE", "eval-middlebury:epe", F2),
-                               ("real D1 %", "eval-middlebury:d1", F1), ("real Bad-1 %", "eval-middlebury:bad1", F1),
-                               ("real Bad-2 %", "eval-middlebury:bad2", F1)]),
+                               ("Bad-2 %", "bad2", F1), ("real EPE", "eval-middlebury-ls:epe", F2),
+                               ("real D1 %", "eval-middlebury-ls:d1", F1),
+                               ("real Bad-1 %", "eval-middlebury-ls:bad1", F1),
+                               ("real Bad-2 %", "eval-middlebury-ls:bad2", F1)]),
     "card-base-eval": _eval_card("litematch-base-synth-v5"),
     "card-ir-eval": _eval_card("litematch-ir-synth-v5"),
     "speed": _speed(None),

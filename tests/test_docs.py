@@ -96,7 +96,8 @@ def test_every_table_in_the_docs_is_the_one_its_data_renders() -> None:
 
 def test_a_figure_typed_over_a_rendered_table_is_put_back() -> None:
     render = _renderer().render
-    typed = README.replace("| **4.26** |", "| **4.20** |", 1)
+    quoted = re.search(r"<!-- render: headline -->.*?\| \*\*([\d.]+)\*\* \|", README, re.S).group(1)
+    typed = README.replace(f"| **{quoted}** |", "| **0.01** |", 1)
     assert typed != README and render(typed) == README
 
 
