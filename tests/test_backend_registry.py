@@ -63,7 +63,7 @@ def test_auto_opening_preflight_and_bench_read_the_table(fake_row: list[str], tm
     img = np.zeros((40, 50, 3), np.uint8)
     matcher = StereoMatcher(echo_graph(tmp_path / "echo.onnx"), backend="fake", threads=2)
     assert isinstance(matcher.backend, FakeRuntime) and matcher.backend.request.threads == 2
-    assert matcher.info["backend"] == "fake" and np.all(matcher.predict(img, img).disparity == 2)
+    assert matcher.info["backend"] == "fake" and np.all(matcher.predict(img, img, local_search=False).disparity == 2)
     assert isinstance(StereoMatcher(echo_graph(tmp_path / "echo2.onnx")).backend, FakeRuntime)    # auto
     with pytest.raises(BackendError, match="runs on the CPU, not 'cuda'"):
         StereoMatcher(tmp_path / "echo.onnx", backend="fake", device="cuda")

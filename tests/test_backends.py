@@ -53,7 +53,7 @@ def test_provider_aliases() -> None:
 def test_onnx_model_runs_on_onnxruntime_with_graph_metadata(echo: Path) -> None:
     m = StereoMatcher(echo, backend="onnxruntime")
     left, right = rgb(61, 93, 1), rgb(61, 93, 2)
-    res = m.predict(left, right)
+    res = m.predict(left, right, local_search=False)          # the graph's own output
     np.testing.assert_array_equal(res.disparity, left[:, :, 0].astype(np.float32))
     np.testing.assert_allclose(res.confidence, right[:, :, 1] / 255, rtol=1e-6)
     meta = res.metadata
@@ -80,7 +80,7 @@ def test_strict_providers_refuse_the_fallback(echo: Path) -> None:
 def test_static_graph_pads_up_to_its_size_and_refuses_larger(tmp_path: Path) -> None:
     m = StereoMatcher(echo_graph(tmp_path / "static.onnx", size=(64, 128)))
     left = rgb(61, 93)
-    res = m.predict(left, left)
+    res = m.predict(left, left, local_search=False)
     assert res.metadata["padded_size"] == (64, 128) and res.metadata["dynamic"] is False
     np.testing.assert_array_equal(res.disparity, left[:, :, 0].astype(np.float32))
     with pytest.raises(ValueError, match=r"fixed size of 128x64 \(WxH\) and cannot run 93x65"):

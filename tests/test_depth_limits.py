@@ -36,7 +36,7 @@ def one_px_result(fx: float = 700.0, baseline: float = 0.12):
     backend.gate.set()
     matcher = StereoMatcher.from_backend(backend, model="ones")
     img = rgb(64, 96)
-    return matcher.predict(img, img, PredictOptions(rig=StereoRig.rectified_pair(fx, baseline)))
+    return matcher.predict(img, img, PredictOptions(rig=StereoRig.rectified_pair(fx, baseline), local_search=False))
 
 
 def test_disparities_below_the_floor_are_dropped_and_the_metadata_says_so() -> None:
@@ -98,10 +98,10 @@ def test_v1_depth_drops_beyond_the_far_limit_and_says_so() -> None:
     app = create_app({"ones": StereoMatcher.from_backend(backend, model="ones")}, ServeSettings(),
                      {"rig": StereoRig.rectified_pair(700.0, 0.12)})
     with TestClient(app, base_url="http://127.0.0.1") as c:
-        r = c.post("/v1/depth", files=files(*pair()), data={"output": "json"})
+        r = c.post("/v1/depth", files=files(*pair()), data={"output": "json", "local_search": "false"})
         assert r.status_code == 200, r.text
         body = r.json()
         assert body["valid_share"] == 0.0 and r.headers["x-litematch-max-depth"] == "50"
         assert body["depth_limits"]["max_depth_from"] == "far limit"
-        r = c.post("/v1/depth", files=files(*pair()), data={"output": "json", "max_depth": "100"})
+        r = c.post("/v1/depth", files=files(*pair()), data={"output": "json", "max_depth": "100", "local_search": "false"})
         assert r.json()["valid_share"] == 1.0 and r.json()["depth_median"] == pytest.approx(84.0)
