@@ -103,5 +103,5 @@ def test_v1_depth_drops_beyond_the_far_limit_and_says_so() -> None:
         body = r.json()
         assert body["valid_share"] == 0.0 and r.headers["x-litematch-max-depth"] == "50"
         assert body["depth_limits"]["max_depth_from"] == "far limit"
-        r = c.post("/v1/depth", files=files(*pair()), data={"output": "json", "max_depth": "100", "local_search": "false"})
+        r = c.post("/v1/depth", files=files(*pair()), data={"output": "json", "max_depth": "100"})
         assert r.json()["valid_share"] == 1.0 and r.json()["depth_median"] == pytest.approx(84.0)

@@ -165,7 +165,7 @@ def test_local_search_refines_the_network_disparity_at_full_resolution(home: Pat
     write_pair(home / "l.png", home / "r.png", 64, 96)
     res = infer("l.png", "r.png", "-o", "a.png", "--raw", "plain.npy", "--no-local-search", "--random-weights")
     assert res.exit_code == 0, res.output
-    res = infer("l.png", "r.png", "-o", "b.png", "--raw", "searched.npy", "--random-weights")   # the default
+    res = infer("l.png", "r.png", "-o", "b.png", "--raw", "searched.npy", "--local-search", "--random-weights")
     assert res.exit_code == 0, res.output
     want, _ = local_search(load_image("l.png").astype(np.float32), load_image("r.png").astype(np.float32),
                            np.load("plain.npy"))

@@ -56,16 +56,16 @@ def test_non_finite_pixels_stay_and_bad_arguments_are_named():
         local_search(left, right, disp, radius=0)
 
 
-def test_the_default_pipeline_refines_and_reports_in_the_metadata(tiny_ckpt):
+def test_the_option_refines_and_reports_in_the_metadata(tiny_ckpt):
     from litematch_sdk import StereoMatcher
     from litematch_sdk.runtime.options import PredictOptions
 
     left, right = textured_pair(5.0, h=64, w=128)
     rgb = [np.repeat(v[..., None], 3, axis=2) for v in (left, right)]
     matcher = StereoMatcher(str(tiny_ckpt), backend="torch")
-    plain = matcher.predict(*rgb, PredictOptions(local_search=False))
-    searched = matcher.predict(*rgb)
-    assert PredictOptions().local_search and not PredictOptions().batchable
+    plain = matcher.predict(*rgb)
+    searched = matcher.predict(*rgb, PredictOptions(local_search=True))
+    assert not PredictOptions().local_search and not PredictOptions(local_search=True).batchable
     meta = searched.metadata["local_search"]
     assert 0 < meta["replaced"] <= 1 and "local_search" in searched.metadata["latency_ms"]
     assert not np.array_equal(plain.disparity, searched.disparity)

@@ -101,10 +101,10 @@ def test_local_search_field_gives_the_sdk_option(api: TestClient, matcher: Stere
 
     left, right = pair()
     want = matcher.predict(left, right, PredictOptions(local_search=True))
-    r = api.post("/v1/disparity", files=files(left, right), data={"output": "npy"})        # on by default
+    r = api.post("/v1/disparity", files=files(left, right), data={"output": "npy", "local_search": "true"})
     assert r.status_code == 200
     np.testing.assert_array_equal(np.load(io.BytesIO(r.content)), want.disparity)
-    off = api.post("/v1/disparity", files=files(left, right), data={"output": "npy", "local_search": "false"})
+    off = api.post("/v1/disparity", files=files(left, right), data={"output": "npy"})          # off by default
     np.testing.assert_array_equal(np.load(io.BytesIO(off.content)),
                                   matcher.predict(left, right, PredictOptions(local_search=False)).disparity)
     assert not np.array_equal(np.load(io.BytesIO(off.content)), want.disparity)

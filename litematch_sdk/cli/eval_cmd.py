@@ -121,9 +121,9 @@ def _dataset_and_root(data: str | None, dataset: str | None, root: str | None) -
 @click.option("--scale", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Run the network at this multiple of each pair's size (PredictOptions.scale); disparities "
                    "are read back at the pair's size. SGBM always runs at the pair's size.")
-@click.option("--local-search/--no-local-search", default=True, show_default=True,
+@click.option("--local-search/--no-local-search", default=False, show_default=True,
               help="Refine the network's disparity by the full-resolution census local search "
-                   "(PredictOptions.local_search, the default pipeline); --no-local-search scores the network alone.")
+                   "(PredictOptions.local_search).")
 @click.option("--baseline", type=click.Choice(["sgbm"]), default=None, help="Also evaluate OpenCV StereoSGBM.")
 @click.option("--random-weights", is_flag=True, help="Untrained model (pipeline checks only; numbers are meaningless).")
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None,

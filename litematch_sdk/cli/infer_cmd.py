@@ -96,10 +96,10 @@ def _run_legacy_stream(left: Path | None, right: Path | None, output: Path, metr
 @click.option("--raw", default=None, help="Also write raw disparity: .pfm, .npy or .png (KITTI 16-bit).")
 @click.option("--confidence", default=None, help="Also write the confidence as an 8-bit grey image.")
 @sizing_options
-@click.option("--local-search/--no-local-search", default=True, show_default=True,
+@click.option("--local-search/--no-local-search", default=False, show_default=True,
               help="Refine the disparity at the input's resolution: snap it to a census-cost minimum within +-4 px "
-                   "where that minimum is distinct (the network's 1-3 px misplacements); --no-local-search gives "
-                   "the network's own output.")
+                   "where that minimum is distinct (the network's 1-3 px misplacements; for a model without the "
+                   "learned full-resolution stage, such as ir).")
 @picture_options
 @_legacy_option("--video", is_flag=True, default=None)
 @_legacy_option("--camera", is_flag=True, default=None)

@@ -156,7 +156,7 @@ class StereoMatcher:
                 scale: float | None = None, max_side: int | None = None, bgr: bool = False,
                 rig: "StereoRig | None" = None, lr_check: float | None = None, min_confidence: float | None = None,
                 speckle_size: int | None = None, value_range: tuple[float, float] | None = None,
-                max_disparity: float | None = None, swap: bool = False, local_search: bool = True) -> StereoResult:
+                max_disparity: float | None = None, swap: bool = False, local_search: bool = False) -> StereoResult:
         """Disparity of a rectified pair (paths, numpy arrays or PIL images; see `io.load_image`).
         ARRAYS ARE TAKEN AS RGB: pass ``bgr=True`` for OpenCV (cv2.imread) arrays, else the disparity is wrong.
 
@@ -173,17 +173,17 @@ class StereoMatcher:
         of their values (else decided once for the pair, see `stereo_input.load_pair`). A size
         whose estimated memory does not fit is refused first (`memory.MemoryLimitError`).
         Disparities that are not finite or not in [0, width) are marked invalid and counted in
-        the metadata (`screening.screen_outputs`). `local_search` (on by default; False gives the
-        network's own output) refines the disparity at the input's resolution against a census cost
-        within +-4 px where its minimum is distinct (`runtime.local_search`; reported in
-        ``metadata["local_search"]``). `options` (a `PredictOptions`) gives all of these at once, as
-        the CLI, video, Ray and serve do; it does not mix with the keywords.
+        the metadata (`screening.screen_outputs`). `local_search` (for a model without a learned
+        full-resolution stage, such as the IR starter) refines the disparity at the input's
+        resolution against a census cost within +-4 px where its minimum is distinct
+        (`runtime.local_search`; reported in ``metadata["local_search"]``). `options` (a `PredictOptions`) gives all of
+        these at once, as the CLI, video, Ray and serve do; it does not mix with the keywords.
         """
         given = (scale, max_side, rig, lr_check, min_confidence, speckle_size, value_range, max_disparity)
         if options is None:
             options = PredictOptions(scale, max_side, bgr, rig, lr_check, min_confidence, speckle_size, value_range,
                                      max_disparity=max_disparity, swap=swap, local_search=local_search)
-        elif bgr or swap or not local_search or any(v is not None for v in given):
+        elif bgr or swap or local_search or any(v is not None for v in given):
             raise TypeError("give predict's options either as a PredictOptions or as keywords, not both")
         return self._predict(left, right, options)
 

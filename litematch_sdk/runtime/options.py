@@ -23,12 +23,13 @@ PREDICT_FIELDS = ("scale", "max_side", "bgr", "rig", "lr_check", "min_confidence
 @dataclass(frozen=True)
 class PredictOptions:
     """The network size (`scale` or `max_side`, and `max_disparity`: the largest disparity expected,
-    in input px, which picks a scale that fits it), `swap` (the pair was given right view first: exchange
-    them), `local_search` (on by default: snap the disparity to a distinct census-cost minimum within
-    +-4 px at the input's resolution, `runtime.local_search`), the input convention (`bgr`, `value_range`), a raw
-    pair's `rig`, the validity filters (`lr_check` px, `min_confidence` 0..1, `speckle_size` px) and
-    the output pictures: `style` and the depth / point-cloud bounds `min_depth`, `max_depth` (the
-    rig's unit). See `StereoMatcher.predict` for each."""
+    in input px, which picks a scale that fits it), `swap` (the pair was given right view first:
+    exchange them), `local_search` (snap the disparity to a distinct census-cost minimum within
+    +-4 px at the input's resolution, `runtime.local_search`; for models without a learned
+    full-resolution stage), the input convention (`bgr`, `value_range`), a raw pair's `rig`, the
+    validity filters (`lr_check` px, `min_confidence` 0..1, `speckle_size` px) and the output
+    pictures: `style` and the depth / point-cloud bounds `min_depth`, `max_depth` (the rig's unit).
+    See `StereoMatcher.predict` for each."""
 
     scale: float | None = None
     max_side: int | None = None
@@ -43,7 +44,7 @@ class PredictOptions:
     max_depth: float | None = None
     max_disparity: float | None = None
     swap: bool = False
-    local_search: bool = True
+    local_search: bool = False
 
     @property
     def depth_range(self) -> tuple[float | None, float | None]:

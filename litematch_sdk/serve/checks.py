@@ -29,7 +29,7 @@ class PairForm:
     cmap: str
     colorbar: bool
     confidence: bool
-    local_search: bool = True
+    local_search: bool = False
 
 
 def pair_form(
@@ -43,7 +43,7 @@ def pair_form(
     cmap: Annotated[str, Form(description="colour map of the png")] = "turbo",
     colorbar: Annotated[bool, Form(description="draw a labelled colour bar under the png")] = False,
     confidence: Annotated[bool, Form(description="add the confidence map (output=json)")] = False,
-    local_search: Annotated[bool, Form(description="refine at full resolution by the census local search")] = True,
+    local_search: Annotated[bool, Form(description="refine at full resolution by the census local search")] = False,
 ) -> PairForm:
     return PairForm(left, right, model, iters, scale, max_side, output, cmap, colorbar, confidence, local_search)
 
