@@ -154,8 +154,11 @@ def recipe(name: str) -> str:
 F1, F2, MS = "{:.1f}", "{:.2f}", (lambda v: f"{v / 1000:.2f} s")
 X = (lambda v: f"{v:.2f}×")
 YES = (lambda v: "yes" if v else "no")
-STARTERS = {"litematch-base-synth-v5": "`base` (litematch-base-synth-v5)",
+STARTERS = {"litematch-base-synth-v5": "litematch-base-synth-v5",
             "litematch-ir-synth-v5": "`ir` (litematch-ir-synth-v5, 4 iterations)", "sgbm": "OpenCV StereoSGBM"}
+FULLRES_ROWS = {"litematch-base-synth-v6": "`base` (litematch-base-synth-v6: v5 + full-resolution stage)",
+                "litematch-base-synth-v5": "litematch-base-synth-v5",
+                "litematch-base-synth-v5 + local search": "litematch-base-synth-v5, `--local-search`"}
 XEON, EPYC = "xeon-amx-2026-12-18", "epyc-zen3-2026-12-17"
 
 
@@ -188,6 +191,16 @@ TABLES: dict[str, Table | Callable[[], str]] = {
                                ("real D1 %", "eval-middlebury-ls:d1", F1),
                                ("real Bad-1 %", "eval-middlebury-ls:bad1", F1),
                                ("real Bad-2 %", "eval-middlebury-ls:bad2", F1)]),
+    "fullres": Table("epyc-zen3-2026-12-23/eval-synthetic-fullres",
+                     rows=list(FULLRES_ROWS), labels=FULLRES_ROWS,
+                     best=("synthetic EPE", "D1 %", "Bad-1 %", "Bad-2 %", "real EPE", "real D1 %", "real Bad-1 %",
+                           "real Bad-2 %"),
+                     columns=[("", "method", str), ("synthetic EPE", "epe", F2), ("D1 %", "d1", F1),
+                              ("Bad-1 %", "bad1", F1), ("Bad-2 %", "bad2", F1),
+                              ("real EPE", "eval-middlebury-fullres:epe", F2),
+                              ("real D1 %", "eval-middlebury-fullres:d1", F1),
+                              ("real Bad-1 %", "eval-middlebury-fullres:bad1", F1),
+                              ("real Bad-2 %", "eval-middlebury-fullres:bad2", F1)]),
     "card-base-eval": _eval_card("litematch-base-synth-v5"),
     "card-ir-eval": _eval_card("litematch-ir-synth-v5"),
     "speed": _speed(None),

@@ -43,7 +43,7 @@ def _entry(name: str) -> dict:
 
 
 @pytest.mark.parametrize("args, name", [(["--variant", "ir", "--iters", "4"], "litematch-ir-synth-v5"),
-                                        (["--variant", "base"], "litematch-base-synth-v5"),
+                                        (["--variant", "base"], "litematch-base-synth-v6"),
                                         (["--weights", "litematch-base-synth-v5"], "litematch-base-synth-v5")])
 def test_the_documented_export_copies_the_shipped_graph(args, name, shipped_home, traced, tmp_path):
     out = tmp_path / "out.onnx"

@@ -30,13 +30,14 @@ def test_starter_recovers_the_bundled_pair(isolated_home: Path, monkeypatch: pyt
 
 #: The starters' disparity on the bundled pair's top-left 128x256 (one torch thread), recorded before the
 #: IR convention switches existed: its mean and every (16 i, 32 i) pixel. Bit-identical where recorded.
-GOLDEN = {"base": (34.41814041137695, [14.795209884643555, 17.44143295288086, 33.62507629394531, 39.34640121459961,
-                                       35.59579086303711, 38.56888961791992, 15.488290786743164, 26.182554244995117]),
+GOLDEN = {"litematch-base-synth-v5": (34.41814041137695, [14.795209884643555, 17.44143295288086, 33.62507629394531,
+                                                          39.34640121459961, 35.59579086303711, 38.56888961791992,
+                                                          15.488290786743164, 26.182554244995117]),
           "ir": (34.73542022705078, [17.82258415222168, 16.041288375854492, 34.00652313232422, 39.44325637817383,
                                      36.433589935302734, 38.65679168701172, 23.897045135498047, 34.021427154541016])}
 
 
-@pytest.mark.parametrize("alias", ["base", "ir"])
+@pytest.mark.parametrize("alias", ["litematch-base-synth-v5", "ir"])
 def test_starters_predict_as_before_the_convention_switches(isolated_home: Path, monkeypatch: pytest.MonkeyPatch,
                                                             sample, alias: str) -> None:
     import torch
