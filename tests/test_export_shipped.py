@@ -75,7 +75,7 @@ def test_other_options_trace_anew(args, traced_with, shipped_home, traced, tmp_p
 
 
 def test_a_damaged_shipped_graph_is_refused_not_copied(tmp_path, monkeypatch, traced):
-    name = "litematch-base-synth-v5"
+    name = "litematch-base-synth-v6"                            # the entry --variant base names
     manifest = tmp_path / "manifest"
     (manifest / "files").mkdir(parents=True)
     shutil.copy(SHIPPED / f"{name}.json", manifest)

@@ -65,7 +65,7 @@ def test_fft_highpass_keeps_the_shipped_output(isolated_home: Path, monkeypatch:
 
     monkeypatch.delenv("LITEMATCH_MANIFEST_DIR")
     left, right, _ = sample
-    matcher = StereoMatcher("base", backend="torch")
+    matcher = StereoMatcher("litematch-base-synth-v5", backend="torch")     # the figures above are v5's
     disp = {}
     for form in (highpass.highpass_fft, highpass.highpass_matmul, highpass.highpass_fft_reference):
         monkeypatch.setattr(litematch, "highpass", form)
