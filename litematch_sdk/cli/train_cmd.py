@@ -104,7 +104,7 @@ volume_options = folded("volume_fields", [
     click.option("--dense-c2", type=click.FloatRange(min=0), default=0.0, show_default=True,
                   help="Weight of a dense soft-argmax Smooth-L1 on C2 beside the sub-bin one (stages 1 and 3): holds "
                        "the whole refined volume, which a long joint run at a sustained LR otherwise lets drift."),
-], lambda **fields: fields)
+], dict)
 #: The model grown from --init: IR iterations, E_corr's form, the full-resolution stage.
 model_options = folded("model_fields", [
     click.option("--iters", type=click.IntRange(1, config.MAX_IR_ITERS), default=None,
@@ -116,7 +116,7 @@ model_options = folded("model_fields", [
                   help="The full-resolution refinement stage after the upsampling (ours, beyond the paper): 'local' "
                        "adds it to --init's model (trained from scratch: --stage 4 first), 'none' drops it; default: "
                        "the checkpoint's."),
-], lambda **fields: fields)
+], dict)
 
 
 @click.command("train")
